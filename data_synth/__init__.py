@@ -1,0 +1,21 @@
+"""data_synth: an independent float64 NumPy reference for fitshade.
+
+A reference renderer of Phong/Blinn spheres, the degradations an image goes through
+(noise, sRGB, quantisation), a small PNG encoder, and a dataset writer
+(`python -m data_synth --out DIR`). It never imports fitshade.
+"""
+
+from .dataset import Case as Case
+from .dataset import default_cases as default_cases
+from .dataset import make_case as make_case
+from .dataset import write_case as write_case
+from .dataset import write_dataset as write_dataset
+from .degrade import add_noise as add_noise
+from .degrade import quantise as quantise
+from .png_encoder import read_chunks as read_chunks
+from .png_encoder import write_png as write_png
+from .reference import coverage as coverage
+from .reference import interior_mask as interior_mask
+from .reference import render_sphere as render_sphere
+from .srgb import srgb_decode as srgb_decode
+from .srgb import srgb_encode as srgb_encode

@@ -1,0 +1,267 @@
+"""The reference renderer: an analytic sphere shaded with Phong or Blinn, in float64.
+
+It follows the conventions of `shared/DESIGN.md` literally and shares no code with
+`fitshade`, so that the two can be compared.
+"""
+
+import numpy as np
+
+from ._types import Colour, Coverage, Image, Mask, Vector3
+
+_MODELS = ("phong", "blinn")
+_CAMERAS = ("orthographic", "perspective")
+
+
+def render_sphere(
+    width: int,
+    height: int,
+    *,
+    sphere: tuple[float, float, float],
+    model: str = "phong",
+    alpha: float,
+    specular: Colour,
+    diffuse: Colour,
+    ambient: Colour = 0.0,
+    light: Vector3 | None = None,
+    light_position: Vector3 | None = None,
+    light_colour: Colour = 1.0,
+    camera: str = "orthographic",
+    camera_distance: float = 5.0,
+    background: Colour = 0.0,
+    supersample: int = 1,
+) -> Image:
+    """Render a Phong- or Blinn-shaded sphere as linear radiance.
+
+    Each sample is `ambient + light_colour * (diffuse * max(N·L, 0) + specular * s)`,
+    with `s = max(R·V, 0)^alpha` (Phong, `R = 2(N·L)N − L`) or `max(N·H, 0)^alpha`
+    (Blinn, `H = (L + V)/|L + V|`), and `s = 0` wherever `N·L ≤ 0`. Samples that miss
+    the sphere are `background`.
+
+    **Arguments:**
+
+    - `width`, `height`: image size in pixels.
+    - `sphere`: `(cx, cy, r)` in pixels; the centre of pixel (row i, column j) is at
+      `(j + 0.5, i + 0.5)`, y down.
+    - `model`: `"phong"` or `"blinn"`.
+    - `alpha`: the specular exponent, ≥ 0.
+    - `specular`, `diffuse`: the reflectances ks and kd, a number (grey) or (r, g, b).
+    - `ambient`: ambient *radiance*, added as it is (it is not multiplied by kd; pass
+      `a * kd` for the "ambient times kd" convention).
+    - `light`: direction from the surface towards a directional light, eye space
+      (+x right, +y up, +z towards the viewer), any non-zero length.
+    - `light_position`: a point light instead, in eye space with the sphere's centre at
+      the origin and the sphere's radius as unit. No distance falloff. Give exactly
+      one of `light` and `light_position`.
+    - `light_colour`: multiplies the diffuse and specular terms, not the ambient one.
+    - `camera`: `"orthographic"` (V = (0, 0, 1)) or `"perspective"`: the eye at
+      `(0, 0, camera_distance)` in sphere radii, looking through the plane z = 0 on
+      which each pixel's `(u, v)` lies. There the silhouette is a circle of radius
+      `r·d/√(d² − 1)` pixels, a little larger than `r`.
+    - `camera_distance`: d > 1, perspective only.
+    - `background`: radiance where a sample misses the sphere.
+    - `supersample`: K; each pixel is the mean of K×K samples at
+      `(j + (a + 0.5)/K, i + (b + 0.5)/K)`. K = 1 samples the pixel centre only.
+
+    **Returns:**
+
+    A float64 array of shape `(height, width, 3)`.
+    """
+    if model not in _MODELS:
+        raise ValueError(f"model must be one of {_MODELS}, got {model!r}")
+    if not (np.isfinite(alpha) and alpha >= 0):
+        raise ValueError(f"alpha must be finite and >= 0, got {alpha!r}")
+    if (light is None) == (light_position is None):
+        raise ValueError("give exactly one of light= and light_position=")
+    width, height, supersample = _check_image(width, height, sphere, supersample)
+    _check_camera(camera, camera_distance)
+    shading = dict(
+        model=model,
+        alpha=float(alpha),
+        specular=_colour(specular, "specular"),
+        diffuse=_colour(diffuse, "diffuse"),
+        ambient=_colour(ambient, "ambient"),
+        light=None if light is None else _unit(light, "light"),
+        light_position=(
+            None
+            if light_position is None
+            else _vector(light_position, "light_position")
+        ),
+        light_colour=_colour(light_colour, "light_colour"),
+    )
+    background = _colour(background, "background")
+
+    total = np.zeros((height, width, 3))
+    for offset_x, offset_y in _offsets(supersample):
+        u, v = _plane(width, height, sphere, offset_x, offset_y)
+        hit, point, normal, view = _surface(u, v, camera, camera_distance)
+        radiance = _shade(point, normal, view, **shading)
+        total += np.where(hit[..., None], radiance, background)
+    return total / supersample**2
+
+
+def coverage(
+    width: int,
+    height: int,
+    sphere: tuple[float, float, float],
+    supersample: int = 4,
+    *,
+    camera: str = "orthographic",
+    camera_distance: float = 5.0,
+) -> Coverage:
+    """The fraction of each pixel's K×K samples that hit the sphere.
+
+    Uses the same samples as `render_sphere`, so a supersampled render of a flat
+    scene is `coverage * inside + (1 − coverage) * background` exactly.
+
+    **Returns:**
+
+    A float64 array of shape `(height, width)` with values in [0, 1].
+    """
+    width, height, supersample = _check_image(width, height, sphere, supersample)
+    _check_camera(camera, camera_distance)
+    hits = np.zeros((height, width))
+    for offset_x, offset_y in _offsets(supersample):
+        u, v = _plane(width, height, sphere, offset_x, offset_y)
+        hits += _surface(u, v, camera, camera_distance)[0]
+    return hits / supersample**2
+
+
+def interior_mask(
+    width: int,
+    height: int,
+    sphere: tuple[float, float, float],
+    margin: float = 1.0,
+) -> Mask:
+    """The pixels whose whole footprint lies inside the silhouette.
+
+    A pixel is interior when its centre is closer than `r − margin` pixels to the
+    sphere's centre. A pixel's corners are √½ pixel from its centre, so the default
+    margin of 1 leaves every interior pixel fully covered, for any supersampling and
+    for the perspective camera too (its silhouette is larger than `r`).
+
+    **Returns:**
+
+    A boolean array of shape `(height, width)`.
+    """
+    cx, cy, r = sphere
+    x = np.arange(width) + 0.5
+    y = np.arange(height) + 0.5
+    distance = np.hypot(x[None, :] - cx, y[:, None] - cy)
+    return distance < r - margin
+
+
+def _shade(
+    point,
+    normal,
+    view,
+    *,
+    model,
+    alpha,
+    specular,
+    diffuse,
+    ambient,
+    light,
+    light_position,
+    light_colour,
+):
+    """Radiance of every sample, whether or not it hits (the caller masks misses)."""
+    if light is None:
+        to_light = _normalise(light_position - point)
+    else:
+        to_light = np.broadcast_to(light, point.shape)
+    n_l = _dot(normal, to_light)
+    if model == "phong":
+        reflected = 2 * n_l[..., None] * normal - to_light
+        cosine = _dot(reflected, view)
+    else:
+        cosine = _dot(normal, _normalise(to_light + view))
+    # The specular lobe of a light behind the surface would leak past the terminator.
+    spec = np.where(n_l > 0, np.maximum(cosine, 0.0) ** alpha, 0.0)
+    direct = diffuse * np.maximum(n_l, 0.0)[..., None] + specular * spec[..., None]
+    return ambient + light_colour * direct
+
+
+def _surface(u, v, camera, camera_distance):
+    """Hit mask, surface point P, normal N and view direction V for each `(u, v)`.
+
+    Eye space in sphere radii, the sphere's centre at the origin. Where a sample
+    misses, P, N and V are finite but meaningless.
+    """
+    if camera == "orthographic":
+        rho2 = u * u + v * v
+        normal = np.stack([u, v, np.sqrt(np.maximum(1.0 - rho2, 0.0))], axis=-1)
+        view = np.broadcast_to([0.0, 0.0, 1.0], normal.shape)
+        return rho2 < 1.0, normal, normal, view
+    d = camera_distance
+    # Nearest root of |E + tD|² = 1 with E = (0, 0, d) and D = (u, v, −d).
+    dd = u * u + v * v + d * d
+    discriminant = d**4 - dd * (d * d - 1.0)
+    t = (d * d - np.sqrt(np.maximum(discriminant, 0.0))) / dd
+    point = np.stack([t * u, t * v, d - t * d], axis=-1)
+    view = _normalise(np.array([0.0, 0.0, d]) - point)
+    return discriminant > 0.0, point, _normalise(point), view
+
+
+def _plane(width, height, sphere, offset_x, offset_y):
+    """`(u, v)` of the sample at `(j + offset_x, i + offset_y)` of every pixel."""
+    cx, cy, r = sphere
+    x = np.arange(width) + offset_x
+    y = np.arange(height) + offset_y
+    u = (x[None, :] - cx) / r
+    v = (cy - y[:, None]) / r
+    return np.broadcast_arrays(u, v)
+
+
+def _offsets(supersample):
+    """Sample offsets within a pixel, `(a + 0.5)/K` for a, b in 0..K−1."""
+    steps = (np.arange(supersample) + 0.5) / supersample
+    return [(float(a), float(b)) for b in steps for a in steps]
+
+
+def _dot(a, b):
+    return np.sum(a * b, axis=-1)
+
+
+def _normalise(vectors):
+    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    # A zero vector (H when L = −V) stays zero instead of becoming NaN.
+    return vectors / np.where(norm > 0.0, norm, 1.0)
+
+
+def _colour(value, name):
+    colour = np.asarray(value, dtype=np.float64)
+    if colour.shape not in ((), (3,)) or not np.all(np.isfinite(colour)):
+        raise ValueError(f"{name} must be a finite number or (r, g, b), got {value!r}")
+    return np.broadcast_to(colour, (3,)).copy()
+
+
+def _vector(value, name):
+    vector = np.asarray(value, dtype=np.float64)
+    if vector.shape != (3,) or not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name} must be a finite (x, y, z), got {value!r}")
+    return vector
+
+
+def _unit(value, name):
+    vector = _vector(value, name)
+    norm = np.linalg.norm(vector)
+    if norm == 0.0:
+        raise ValueError(f"{name} must not be the zero vector")
+    return vector / norm
+
+
+def _check_image(width, height, sphere, supersample):
+    if int(width) != width or int(height) != height or width < 1 or height < 1:
+        raise ValueError(f"image size must be positive integers, got {width}x{height}")
+    if len(sphere) != 3 or not np.all(np.isfinite(sphere)) or not sphere[2] > 0:
+        raise ValueError(f"sphere must be finite (cx, cy, r) with r > 0, got {sphere}")
+    if int(supersample) != supersample or supersample < 1:
+        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
+    return int(width), int(height), int(supersample)
+
+
+def _check_camera(camera, camera_distance):
+    if camera not in _CAMERAS:
+        raise ValueError(f"camera must be one of {_CAMERAS}, got {camera!r}")
+    if camera == "perspective" and not camera_distance > 1.0:
+        raise ValueError(f"camera_distance must be > 1, got {camera_distance!r}")

@@ -1,0 +1,176 @@
+"""The analytic sphere scene and its per-sample surface geometry.
+
+Geometry depends on the scene, never on the material: `Scene.surface` computes it once,
+and renders and fits reuse it.
+"""
+
+import abc
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._custom_types import Array, Directions, Mask, Vector
+from ._vectors import dot, normalise
+from .models import halfway
+
+
+def _vector(value) -> Array:
+    return jnp.broadcast_to(jnp.asarray(value, dtype=float), (3,))
+
+
+def _scalar(value) -> Array:
+    return jnp.asarray(value, dtype=float)
+
+
+class Sphere(eqx.Module):
+    """A sphere's silhouette: centre `(cx, cy)` and radius `r` in pixel units.
+
+    Pixel centres lie at `(j + 0.5, i + 0.5)`; `y` grows downwards.
+    """
+
+    cx: Array = eqx.field(converter=_scalar)
+    cy: Array = eqx.field(converter=_scalar)
+    radius: Array = eqx.field(converter=_scalar)
+
+
+class AbstractCamera(eqx.Module):
+    @abc.abstractmethod
+    def intersect(self, u: Array, v: Array) -> tuple[Array, Directions, Directions]:
+        """`(inside, position, view)` for the plane points `(u, v)` in sphere radii."""
+
+
+class Orthographic(AbstractCamera):
+    """Viewer at infinity along +z: `V = (0, 0, 1)` everywhere (one shared vector)."""
+
+    def intersect(self, u, v):
+        rho2 = u**2 + v**2
+        inside = rho2 < 1
+        z = jnp.sqrt(jnp.maximum(1 - rho2, 0))
+        position = jnp.stack([u, v, z], axis=-1)
+        return inside, position, jnp.array([0.0, 0.0, 1.0], dtype=u.dtype)
+
+
+class Perspective(AbstractCamera):
+    """An eye at `(0, 0, distance)` (in sphere radii, `> 1`) looking at the sphere.
+
+    The pixel `(u, v)` names the point `(u, v, 0)` on the plane through the sphere's
+    centre; its ray from the eye meets the unit sphere at the surface point. The
+    silhouette is therefore slightly larger than `radius` pixels.
+    """
+
+    distance: Array = eqx.field(converter=_scalar, default=5.0)
+
+    def intersect(self, u, v):
+        d = self.distance
+        eye = jnp.stack([jnp.zeros_like(d), jnp.zeros_like(d), d])
+        ray = jnp.stack([u, v, jnp.broadcast_to(-d, u.shape)], axis=-1)
+        # |eye + t ray|^2 = 1, nearest root.
+        a = dot(ray, ray)
+        half_b = dot(ray, eye)
+        c = d**2 - 1
+        disc = half_b**2 - a * c
+        inside = disc > 0
+        t = (-half_b - jnp.sqrt(jnp.maximum(disc, 0))) / a
+        position = eye + t[..., None] * ray
+        position = jnp.where(inside[..., None], position, jnp.array([0.0, 0.0, 1.0]))
+        return inside, position, normalise(eye - position)
+
+
+class AbstractLight(eqx.Module):
+    @abc.abstractmethod
+    def direction(self, position: Directions) -> Directions:
+        """Unit direction from each surface point towards the light."""
+
+
+class Directional(AbstractLight):
+    """A light at infinity; `direction` points from the surface to it (any length)."""
+
+    vector: Array = eqx.field(converter=_vector)
+
+    def direction(self, position):
+        return normalise(self.vector)
+
+
+class Point(AbstractLight):
+    """A point light at `position` in eye space (sphere radii, sphere at the origin).
+
+    No distance falloff: only the direction varies over the surface.
+    """
+
+    position: Array = eqx.field(converter=_vector)
+
+    def direction(self, position):
+        return normalise(self.position - position)
+
+
+class Surface(eqx.Module):
+    """Per-sample geometry of a scene, computed once.
+
+    `light` and `view` are `(3,)` uniforms when they are the same for every sample
+    (directional light, orthographic camera) and `(..., 3)` arrays otherwise.
+    """
+
+    normal: Directions
+    light: Directions
+    view: Directions
+    inside: Mask
+
+    def halfway(self) -> Directions:
+        """Blinn's `H`: a single 3-vector when light and view are both uniforms."""
+        return halfway(self.light, self.view)
+
+    def cos_light(self) -> Array:
+        """`N·L` per sample."""
+        return dot(self.normal, self.light)
+
+
+class Scene(eqx.Module):
+    """An image of one analytic sphere under one light.
+
+    **Arguments:**
+
+    - `width`, `height`: image size in pixels.
+    - `sphere`: the sphere's silhouette in pixels.
+    - `light`: `Directional(vector)` (default `(0, 0, 1)`, behind the viewer) or
+      `Point(position)`.
+    - `camera`: `Orthographic()` (default) or `Perspective(distance)`.
+    - `light_colour`: multiplies the diffuse and specular terms.
+    - `background`: the linear colour outside the sphere.
+    """
+
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+    sphere: Sphere
+    light: AbstractLight = Directional((0.0, 0.0, 1.0))
+    camera: AbstractCamera = Orthographic()
+    light_colour: Vector = eqx.field(converter=_vector, default=(1.0, 1.0, 1.0))
+    background: Vector = eqx.field(converter=_vector, default=(0.0, 0.0, 0.0))
+
+    def __check_init__(self):
+        if self.width < 1 or self.height < 1:
+            raise ValueError(f"image size must be at least 1x1, got "
+                             f"{self.width}x{self.height}")
+
+    def sample_points(self, supersample: int = 1) -> tuple[Array, Array]:
+        """Pixel coordinates `(x, y)` of the `K×K` sub-samples of every pixel.
+
+        Shapes `(height*K, width*K)`; `K = 1` gives the pixel centres `(j+0.5, i+0.5)`.
+        """
+        k = supersample
+        x = (jnp.arange(self.width * k) + 0.5) / k
+        y = (jnp.arange(self.height * k) + 0.5) / k
+        return jnp.meshgrid(x, y, indexing="xy")
+
+    def surface(self, x: Array, y: Array) -> Surface:
+        """The surface geometry seen at pixel coordinates `x`, `y` (any equal shapes)."""
+        s = self.sphere
+        u = (x - s.cx) / s.radius
+        v = (s.cy - y) / s.radius
+        inside, position, view = self.camera.intersect(u, v)
+        # The unit sphere is centred at the origin, so the normal is the position.
+        normal = position
+        return Surface(normal, self.light.direction(position), view, inside)
+
+    def pixel_surface(self, supersample: int = 1) -> Surface:
+        """`surface` at every sub-sample of the image, shape `(height*K, width*K)`."""
+        return self.surface(*self.sample_points(supersample))
