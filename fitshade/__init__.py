@@ -1,17 +1,71 @@
-"""fitshade: Phong and Blinn specular models in JAX, and fitting them to images."""
+"""fitshade: Phong and Blinn specular models in JAX, and fitting them to images.
 
-from .models import AbstractSpecular as AbstractSpecular
-from .models import Blinn as Blinn
-from .models import Phong as Phong
-from .render import Material as Material
-from .render import render as render
-from .render import shade as shade
-from .scene import Directional as Directional
-from .scene import Orthographic as Orthographic
-from .scene import Perspective as Perspective
-from .scene import Point as Point
-from .scene import Scene as Scene
-from .scene import Sphere as Sphere
-from .scene import Surface as Surface
+Names load on first use (PEP 562), so that `fitshade` and its command line start
+without importing JAX until a command needs it.
+"""
+
+import importlib
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "AbstractSpecular": "models",
+    "Blinn": "models",
+    "Phong": "models",
+    "Material": "rendering",
+    "render": "rendering",
+    "shade": "rendering",
+    "Directional": "scene",
+    "Orthographic": "scene",
+    "Perspective": "scene",
+    "Point": "scene",
+    "Scene": "scene",
+    "Sphere": "scene",
+    "Surface": "scene",
+    "Free": "fitting",
+    "FitResult": "fitting",
+    "default_solver": "fitting",
+    "fit": "fitting",
+    "fit_batch": "fitting",
+    "Equivalence": "equivalence",
+    "equivalent_alpha": "equivalence",
+}
+
+if TYPE_CHECKING:
+    from .equivalence import Equivalence as Equivalence
+    from .equivalence import equivalent_alpha as equivalent_alpha
+    from .fitting import FitResult as FitResult
+    from .fitting import Free as Free
+    from .fitting import default_solver as default_solver
+    from .fitting import fit as fit
+    from .fitting import fit_batch as fit_batch
+    from .models import AbstractSpecular as AbstractSpecular
+    from .models import Blinn as Blinn
+    from .models import Phong as Phong
+    from .rendering import Material as Material
+    from .rendering import render as render
+    from .rendering import shade as shade
+    from .scene import Directional as Directional
+    from .scene import Orthographic as Orthographic
+    from .scene import Perspective as Perspective
+    from .scene import Point as Point
+    from .scene import Scene as Scene
+    from .scene import Sphere as Sphere
+    from .scene import Surface as Surface
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fitshade' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_EXPORTS))
+
+
+__all__ = sorted(_EXPORTS)

@@ -21,7 +21,7 @@ import optimistix as optx
 from ._custom_types import Array, Scalar, Vector
 from ._vectors import dot, normalise, tiny
 from .models import AbstractSpecular
-from .render import Material
+from .rendering import Material
 from .scene import Directional, Orthographic, Scene
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
@@ -459,11 +459,12 @@ def _problem(data: _Data, light0, init_colours, model, free, separable) -> _Prob
     return _Problem(data, light0, tangents, colours, lobe, model, free, separable)
 
 
-@eqx.filter_jit
 def _solve(
-    data: _Data, light0, init_colours, init_alpha, model, free, separable, solver,
-    max_steps,
+    image, exclude, geometry, light0, init_colours, init_alpha, model, free,
+    separable, solver, max_steps,
 ) -> FitResult:
+    take, valid, normal = geometry
+    data = _gather(image, exclude, take, valid, normal.astype(image.dtype))
     problem = _problem(data, light0, init_colours, model, free, separable)
     params0 = _start(problem, init_alpha)
     if isinstance(solver, optx.AbstractMinimiser):
@@ -485,12 +486,52 @@ def _solve(
     )
 
 
-def _inputs(scene, init, free):
+_solve_one = eqx.filter_jit(_solve)
+
+
+@eqx.filter_jit
+def _solve_many(images, excludes, *args):
+    # `excludes` is None or a stack; closures keep `args` (scene, solver) unbatched.
+    if excludes is None:
+        return jax.vmap(lambda image: _solve(image, None, *args))(images)
+    return jax.vmap(lambda image, exclude: _solve(image, exclude, *args))(
+        images, excludes
+    )
+
+
+_DEFAULT_SOLVER = None
+
+
+def _arguments(scene: Scene, init: Material | None, solver):
+    """The scene- and start-dependent arguments of a solve, as cheap host arrays."""
+    global _DEFAULT_SOLVER
     if not isinstance(scene.light, Directional):
         raise ValueError("fit supports a directional light")
-    init = Material(1.0) if init is None else init
-    colours = jnp.concatenate([init.ambient, init.diffuse, init.specular])
-    return scene.light.vector, colours
+    if init is None:
+        colours, init_alpha = np.zeros(9), None
+    else:
+        colours = np.concatenate(
+            [np.asarray(init.ambient), np.asarray(init.diffuse),
+             np.asarray(init.specular)]
+        )
+        init_alpha = np.asarray(init.alpha)
+    if solver is None:
+        if _DEFAULT_SOLVER is None:
+            _DEFAULT_SOLVER = default_solver()
+        solver = _DEFAULT_SOLVER
+    light0 = np.asarray(scene.light.vector)
+    return _geometry(scene), light0, colours, init_alpha, solver
+
+
+def _check_image(image, scene: Scene, batched: bool):
+    expected = (scene.height, scene.width, 3)
+    shape = image.shape[1:] if batched else image.shape
+    if tuple(shape) != expected or (batched and image.ndim != 4):
+        what = "(batch, height, width, 3)" if batched else "(height, width, 3)"
+        raise ValueError(
+            f"image shape {image.shape} does not match the scene: expected {what} "
+            f"with height, width = {scene.height}, {scene.width}"
+        )
 
 
 def fit(
@@ -519,27 +560,78 @@ def fit(
     - `free`: which parameters to fit (`Free()`: alpha, RGB specular, diffuse and
       ambient).
     - `init`: a starting `Material`; its colours are the values of colours held
-      `"fixed"`. Without it, `alpha` starts from the best of a coarse grid.
+      `"fixed"`, its `alpha` the start. Without it, `alpha` starts from the best of
+      a coarse grid.
     - `exclude`: optional `(height, width)` boolean mask of pixels to leave out (for
       instance clipped pixels). Pixels on the silhouette's edge and non-finite pixels
       are always left out.
     - `separable`: project out the linear colours (default) or hand every parameter
       to the solver.
+    - `max_steps`: the solver's step limit.
 
     **Returns:**
 
-    A `FitResult`.
+    A `FitResult`. Compiled code is shared by every fit with the same image shape,
+    solver, model and `free`; the geometry is cached per scene.
     """
     image = jnp.asarray(image)
-    if image.shape != (scene.height, scene.width, 3):
-        raise ValueError(
-            f"image shape {image.shape} does not match the scene "
-            f"({scene.height}, {scene.width}, 3)"
-        )
-    take, valid, normal = _geometry(scene)
+    _check_image(image, scene, batched=False)
     exclude = None if exclude is None else jnp.asarray(exclude, bool)
-    data = _gather(image, exclude, take, valid, normal.astype(image.dtype))
-    light0, colours = _inputs(scene, init, free)
-    init_alpha = None if init is None else init.alpha
-    return _solve(data, light0, colours, init_alpha, model, free, separable,
-                  solver or default_solver(), max_steps)
+    geometry, light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    return _solve_one(image, exclude, geometry, light0, colours, init_alpha, model,
+                      free, separable, solver, max_steps)
+
+
+def fit_batch(
+    images,
+    scene: Scene,
+    model: AbstractSpecular,
+    *,
+    solver: optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser | None = None,
+    free: Free = Free(),
+    init: Material | None = None,
+    exclude=None,
+    separable: bool = True,
+    max_steps: int = 256,
+) -> FitResult:
+    """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
+
+    One compilation serves the whole stack (`vmap`). With more than one local device
+    the batch is split across them along its first axis (`jax.sharding`), padding it
+    to a multiple of the device count; results come back in order. `exclude` is
+    `None` or a `(batch, height, width)` mask. Every field of the returned
+    `FitResult` has a leading batch axis.
+    """
+    images = jnp.asarray(images)
+    _check_image(images, scene, batched=True)
+    batch = images.shape[0]
+    excludes = None if exclude is None else jnp.asarray(exclude, bool)
+    devices = jax.local_devices()
+    if len(devices) > 1:
+        images, excludes = _shard(images, excludes, devices)
+    geometry, light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    result = _solve_many(images, excludes, geometry, light0, colours, init_alpha,
+                         model, free, separable, solver, max_steps)
+    return jax.tree_util.tree_map(lambda leaf: leaf[:batch], result)
+
+
+def _shard(images, excludes, devices):
+    """Pad the batch to a multiple of the device count and split it across them."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    batch = images.shape[0]
+    padded = -(-batch // len(devices)) * len(devices)
+
+    def pad(x):
+        if x is None or padded == batch:
+            return x
+        # Padding repeats the last image, so the extra fits are well posed.
+        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch, axis=0)])
+
+    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)),
+                             PartitionSpec("batch"))
+    images, excludes = pad(images), pad(excludes)
+    images = jax.device_put(images, sharding)
+    if excludes is not None:
+        excludes = jax.device_put(excludes, sharding)
+    return images, excludes
