@@ -27,13 +27,15 @@ def normalise(v: Array) -> Array:
     return v / jnp.sqrt(jnp.maximum(squared, tiny(v.dtype)))
 
 
-def clamped_power(x: Array, exponent: Array) -> Array:
-    """`max(x, 0) ** exponent` with finite values and gradients for every `exponent > 0`.
+def lobe_from_gap(gap: Array, exponent: Array) -> Array:
+    """`max(1 − gap, 0) ** exponent`, finite in value and gradient for `exponent > 0`.
 
-    The naive forms fail at the boundary: `max(x, 0) ** a` has a NaN derivative in `x`
-    at 0 for `a < 1`, and `exp(a * log(x))` is NaN at 0. Below `tiny` the result is 0
-    and both gradients are 0 (the double `where` keeps NaN out of the unused branch).
+    Working from `gap = 1 − cosine` keeps precision near the peak (`log1p`). The
+    naive forms fail at the boundary: `max(x, 0) ** a` has a NaN derivative at 0 for
+    `a < 1`, and `exp(a * log(x))` is NaN at 0. Where the cosine is below `tiny` the
+    result is 0 with zero gradients (the double `where` keeps NaN out of the unused
+    branch).
     """
-    positive = x > tiny(x.dtype)
-    safe_x = jnp.where(positive, x, 1)
-    return jnp.where(positive, jnp.exp(exponent * jnp.log(safe_x)), 0)
+    positive = gap < 1 - tiny(gap.dtype)
+    safe_gap = jnp.where(positive, gap, 0)
+    return jnp.where(positive, jnp.exp(exponent * jnp.log1p(-safe_gap)), 0)

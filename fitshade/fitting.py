@@ -208,9 +208,9 @@ def _lobe(problem: _Problem, offset: Array) -> _Lobe:
 def _lobe_for(normal: Array, light: Vector, model: AbstractSpecular) -> _Lobe:
     view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
     cos_light = dot(normal, light)
-    cosine = model.cosine(normal, light, view)
-    positive = (cos_light > 0) & (cosine > tiny(normal.dtype))
-    log_cosine = jnp.where(positive, jnp.log(jnp.where(positive, cosine, 1)), _NO_LOBE)
+    gap = model.gap(normal, light, view)
+    positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
+    log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), _NO_LOBE)
     return _Lobe(jnp.maximum(cos_light, 0), log_cosine)
 
 

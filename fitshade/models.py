@@ -6,21 +6,28 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._custom_types import Array, Directions
-from ._vectors import clamped_power, dot, normalise
+from ._vectors import dot, lobe_from_gap, normalise
 
 
 class AbstractSpecular(eqx.Module):
     """A specular lobe `max(c, 0) ** alpha`, where the cosine `c` defines the model.
 
-    Subclasses define `cosine`; the lobe, the `N·L > 0` condition and the safe power are
-    shared, so every model has finite values and gradients everywhere.
+    Subclasses define `gap`, which is `1 − c` computed without cancellation (as half a
+    squared distance between unit vectors), so that the lobe keeps its precision near
+    its peak even for `alpha` in the thousands. The lobe, the visibility conditions
+    and the safe power are shared: every model has finite values and gradients
+    everywhere.
     """
 
     name: eqx.AbstractClassVar[str]
 
     @abc.abstractmethod
+    def gap(self, normal: Directions, light: Directions, view: Directions) -> Array:
+        """`1 − cosine` for unit `normal`, `light` and `view` (broadcasting)."""
+
     def cosine(self, normal: Directions, light: Directions, view: Directions) -> Array:
-        """The lobe's cosine for unit `normal`, `light` and `view` (broadcasting)."""
+        """The lobe's cosine (`R·V` or `N·H`) for unit vectors."""
+        return 1 - self.gap(normal, light, view)
 
     def specular(
         self, normal: Directions, light: Directions, view: Directions, alpha: Array
@@ -36,36 +43,44 @@ class AbstractSpecular(eqx.Module):
 
         **Returns:**
 
-        `max(cosine, 0) ** alpha` where `N·L > 0`, else 0.
+        `max(cosine, 0) ** alpha` where `N·L > 0` and `N·V > 0`, else 0: an unlit
+        point, or one facing away from the viewer, shows no highlight. (Every point a
+        camera sees has `N·V > 0`, so renders are unaffected by the second condition.)
         """
         light = normalise(jnp.asarray(light))
         view = normalise(jnp.asarray(view))
-        lit = dot(normal, light) > 0
-        lobe = clamped_power(self.cosine(normal, light, view), alpha)
-        return jnp.where(lit, lobe, 0)
+        seen = (dot(normal, light) > 0) & (dot(normal, view) > 0)
+        lobe = lobe_from_gap(self.gap(normal, light, view), alpha)
+        return jnp.where(seen, lobe, 0)
 
 
 class Phong(AbstractSpecular):
-    """Phong's lobe `max(R·V, 0) ** alpha` with the mirror direction `R = 2(L·N)N − L`."""
+    """Phong's lobe `max(R·V, 0) ** alpha`, mirror direction `R = 2(L·N)N − L`."""
 
     name = "phong"
 
-    def cosine(self, normal, light, view):
-        # R·V expanded, so that no per-sample R vector is materialised.
-        return 2 * dot(normal, light) * dot(normal, view) - dot(light, view)
+    def gap(self, normal, light, view):
+        mirror = 2 * dot(normal, light)[..., None] * normal - light
+        difference = mirror - view
+        # 1 − R·V = |R − V|²/2 for unit R and V.
+        return dot(difference, difference) / 2
 
 
 class Blinn(AbstractSpecular):
     """Blinn's lobe `max(N·H, 0) ** alpha` with the halfway vector `H = (L+V)/|L+V|`.
 
-    Where `L = −V` the halfway vector is undefined; it is taken as the zero vector there,
-    so the lobe is 0 (a light exactly opposite the viewer lights no visible point).
+    Where `L = −V` the halfway vector is undefined; it is taken as the zero vector
+    there, so the lobe is 0 (a light exactly opposite the viewer lights no visible
+    point).
     """
 
     name = "blinn"
 
-    def cosine(self, normal, light, view):
-        return dot(normal, halfway(light, view))
+    def gap(self, normal, light, view):
+        h = halfway(light, view)
+        difference = normal - h
+        # 1 − N·H = |N − H|²/2 for unit H; a zero H (L = −V) has N·H = 0.
+        return jnp.where(dot(h, h) > 0.5, dot(difference, difference) / 2, 1)
 
 
 def halfway(light: Directions, view: Directions) -> Directions:

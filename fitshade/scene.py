@@ -35,19 +35,24 @@ class Sphere(eqx.Module):
 
 class AbstractCamera(eqx.Module):
     @abc.abstractmethod
-    def intersect(self, u: Array, v: Array) -> tuple[Array, Directions, Directions]:
-        """`(inside, position, view)` for the plane points `(u, v)` in sphere radii."""
+    def intersect(
+        self, dx: Array, dy: Array, radius: Array
+    ) -> tuple[Array, Directions, Directions]:
+        """`(inside, position, view)` for offsets `(dx, dy)` from the sphere's centre
+        (pixels, y up) on the plane through it; positions in sphere radii."""
 
 
 class Orthographic(AbstractCamera):
     """Viewer at infinity along +z: `V = (0, 0, 1)` everywhere (one shared vector)."""
 
-    def intersect(self, u, v):
-        rho2 = u**2 + v**2
-        inside = rho2 < 1
-        z = jnp.sqrt(jnp.maximum(1 - rho2, 0))
-        position = jnp.stack([u, v, z], axis=-1)
-        return inside, position, jnp.array([0.0, 0.0, 1.0], dtype=u.dtype)
+    def intersect(self, dx, dy, radius):
+        # r² − dx² − dy² in pixel units is exact for pixel centres, so `z` keeps full
+        # precision near the rim, where 1 − u² − v² would cancel.
+        z2 = radius**2 - dx**2 - dy**2
+        inside = z2 > 0
+        z = jnp.sqrt(jnp.maximum(z2, 0)) / radius
+        position = jnp.stack([dx / radius, dy / radius, z], axis=-1)
+        return inside, position, jnp.array([0.0, 0.0, 1.0], dtype=z.dtype)
 
 
 class Perspective(AbstractCamera):
@@ -60,7 +65,8 @@ class Perspective(AbstractCamera):
 
     distance: Array = eqx.field(converter=_scalar, default=5.0)
 
-    def intersect(self, u, v):
+    def intersect(self, dx, dy, radius):
+        u, v = dx / radius, dy / radius
         d = self.distance
         eye = jnp.stack([jnp.zeros_like(d), jnp.zeros_like(d), d])
         ray = jnp.stack([u, v, jnp.broadcast_to(-d, u.shape)], axis=-1)
@@ -162,11 +168,9 @@ class Scene(eqx.Module):
         return jnp.meshgrid(x, y, indexing="xy")
 
     def surface(self, x: Array, y: Array) -> Surface:
-        """The surface geometry seen at pixel coordinates `x`, `y` (any equal shapes)."""
+        """The surface geometry seen at pixel coordinates `x`, `y` (equal shapes)."""
         s = self.sphere
-        u = (x - s.cx) / s.radius
-        v = (s.cy - y) / s.radius
-        inside, position, view = self.camera.intersect(u, v)
+        inside, position, view = self.camera.intersect(x - s.cx, s.cy - y, s.radius)
         # The unit sphere is centred at the origin, so the normal is the position.
         normal = position
         return Surface(normal, self.light.direction(position), view, inside)

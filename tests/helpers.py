@@ -1,0 +1,80 @@
+"""Shared cases for the tests: models, solvers, scenes, and comparison helpers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+import fitshade as fs
+
+MODELS = (fs.Phong(), fs.Blinn())
+MODEL_NAMES = ("phong", "blinn")
+
+# Solvers whose fits the tests hold to fitshade's accuracy targets.
+SOLVERS = (
+    fs.default_solver(),
+    optx.Dogleg(rtol=1e-4, atol=1e-5),
+    optx.BFGS(rtol=1e-5, atol=1e-6),
+)
+
+# Scenes for comparing the JAX renderer with data_synth's reference: keyword
+# arguments for both (fitshade objects are built from them by `scene_from`).
+RENDER_CASES = (
+    dict(size=(48, 48), sphere=(24.0, 24.0, 20.0), light=(0.0, 0.0, 1.0), alpha=8.0),
+    dict(size=(64, 40), sphere=(30.3, 21.7, 17.2), light=(-0.4, 0.5, 1.0), alpha=20.0),
+    dict(size=(40, 56), sphere=(18.0, 30.0, 15.5), light=(0.8, -0.2, 0.6), alpha=3.0),
+    dict(size=(48, 48), sphere=(24.0, 24.0, 21.0), light=(0.0, 0.9, 0.45), alpha=1.5),
+    dict(size=(48, 48), sphere=(24.5, 23.5, 19.0), light_position=(2.0, 1.5, 3.0),
+         alpha=12.0),
+    dict(size=(48, 48), sphere=(24.0, 24.0, 16.0), light=(0.3, 0.3, 1.0),
+         camera_distance=4.0, alpha=10.0),
+    dict(size=(48, 48), sphere=(24.0, 24.0, 16.0), light_position=(-1.5, 2.0, 4.0),
+         camera_distance=3.0, alpha=6.0),
+    dict(size=(64, 64), sphere=(32.0, 32.0, 29.0), light=(0.2, 0.1, 1.0), alpha=300.0),
+)
+MATERIAL = dict(specular=(0.5, 0.4, 0.3), diffuse=(0.3, 0.2, 0.35),
+                ambient=(0.02, 0.03, 0.01))
+
+
+def scene_from(case: dict) -> fs.Scene:
+    width, height = case["size"]
+    light = (
+        fs.Point(case["light_position"])
+        if "light_position" in case
+        else fs.Directional(case["light"])
+    )
+    camera = (
+        fs.Perspective(case["camera_distance"])
+        if "camera_distance" in case
+        else fs.Orthographic()
+    )
+    return fs.Scene(width, height, fs.Sphere(*case["sphere"]), light=light,
+                    camera=camera)
+
+
+def reference_kwargs(case: dict, model: str) -> dict:
+    """The same scene, as data_synth.render_sphere's keyword arguments."""
+    width, height = case["size"]
+    kwargs = dict(width=width, height=height, sphere=case["sphere"], model=model,
+                  alpha=case["alpha"], **MATERIAL)
+    if "light_position" in case:
+        kwargs["light_position"] = case["light_position"]
+    else:
+        kwargs["light"] = case["light"]
+    if "camera_distance" in case:
+        kwargs["camera"] = "perspective"
+        kwargs["camera_distance"] = case["camera_distance"]
+    return kwargs
+
+
+def tree_allclose(a, b, *, rtol=1e-5, atol=1e-8) -> bool:
+    leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(leaves_a) == len(leaves_b) and all(
+        np.allclose(x, y, rtol=rtol, atol=atol) for x, y in zip(leaves_a, leaves_b)
+    )
+
+
+def finite_difference_jvp(fn, x, tangent, *, step=1e-6):
+    """Central finite difference of `fn` at `x` along `tangent`."""
+    x, tangent = jnp.asarray(x), jnp.asarray(tangent)
+    return (fn(x + step * tangent) - fn(x - step * tangent)) / (2 * step)
