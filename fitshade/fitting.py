@@ -109,7 +109,7 @@ class FitResult(eqx.Module):
 class _Data(eqx.Module):
     """The pixels that enter a fit, gathered once: one row per pixel."""
 
-    normal: Array  # (P, 3)
+    normal: Array  # (S, P, 3): S = K² sub-samples per pixel
     target: Array  # (3, P): channels first, so per-channel sums run along pixels
     weight: Array  # (P,) 1 for used pixels, 0 for padding and excluded pixels
 
@@ -136,8 +136,10 @@ def _scene_key(scene: Scene):
 _GEOMETRY_CACHE: dict = {}
 
 
-def _geometry(scene: Scene):
+def _geometry(scene: Scene, supersample: int = 1):
     """`(pixel index, valid, normal)` of the interior pixels, padded; cached per scene.
+
+    `normal` has shape `(K², P, 3)`: the normals at each pixel's `K×K` sub-samples.
 
     Only normals are kept: the fit's fast path needs a directional light and the
     orthographic camera, where L and V are one vector each.
@@ -146,7 +148,7 @@ def _geometry(scene: Scene):
         scene.light, Directional
     ):
         raise ValueError("fit supports a directional light and the orthographic camera")
-    key = _scene_key(scene)
+    key = (_scene_key(scene), supersample)
     if key not in _GEOMETRY_CACHE:
         if len(_GEOMETRY_CACHE) >= 32:
             _GEOMETRY_CACHE.pop(next(iter(_GEOMETRY_CACHE)))
@@ -155,7 +157,10 @@ def _geometry(scene: Scene):
         take = np.zeros(padded, dtype=np.int32)
         take[: index.size] = index
         valid = np.arange(padded) < index.size
-        normal = np.asarray(scene.pixel_surface(1).normal).reshape(-1, 3)[take]
+        k = supersample
+        normal = np.asarray(scene.pixel_surface(k).normal)
+        normal = normal.reshape(scene.height, k, scene.width, k, 3)
+        normal = normal.transpose(1, 3, 0, 2, 4).reshape(k * k, -1, 3)[:, take]
         _GEOMETRY_CACHE[key] = (jnp.asarray(take), jnp.asarray(valid),
                                 jnp.asarray(normal))
     return _GEOMETRY_CACHE[key]
@@ -179,8 +184,8 @@ class _Lobe(eqx.Module):
     cosine (a large negative number where the lobe is 0), so `spec = exp(alpha*log)`.
     """
 
-    cos_light: Array  # (P,)
-    log_cosine: Array  # (P,)
+    cos_light: Array  # (P,) averaged over the pixel's sub-samples
+    log_cosine: Array  # (S, P) per sub-sample
 
 
 class _Problem(eqx.Module):
@@ -211,7 +216,7 @@ def _lobe_for(normal: Array, light: Vector, model: AbstractSpecular) -> _Lobe:
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
     log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), _NO_LOBE)
-    return _Lobe(jnp.maximum(cos_light, 0), log_cosine)
+    return _Lobe(jnp.mean(jnp.maximum(cos_light, 0), axis=0), log_cosine)
 
 
 def _light(problem: _Problem, offset: Array) -> Vector:
@@ -220,8 +225,10 @@ def _light(problem: _Problem, offset: Array) -> Vector:
     return normalise(problem.light0 + offset @ problem.tangents)
 
 
-def _bases(lobe: _Lobe, spec: Array) -> Array:
-    """The three linear bases `(1, max(N·L, 0), spec)`, shape (3, P)."""
+def _bases(lobe: _Lobe, log_alpha: Array) -> Array:
+    """The three linear bases `(1, max(N·L, 0), spec)` averaged over each pixel's
+    sub-samples, shape (3, P)."""
+    spec = jnp.mean(jnp.exp(jnp.exp(log_alpha) * lobe.log_cosine), axis=0)
     return jnp.stack([jnp.ones_like(spec), lobe.cos_light, spec])
 
 
@@ -278,7 +285,7 @@ def _evaluate(problem: _Problem, params: Array):
     """`(nine colours, bases)` at the solver's parameters."""
     log_alpha, offset, z = _split(problem, params)
     lobe = _lobe(problem, offset)
-    bases = _bases(lobe, jnp.exp(jnp.exp(log_alpha) * lobe.log_cosine))
+    bases = _bases(lobe, log_alpha)
     if z is None:
         colours = _project(problem, *_normal_equations(problem, bases))
     else:
@@ -327,7 +334,8 @@ def _grid_losses(problem: _Problem, log_alphas: Array) -> Array:
     w, y = data.weight, data.target
     lobe = _lobe(problem, jnp.zeros(2, y.dtype))
     d = lobe.cos_light
-    spec = jnp.exp(jnp.exp(log_alphas)[:, None] * lobe.log_cosine)  # (G, P)
+    spec = jnp.exp(jnp.exp(log_alphas)[:, None, None] * lobe.log_cosine)
+    spec = jnp.mean(spec, axis=1)  # (G, P)
     rows = jnp.concatenate([jnp.stack([jnp.ones_like(d), d]), y]) * w  # (5, P)
     plain = rows @ jnp.stack([jnp.ones_like(d), d]).T  # (5, 2)
     with_spec = rows @ spec.T  # (5, G)
@@ -385,7 +393,7 @@ def _assess(problem: _Problem, params: Array, solver_result):
         la = nonlinear[0]
         off = nonlinear[1:] if free.light else offset
         lobe = _lobe(problem, off)
-        return _predict(colours, _bases(lobe, jnp.exp(jnp.exp(la) * lobe.log_cosine)))
+        return _predict(colours, _bases(lobe, la))
 
     nonlinear = jnp.concatenate([log_alpha[None]] + ([offset] if free.light else []))
     k_nl = nonlinear.size
@@ -520,7 +528,7 @@ def _arguments(scene: Scene, init: Material | None, solver):
             _DEFAULT_SOLVER = default_solver()
         solver = _DEFAULT_SOLVER
     light0 = np.asarray(scene.light.vector)
-    return _geometry(scene), light0, colours, init_alpha, solver
+    return light0, colours, init_alpha, solver
 
 
 def _check_image(image, scene: Scene, batched: bool):
@@ -545,6 +553,7 @@ def fit(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
+    supersample: int = 1,
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
 
@@ -568,6 +577,10 @@ def fit(
     - `separable`: project out the linear colours (default) or hand every parameter
       to the solver.
     - `max_steps`: the solver's step limit.
+    - `supersample`: model each pixel as the mean of `K×K` samples, as an
+      anti-aliased renderer (or a camera's pixel area) does. `K = 1` samples pixel
+      centres; a narrow highlight (a few pixels across) on an anti-aliased image
+      needs `K ≥ 2` or `alpha` comes out low. The cost grows as `K²`.
 
     **Returns:**
 
@@ -577,7 +590,8 @@ def fit(
     image = jnp.asarray(image)
     _check_image(image, scene, batched=False)
     exclude = None if exclude is None else jnp.asarray(exclude, bool)
-    geometry, light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    geometry = _geometry(scene, supersample)
+    light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     return _solve_one(image, exclude, geometry, light0, colours, init_alpha, model,
                       free, separable, solver, max_steps)
 
@@ -593,6 +607,7 @@ def fit_batch(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
+    supersample: int = 1,
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
 
@@ -609,7 +624,8 @@ def fit_batch(
     devices = jax.local_devices()
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
-    geometry, light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    geometry = _geometry(scene, supersample)
+    light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     result = _solve_many(images, excludes, geometry, light0, colours, init_alpha,
                          model, free, separable, solver, max_steps)
     return jax.tree_util.tree_map(lambda leaf: leaf[:batch], result)

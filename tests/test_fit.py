@@ -1,0 +1,283 @@
+"""Fitting against data_synth images: accuracy, honesty, batches and devices."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import optimistix as optx
+import pytest
+
+import data_synth
+import fitshade as fs
+from fitshade.fitting import _solve_one
+from fitshade.images import srgb_decode
+from fitshade.models import model_named
+
+SIZE = 128
+SPHERE = (64.0, 64.0, 57.0)
+LIGHT = (0.3, 0.4, 1.0)
+SPECULAR = (0.6, 0.5, 0.4)
+DIFFUSE = (0.3, 0.2, 0.25)
+AMBIENT = (0.02, 0.02, 0.03)
+
+
+def scene(light=LIGHT, sphere=SPHERE, size=SIZE):
+    return fs.Scene(size, size, fs.Sphere(*sphere), light=fs.Directional(light))
+
+
+def reference(model, alpha, *, light=LIGHT, specular=SPECULAR, sphere=SPHERE,
+              size=SIZE, supersample=1):
+    return data_synth.render_sphere(
+        size, size, sphere=sphere, model=model, alpha=alpha, specular=specular,
+        diffuse=DIFFUSE, ambient=AMBIENT, light=light, supersample=supersample)
+
+
+def eight_bit_srgb(linear, sigma, seed):
+    """What a noisy 8-bit sRGB file gives back: linear values and clipped pixels."""
+    noisy = data_synth.add_noise(linear, sigma, seed)
+    codes = data_synth.quantise(data_synth.srgb_encode(np.clip(noisy, 0, None)), 8)
+    return srgb_decode(codes / 255.0).astype(np.float32), (codes == 255).any(-1)
+
+
+@pytest.mark.parametrize("model", ["phong", "blinn"])
+@pytest.mark.parametrize("alpha", [1, 3, 10, 30, 100, 300, 1000, 3000, 5000])
+def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
+    codes = data_synth.quantise(reference(model, alpha), 16)
+    result = fs.fit((codes / 65535).astype(np.float32), scene(), model_named(model))
+    assert abs(float(result.material.alpha) / alpha - 1) <= 1e-3
+    assert np.abs(np.asarray(result.material.specular) - SPECULAR).max() <= 5e-3
+    assert np.abs(np.asarray(result.material.diffuse) - DIFFUSE).max() <= 5e-3
+    assert bool(result.converged) and bool(result.identifiable)
+
+
+def _noisy_cases(count=24, seed=1):
+    rng = np.random.default_rng(seed)
+    for k in range(count):
+        theta, phi = np.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * np.pi)
+        light = (np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                 np.cos(theta))
+        yield dict(model=("phong", "blinn")[k % 2],
+                   alpha=float(np.exp(rng.uniform(np.log(2), np.log(500)))),
+                   light=light, specular=tuple(rng.uniform(0.2, 0.7, 3)), seed=k)
+
+
+@pytest.fixture(scope="module")
+def noisy_fits():
+    fits = []
+    for case in _noisy_cases():
+        linear = reference(case["model"], case["alpha"], light=case["light"],
+                           specular=case["specular"], supersample=2)
+        image, clipped = eight_bit_srgb(linear, 0.01, case["seed"])
+        result = fs.fit(image, scene(case["light"]), model_named(case["model"]),
+                        exclude=clipped, supersample=2)
+        fits.append((case, result))
+    return fits
+
+
+def test_noisy_8_bit_srgb_accuracy(noisy_fits):
+    errors = [abs(float(r.material.alpha) / c["alpha"] - 1) for c, r in noisy_fits]
+    assert len(errors) >= 20
+    assert np.median(errors) <= 0.01
+    assert max(errors) <= 0.05
+
+
+def test_converged_fits_recovered_alpha(noisy_fits):
+    # Never a false success: a fit that says it converged is within 5 %.
+    for case, result in noisy_fits:
+        error = abs(float(result.material.alpha) / case["alpha"] - 1)
+        assert not (bool(result.converged) and error > 0.05), case
+
+
+# ------------------------------------------------------------- identifiability
+
+
+def test_no_highlight_is_not_identifiable():
+    image = reference("phong", 40.0, specular=(0.0, 0.0, 0.0)).astype(np.float32)
+    result = fs.fit(image, scene(), fs.Phong())
+    # The solver itself reports success here; the fit must not.
+    assert result.result == optx.RESULTS.successful
+    assert not bool(result.identifiable)
+    assert not bool(result.converged)
+
+
+def test_highlight_outside_the_frame_is_not_identifiable():
+    # The sphere's centre sits left of the image; the highlight, lit from the left,
+    # falls outside the frame.
+    sphere, light = (-20.0, 64.0, 57.0), (-0.6, 0.0, 1.0)
+    image = reference("blinn", 200.0, light=light, sphere=sphere).astype(np.float32)
+    result = fs.fit(image, scene(light, sphere), fs.Blinn())
+    assert not bool(result.identifiable)
+    assert not bool(result.converged)
+
+
+def test_highlight_on_the_excluded_rim_is_not_identifiable():
+    # Light 176° from the viewer: what highlight there is lies on the silhouette.
+    theta = np.radians(176.0)
+    light = (np.sin(theta), 0.0, np.cos(theta))
+    image = reference("phong", 300.0, light=light).astype(np.float32)
+    result = fs.fit(image, scene(light), fs.Phong())
+    assert not bool(result.identifiable)
+
+
+def test_masked_highlight_is_not_identifiable():
+    image = reference("phong", 500.0).astype(np.float32)
+    spec = reference("phong", 500.0) - reference("phong", 500.0, specular=(0, 0, 0))
+    hidden = spec.max(-1) > 1e-4
+    result = fs.fit(image, scene(), fs.Phong(), exclude=hidden)
+    assert not bool(result.identifiable)
+
+
+def test_well_posed_fits_are_identifiable(noisy_fits):
+    assert all(bool(r.identifiable) for _, r in noisy_fits)
+
+
+# --------------------------------------------------------------- cross-model
+
+
+def test_blinn_fits_a_phong_image_through_fit():
+    image = reference("phong", 50.0).astype(np.float32)
+    result = fs.fit(image, scene(), fs.Blinn())
+    theta = np.arccos(np.dot(LIGHT, (0, 0, 1)) / np.linalg.norm(LIGHT))
+    ratio = float(result.material.alpha) / 50.0
+    assert bool(result.converged)
+    assert abs(ratio / (4 * np.cos(theta / 2)) - 1) < 0.05
+
+
+@pytest.mark.parametrize("alpha", [10.0, 30.0, 100.0, 200.0])
+def test_light_behind_viewer_ratio(alpha):
+    # Known range for alpha_Phong in [10, 200] with L = V.
+    match = fs.equivalent_alpha(alpha)
+    assert 3.9 <= float(match.alpha) / alpha <= 4.3
+
+
+@pytest.mark.parametrize("angle", [0.0, 20.0, 40.0, 60.0])
+def test_ratio_tracks_half_angle_law(angle):
+    # For alpha_Phong from 30 to 200, within 5 % of 4·cos(θ/2), falling with θ.
+    from fitshade.equivalence import half_angle_ratio, matching_scene
+
+    ratios = []
+    for alpha in (30.0, 200.0):
+        match = fs.equivalent_alpha(alpha, matching_scene(angle, size=128))
+        ratio = float(match.alpha) / alpha
+        assert abs(ratio / float(half_angle_ratio(angle)) - 1) < 0.05
+        ratios.append(ratio)
+    assert ratios[1] <= ratios[0] + 1e-3  # approaches the law from above
+
+
+def test_ratio_falls_with_angle():
+    from fitshade.equivalence import matching_scene
+
+    ratios = [float(fs.equivalent_alpha(50.0, matching_scene(a, size=128)).alpha)
+              for a in (0.0, 30.0, 60.0)]
+    assert ratios[0] > ratios[1] > ratios[2]
+
+
+# ------------------------------------------------------------- parameter sets
+
+
+def test_joint_and_separable_agree():
+    image = reference("blinn", 80.0).astype(np.float32)
+    separable = fs.fit(image, scene(), fs.Blinn())
+    joint = fs.fit(image, scene(), fs.Blinn(), separable=False)
+    assert abs(float(joint.material.alpha) / float(separable.material.alpha) - 1) \
+        < 1e-3
+    assert np.allclose(joint.material.specular, separable.material.specular,
+                       atol=2e-3)
+
+
+def test_grey_specular_and_fixed_diffuse():
+    image = reference("phong", 25.0, specular=(0.5, 0.5, 0.5)).astype(np.float32)
+    free = fs.Free(specular="grey", diffuse="fixed")
+    init = fs.Material(10.0, diffuse=DIFFUSE)
+    result = fs.fit(image, scene(), fs.Phong(), free=free, init=init)
+    specular = np.asarray(result.material.specular)
+    assert specular[0] == specular[1] == specular[2]
+    assert abs(specular[0] - 0.5) < 2e-3
+    assert np.allclose(result.material.diffuse, DIFFUSE)
+    assert np.all(np.isnan(result.stderr.diffuse))
+    assert abs(float(result.material.alpha) / 25.0 - 1) < 1e-3
+
+
+def test_free_light_direction_is_recovered():
+    image = reference("phong", 60.0).astype(np.float32)
+    start = scene((0.38, 0.33, 1.0))
+    result = fs.fit(image, start, fs.Phong(), free=fs.Free(light=True))
+    truth = np.asarray(LIGHT) / np.linalg.norm(LIGHT)
+    angle = np.degrees(np.arccos(np.clip(np.dot(result.light, truth), -1, 1)))
+    assert angle < 0.05
+    assert abs(float(result.material.alpha) / 60.0 - 1) < 1e-3
+
+
+def test_ambient_zero_stays_non_negative():
+    linear = data_synth.render_sphere(
+        SIZE, SIZE, sphere=SPHERE, model="phong", alpha=20.0, specular=SPECULAR,
+        diffuse=DIFFUSE, ambient=0.0, light=LIGHT)
+    image, clipped = eight_bit_srgb(linear, 0.01, seed=3)
+    result = fs.fit(image, scene(), fs.Phong(), exclude=clipped)
+    assert np.all(np.asarray(result.material.ambient) >= 0)
+
+
+def test_standard_errors_describe_the_scatter():
+    # Over noise realisations, alpha scatters about as its standard error says.
+    linear = reference("blinn", 60.0)
+    alphas, errors = [], []
+    for seed in range(8):
+        noisy = data_synth.add_noise(linear, 0.02, seed).astype(np.float32)
+        result = fs.fit(noisy, scene(), fs.Blinn())
+        alphas.append(float(result.material.alpha))
+        errors.append(float(result.stderr.alpha))
+    ratio = np.std(alphas, ddof=1) / np.mean(errors)
+    assert 0.4 < ratio < 2.0
+
+
+# ------------------------------------------------------ compilation and batches
+
+
+def test_repeated_fits_reuse_compiled_code():
+    images = [reference("phong", a).astype(np.float32) for a in (20.0, 40.0)]
+    fs.fit(images[0], scene(), fs.Phong())
+    before = _solve_one._cached._cache_size()
+    other_light = scene((0.1, -0.2, 1.0))
+    fs.fit(images[1], scene(), fs.Phong())
+    fs.fit(images[1], other_light, fs.Phong())
+    assert _solve_one._cached._cache_size() == before
+
+
+def _batch_images():
+    return np.stack([reference(m, a).astype(np.float32)
+                     for m, a in [("phong", 7.0), ("phong", 70.0), ("phong", 700.0),
+                                  ("phong", 2.0), ("phong", 30.0)]])
+
+
+def test_batch_matches_single_fits():
+    images = _batch_images()
+    batch = fs.fit_batch(images, scene(), fs.Phong())
+    assert batch.material.alpha.shape == (5,)
+    for i, image in enumerate(images):
+        single = fs.fit(image, scene(), fs.Phong())
+        assert np.isclose(batch.material.alpha[i], single.material.alpha, rtol=1e-4)
+        assert bool(batch.converged[i]) == bool(single.converged)
+
+
+def test_batch_on_four_devices_matches_one(tmp_path):
+    images = _batch_images()
+    np.save(tmp_path / "images.npy", images)
+    one = fs.fit_batch(images, scene(), fs.Phong())
+    script = textwrap.dedent(f"""
+        import json, jax, numpy as np, fitshade as fs
+        assert len(jax.local_devices()) == 4
+        images = np.load({str(tmp_path / "images.npy")!r})
+        scene = fs.Scene({SIZE}, {SIZE}, fs.Sphere(*{SPHERE}),
+                         light=fs.Directional({LIGHT}))
+        result = fs.fit_batch(images, scene, fs.Phong())
+        print(json.dumps([float(a) for a in result.material.alpha]))
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", script], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    four = json.loads(out.strip().splitlines()[-1])
+    assert np.allclose(four, one.material.alpha, rtol=1e-5)
