@@ -1,0 +1,182 @@
+"""notebooks/alpha_equivalence.ipynb runs, its results hold, its outputs are current.
+
+The notebook is executed once per session with nbclient (kernel "python3", which
+ipykernel provides for the running interpreter) and writes its key results to a JSON
+file named by `FITSHADE_NOTEBOOK_RESULTS`. The fitted ratios are those of
+`fs.equivalent_alpha` on a 256×256 orthographic sphere, α_Phong from 1 to 1000 and light
+angles θ from 0° to 80°.
+"""
+
+import base64
+import json
+import math
+import os
+import pathlib
+import time
+import warnings
+
+import nbformat
+import numpy as np
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / (
+    "alpha_equivalence.ipynb"
+)
+
+
+@pytest.fixture(scope="module")
+def executed(tmp_path_factory):
+    """`(notebook, results, seconds)` of a fresh execution."""
+    results_path = tmp_path_factory.mktemp("notebook") / "results.json"
+    notebook = nbformat.read(NOTEBOOK, as_version=4)
+    env = dict(os.environ, FITSHADE_NOTEBOOK_RESULTS=str(results_path))
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    client = NotebookClient(
+        notebook,
+        kernel_name="python3",
+        timeout=300,  # per cell; the whole notebook takes about a minute
+        resources={"metadata": {"path": str(NOTEBOOK.parent)}},
+    )
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        # The Jupyter client stack (jupyter_core, jupyter_client, zmq, asyncio) may
+        # warn about its own deprecations; they are not this project's concern.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        client.execute(env=env)  # raises CellExecutionError on any error in a cell
+    seconds = time.perf_counter() - start
+    results = json.loads(results_path.read_text())
+    return notebook, results, seconds
+
+
+@pytest.fixture(scope="module")
+def results(executed):
+    results = executed[1]
+    ratio = np.asarray(results["ratio"])
+    angles = np.asarray(results["angles_deg"])
+    alphas = np.asarray(results["alpha_phong"])
+    assert ratio.shape == (angles.size, alphas.size)
+    return results, ratio, angles, alphas
+
+
+def test_every_cell_ran_without_error(executed):
+    notebook, _, _ = executed
+    for cell in notebook.cells:
+        if cell.cell_type != "code":
+            continue
+        assert cell.execution_count is not None
+        for output in cell.outputs:
+            assert output.output_type != "error", output
+
+
+def test_all_fits_converged(results):
+    assert np.all(results[0]["converged"])
+
+
+def test_folklore_holds_at_zero_angle_for_moderate_alpha(results):
+    # θ = 0, α_Phong in [10, 200]: the ratio is close to 4 (≈ 4.2 at 10, → 4).
+    _, ratio, angles, alphas = results
+    band = (alphas >= 10 - 1e-9) & (alphas <= 200)
+    assert band.sum() >= 5
+    at_zero = ratio[list(angles).index(0), band]
+    assert np.all((at_zero >= 3.9) & (at_zero <= 4.3)), at_zero
+
+
+def test_ratio_far_above_four_at_alpha_one(results):
+    _, ratio, angles, alphas = results
+    value = ratio[list(angles).index(0), np.argmin(np.abs(alphas - 1))]
+    assert 6.0 < value < 6.9
+
+
+def test_ratio_falls_with_angle(results):
+    _, ratio, _, _ = results
+    assert np.all(np.diff(ratio, axis=0) < 0)
+    assert results[0]["ratio_falls_with_angle"]
+
+
+def test_half_angle_law_approached_from_above(results):
+    raw, ratio, angles, alphas = results
+    law = 4 * np.cos(np.radians(angles) / 2)
+    np.testing.assert_allclose(raw["half_angle_ratio"], law, rtol=1e-6)
+    excess = ratio / law[:, None] - 1
+    assert np.all(excess > -1e-3)
+    # Within 2 % from α_Phong ≈ 30 on (DESIGN.md), at every angle up to 80°.
+    assert np.all(excess[:, alphas >= 30] < 0.02)
+    # About 5 % above at α_Phong = 10, θ = 0; still falling towards the law.
+    assert 0.03 < excess[0, np.argmin(np.abs(alphas - 10))] < 0.07
+    assert np.all(np.diff(excess, axis=1) < 1e-3)
+
+
+def test_off_axis_mismatch_tends_to_gaussian_limit(results):
+    raw, _, angles, _ = results
+    relative = np.asarray(raw["relative_mismatch"])
+    c = np.cos(np.radians(angles) / 2)
+    limit = (1 - c) / (1 + c)
+    # At the largest exponent, every angle from 30° on is within 10 % of the limit.
+    off_axis = angles >= 30
+    np.testing.assert_allclose(relative[off_axis, -1], limit[off_axis], rtol=0.1)
+    assert relative[0, -1] < 1e-3
+
+
+def test_geometry_and_normalisation_checks(results):
+    raw = results[0]
+    assert raw["coplanar_max_error_rad"] < 1e-9
+    energy = raw["normalisation_energy"]
+    np.testing.assert_allclose(energy["Phong"], 1, rtol=1e-4)
+    np.testing.assert_allclose(energy["Blinn (exact)"], 1, rtol=1e-4)
+    # The approximate Blinn factor over-reflects at moderate exponents.
+    assert max(energy["Blinn (approximate)"]) > 1.02
+
+
+def test_table_agrees_with_the_sweep(results):
+    # The conversion table (its own fits) matches the sweep where the two grids meet.
+    raw, ratio, angles, alphas = results
+    table = raw["table"]
+    for k, theta in enumerate(table["angles_deg"]):
+        if theta not in list(angles):
+            continue
+        for r, alpha in enumerate(table["alpha_phong"]):
+            j = np.flatnonzero(np.isclose(alphas, alpha))
+            if j.size:
+                fitted = table["alpha_blinn"][r][k]
+                expected = ratio[list(angles).index(theta), j[0]] * alpha
+                assert math.isclose(fitted, expected, rel_tol=1e-3)
+    m = np.asarray(table["beckmann_m"])
+    np.testing.assert_allclose(m, np.sqrt(2 / (np.asarray(table["alpha_blinn"]) + 2)))
+
+
+def _csv_table(notebook) -> dict:
+    """The conversion table the notebook prints as CSV: {α_Phong: [α_Blinn, ...]}."""
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            text = output.get("text", "")
+            stream = output.get("output_type") == "stream"
+            if stream and text.startswith("alpha_phong,"):
+                rows = [line.split(",") for line in text.strip().splitlines()[1:]]
+                return {float(row[0]): [float(v) for v in row[1:]] for row in rows}
+    raise AssertionError("no conversion table in the notebook's outputs")
+
+
+def test_committed_notebook_has_current_outputs(executed):
+    # Readers see the committed outputs: they must be there, modest in size, and made
+    # by the current code (the table agrees with a fresh run).
+    committed = nbformat.read(NOTEBOOK, as_version=4)
+    assert NOTEBOOK.stat().st_size < 1.5e6
+    pngs = [
+        output
+        for cell in committed.cells
+        for output in cell.get("outputs", [])
+        if "image/png" in output.get("data", {})
+    ]
+    assert len(pngs) >= 6
+    for output in pngs:
+        assert base64.b64decode(output["data"]["image/png"])[:8] == b"\x89PNG\r\n\x1a\n"
+    for cell in committed.cells:
+        if cell.cell_type == "code":
+            assert cell.execution_count is not None
+            assert not any(o.output_type == "error" for o in cell.outputs)
+    old, new = _csv_table(committed), _csv_table(executed[0])
+    assert old.keys() == new.keys()
+    for alpha in old:
+        np.testing.assert_allclose(old[alpha], new[alpha], rtol=0.01)
