@@ -241,11 +241,13 @@ def _normal_equations(problem: _Problem, bases: Array):
     return sums[:3], sums[3:].T
 
 
-def _project(problem: _Problem, gram: Array, cross: Array) -> Array:
+def _project(
+    problem: _Problem, gram: Array, cross: Array, nonnegative: bool = True
+) -> Array:
     """The best non-negative nine colours for fixed bases (variable projection).
 
-    A ≤ 9×9 solve on the normal equations; an active-set loop clamps negative colours
-    to zero and re-solves.
+    A ≤ 9×9 solve on the normal equations, then colours that come out negative are
+    held at zero and the rest re-solved.
     """
     tie, fixed = problem.free.colour_map()
     dtype = gram.dtype
@@ -263,12 +265,13 @@ def _project(problem: _Problem, gram: Array, cross: Array) -> Array:
     a = a * scale[:, None] * scale[None, :]
     b = b * scale
     eye = jnp.eye(k, dtype=dtype)
-    active = jnp.zeros(k, dtype=bool)
-    for _ in range(3):
-        keep = ~active
+    z = jnp.linalg.solve(a + 1e-6 * eye, b)
+    if nonnegative:
+        # One active-set round: colours that came out negative are held at zero and
+        # the rest re-solved. (Each solve adds to the compile time, so one round.)
+        keep = z > 0
         a_active = jnp.where(keep[:, None] & keep[None, :], a, eye)
         z = jnp.linalg.solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
-        active = active | (z < 0)
     z = jnp.maximum(z, 0) * scale
     return tie @ z + fixed_colours
 
@@ -349,7 +352,8 @@ def _grid_losses(problem: _Problem, log_alphas: Array) -> Array:
              [ws[0], ws[1], ss]]
         )
         cross = jnp.concatenate([plain[2:].T, ws[None, 2:]])  # (3 bases, 3 channels)
-        q = _project(problem, gram, cross).reshape(3, 3)
+        # A start needs no non-negativity: one plain solve per grid point.
+        q = _project(problem, gram, cross, nonnegative=False).reshape(3, 3)
         return jnp.sum(yy - 2 * jnp.sum(q * cross, 0) + jnp.sum(q * (gram @ q), 0))
 
     return jax.vmap(loss)(with_spec.T, spec_spec)
