@@ -30,6 +30,8 @@ _EXPORTS = {
     "fit_batch": "fitting",
     "Equivalence": "equivalence",
     "equivalent_alpha": "equivalence",
+    "Selection": "selection",
+    "select": "selection",
 }
 
 if TYPE_CHECKING:
@@ -53,6 +55,8 @@ if TYPE_CHECKING:
     from .scene import Scene as Scene
     from .scene import Sphere as Sphere
     from .scene import Surface as Surface
+    from .selection import Selection as Selection
+    from .selection import select as select
 
 
 def __getattr__(name):
