@@ -89,7 +89,7 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     return float(cx), float(cy), float(r)
 
 
-def estimate_light(linear, sphere, *, exclude=None) -> tuple[float, float, float]:
+def estimate_light(linear, sphere, *, clipped=None) -> tuple[float, float, float]:
     """A unit light direction `(x, y, z)` (eye space: +y up, +z to the viewer).
 
     From the highlight when there is a compact one: its normal `N_h` is the halfway
@@ -101,8 +101,8 @@ def estimate_light(linear, sphere, *, exclude=None) -> tuple[float, float, float
 
     - `linear`: `(H, W, 3)` linear image.
     - `sphere`: `(cx, cy, r)` in pixels.
-    - `exclude`: optional `(H, W)` bool mask of pixels to ignore (e.g. clipped ones;
-      these still count towards the highlight's position).
+    - `clipped`: optional `(H, W)` bool mask of saturated pixels: left out of the
+      shading fit, and counted as the brightest part of the highlight.
 
     **Raises:**
 
@@ -119,9 +119,9 @@ def estimate_light(linear, sphere, *, exclude=None) -> tuple[float, float, float
         raise DetectionError("the sphere is too small to estimate the light from")
     normal = np.stack([u, v, np.sqrt(np.maximum(1 - u * u - v * v, 0))], axis=-1)
     level = image.mean(axis=-1)
-    usable = inside if exclude is None else inside & ~np.asarray(exclude, bool)
-    clipped = inside & ~usable
-    highlight = _highlight_light(level, normal, inside, usable, clipped)
+    saturated = inside & (False if clipped is None else np.asarray(clipped, bool))
+    usable = inside & ~saturated
+    highlight = _highlight_light(level, normal, inside, usable, saturated)
     if highlight is not None:
         return highlight
     diffuse = _diffuse_light(level[usable], normal[usable])
@@ -424,9 +424,10 @@ def _highlight_light(level, normal, inside, usable, clipped):
     peak = float(excess.max())
     centre = np.median(excess[inside])
     spread = 1.4826 * float(np.median(np.abs(excess[inside] - centre)))
-    if peak <= 0 or peak < 10 * spread or peak < 0.02 * float(level[inside].max()):
+    lift = peak - centre  # a highlight stands out from the sphere's typical level
+    if lift <= 0 or lift < 10 * spread or lift < 0.02 * float(level[inside].max()):
         return None
-    weight = np.where(inside, np.maximum(excess - 0.5 * peak, 0), 0)
+    weight = np.where(inside, np.maximum(excess - centre - 0.5 * lift, 0), 0)
     n = np.tensordot(weight, normal, axes=([0, 1], [0, 1]))
     n = n / np.linalg.norm(n)
     # A half-maximum blob wider than about 30 degrees is no sharp highlight: the

@@ -27,7 +27,7 @@ from .scene import Directional, Orthographic, Scene
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
 _ALPHA_GRID = np.geomspace(0.5, 8000.0, 11)  # starting exponents, 2.6x apart
-_PAD = 2048  # pixel counts are padded to a multiple of this to share compilations
+_PAD = 2048  # the smallest padded pixel count
 
 
 class Free(eqx.Module):
@@ -117,15 +117,40 @@ class _Data(eqx.Module):
 # --------------------------------------------------------------------------- geometry
 
 
-def _interior(scene: Scene) -> np.ndarray:
-    """Pixels whose whole footprint lies inside the silhouette (centre and corners)."""
-    x, y = (np.asarray(a) for a in scene.sample_points(1))
-    inside = np.array(scene.surface(jnp.asarray(x), jnp.asarray(y)).inside)
+def _orthographic_normals(scene: Scene, supersample: int):
+    """Interior pixel indices and their sub-sample normals, in NumPy (float64).
+
+    The fit supports only the orthographic camera, whose geometry is a closed form:
+    computing it here, once, avoids dozens of small JAX dispatches at start-up. A
+    pixel is interior when its centre and its four corners lie inside the outline.
+    """
+    s = scene.sphere
+    cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
+    x = np.arange(scene.width) + 0.5
+    y = np.arange(scene.height)[:, None] + 0.5
+    inside = (x - cx) ** 2 + (y - cy) ** 2 < r**2
     for dx in (-0.5, 0.5):
         for dy in (-0.5, 0.5):
-            corner = scene.surface(jnp.asarray(x + dx), jnp.asarray(y + dy)).inside
-            inside &= np.asarray(corner)
-    return inside
+            inside &= (x + dx - cx) ** 2 + (y + dy - cy) ** 2 < r**2
+    index = np.flatnonzero(inside)
+    rows, columns = np.divmod(index, scene.width)
+    k = supersample
+    offsets = (np.arange(k) + 0.5) / k
+    sub_x = columns[None, None, :] + offsets[None, :, None]  # (1, K, P)
+    sub_y = rows[None, None, :] + offsets[:, None, None]  # (K, 1, P)
+    dx, dy = np.broadcast_arrays(sub_x - cx, cy - sub_y)
+    z = np.sqrt(np.maximum(r**2 - dx**2 - dy**2, 0))
+    normal = np.stack([dx, dy, z], axis=-1) / r  # (K, K, P, 3)
+    return index, normal.reshape(k * k, index.size, 3)
+
+
+def _padded_size(count: int) -> int:
+    """Pixel counts padded to steps 19 % apart, so similar spheres share compiled code.
+    """
+    size = _PAD
+    while size < count:
+        size = int(np.ceil(size * 2**0.25 / 256) * 256)
+    return size
 
 
 def _scene_key(scene: Scene):
@@ -140,29 +165,29 @@ def _geometry(scene: Scene, supersample: int = 1):
     """`(pixel index, valid, normal)` of the interior pixels, padded; cached per scene.
 
     `normal` has shape `(K², P, 3)`: the normals at each pixel's `K×K` sub-samples.
-
-    Only normals are kept: the fit's fast path needs a directional light and the
-    orthographic camera, where L and V are one vector each.
+    Only normals are kept: the fit needs a directional light and the orthographic
+    camera, where L and V are one vector each.
     """
     if not isinstance(scene.camera, Orthographic) or not isinstance(
         scene.light, Directional
     ):
         raise ValueError("fit supports a directional light and the orthographic camera")
-    key = (_scene_key(scene), supersample)
+    key = (_scene_key(scene), supersample, jnp.asarray(0.0).dtype)
     if key not in _GEOMETRY_CACHE:
         if len(_GEOMETRY_CACHE) >= 32:
             _GEOMETRY_CACHE.pop(next(iter(_GEOMETRY_CACHE)))
-        index = np.flatnonzero(_interior(scene))
-        padded = max(_PAD, -(-index.size // _PAD) * _PAD)
+        index, normal = _orthographic_normals(scene, supersample)
+        padded = _padded_size(index.size)
         take = np.zeros(padded, dtype=np.int32)
         take[: index.size] = index
         valid = np.arange(padded) < index.size
-        k = supersample
-        normal = np.asarray(scene.pixel_surface(k).normal)
-        normal = normal.reshape(scene.height, k, scene.width, k, 3)
-        normal = normal.transpose(1, 3, 0, 2, 4).reshape(k * k, -1, 3)[:, take]
-        _GEOMETRY_CACHE[key] = (jnp.asarray(take), jnp.asarray(valid),
-                                jnp.asarray(normal))
+        normal = np.concatenate(
+            [normal, np.zeros((normal.shape[0], padded - index.size, 3))], axis=1
+        )
+        normal[..., 2] += ~valid  # padding gets the benign normal (0, 0, 1)
+        _GEOMETRY_CACHE[key] = (
+            jnp.asarray(take), jnp.asarray(valid), jnp.asarray(normal)
+        )
     return _GEOMETRY_CACHE[key]
 
 
@@ -442,8 +467,15 @@ def _assess(problem: _Problem, params: Array, solver_result):
         & (signal > 1e-3 * level)
         & (alpha_se < 0.1 * alpha)
     )
-    # Stationary: one more Gauss-Newton step would move log alpha by < 1e-3.
-    step = inverse @ grad
+    # Stationary: one more Gauss-Newton step would move log alpha by < 1e-3. Colours
+    # held at their bound (zero) stay there, so they are left out of that step.
+    free_colours = jnp.max(tie * colours[:, None], axis=0)  # each tie's value
+    at_bound = jnp.concatenate([jnp.zeros(k_nl, bool), free_colours <= 0])
+    keep = ~at_bound
+    bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
+                        eye)
+    step = scale * jnp.linalg.solve(bounded + 1e-7 * eye,
+                                    jnp.where(keep, grad * scale, 0))
     stationary = jnp.abs(step[0]) < 1e-3
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary

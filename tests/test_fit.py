@@ -218,6 +218,8 @@ def test_ambient_zero_stays_non_negative():
     image, clipped = eight_bit_srgb(linear, 0.01, seed=3)
     result = fs.fit(image, scene(), fs.Phong(), exclude=clipped)
     assert np.all(np.asarray(result.material.ambient) >= 0)
+    # A colour held at its bound does not stop the fit counting as converged.
+    assert bool(result.converged)
 
 
 def test_standard_errors_describe_the_scatter():

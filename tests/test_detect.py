@@ -1,0 +1,141 @@
+"""Tests for fitshade.detect: the sphere's silhouette and the light, from data_synth."""
+
+import numpy as np
+import pytest
+
+import data_synth as ds
+from fitshade.detect import DetectionError, estimate_light, find_sphere
+from fitshade.images import srgb_decode
+
+
+def _decoded(case) -> np.ndarray:
+    """A case's file codes back to linear, as fitshade.images would read them."""
+    top = 2 ** case.truth["bits"] - 1
+    values = case.codes / top
+    return srgb_decode(values) if case.truth["colorspace"] == "srgb" else values
+
+
+def _angle(a, b) -> float:
+    a = np.asarray(a) / np.linalg.norm(a)
+    b = np.asarray(b) / np.linalg.norm(b)
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1, 1))))
+
+
+# Noiseless files; the unlit half of the rim is as dark as the background in most
+# (ambient 0), so only the lit outline tells where the sphere is.
+SPHERES = {
+    "centred_front": dict(size=96, light=(0, 0, 1), ambient=0.0),
+    "off_centre": dict(size=96, sphere=(52.3, 41.7, 30.2), light=(-0.3, 0.4, 1)),
+    "non_square": dict(size=(140, 90), sphere=(90.6, 47.2, 36.9), light=(0.4, 0.3, 1)),
+    "grey_background": dict(size=(100, 120), sphere=(48.2, 63.9, 38.1),
+                            background=0.3, light=(0.5, 0.2, 1)),
+    "coloured_background": dict(size=96, background=(0.1, 0.2, 0.4),
+                                light=(0.2, -0.3, 1), ambient=0.02),
+    "dark_side": dict(size=96, light=(1, 0, 0.3), alpha=60),
+    "light_from_the_side": dict(size=96, light=(0, 1, 0), alpha=60),
+    "blinn_linear16": dict(size=96, model="blinn", alpha=200, bits=16,
+                           colorspace="linear", light=(-0.5, -0.3, 1)),
+    "small": dict(size=48, sphere=(20.3, 25.6, 11.2), light=(0.3, 0.3, 1)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SPHERES))
+def test_finds_the_sphere_within_half_a_pixel(name):
+    case = ds.make_case(name, **SPHERES[name])
+    cx, cy, r = find_sphere(_decoded(case))
+    tx, ty, tr = case.truth["sphere"]
+    assert abs(cx - tx) < 0.5 and abs(cy - ty) < 0.5 and abs(r - tr) < 0.5
+
+
+def test_finds_a_noisy_sphere_within_a_pixel():
+    case = ds.make_case("noisy", size=96, sphere=(45.2, 50.9, 33.3), noise=0.01,
+                        light=(0.3, 0.3, 1))
+    found = np.array(find_sphere(_decoded(case)))
+    assert np.all(np.abs(found - case.truth["sphere"]) < 1.0)
+
+
+def test_coverage_gives_the_silhouette():
+    sphere = (40.3, 37.8, 25.4)
+    coverage = ds.coverage(80, 80, sphere, 4)
+    found = find_sphere(np.zeros((80, 80, 3)), coverage=coverage)
+    np.testing.assert_allclose(found, sphere, atol=0.2)
+
+
+def test_ignores_a_speck_of_noise_away_from_the_sphere():
+    case = ds.make_case("speck", size=96, light=(0.3, 0.2, 1))
+    image = _decoded(case)
+    image[5:7, 88:90] = 0.8
+    found = np.array(find_sphere(image))
+    assert np.all(np.abs(found - case.truth["sphere"]) < 0.5)
+
+
+@pytest.mark.parametrize(
+    "image, words",
+    [
+        (np.full((40, 40, 3), 0.2), "no sphere"),
+        (np.zeros((40, 40, 3)), "no sphere"),
+        (np.random.default_rng(0).random((40, 40, 3)), "no sphere"),
+        (np.zeros((4, 4, 3)), "too small"),
+    ],
+    ids=["uniform", "black", "noise", "tiny"],
+)
+def test_no_sphere_is_an_error(image, words):
+    with pytest.raises(DetectionError, match=words):
+        find_sphere(image)
+
+
+def test_a_highlight_on_a_black_sphere_is_not_an_outline():
+    case = ds.make_case("spec_only", size=96, diffuse=0.0, light=(0.3, 0.2, 1))
+    with pytest.raises(DetectionError, match="cannot tell the sphere's outline"):
+        find_sphere(_decoded(case))
+
+
+def test_a_sphere_partly_outside_is_an_error():
+    case = ds.make_case("cut", size=96, sphere=(80, 48, 30), light=(0, 0, 1),
+                        ambient=0.05)
+    with pytest.raises(DetectionError, match="not wholly inside"):
+        find_sphere(_decoded(case))
+
+
+def test_messages_are_one_line():
+    for image in (np.zeros((40, 40, 3)), np.zeros((4, 4, 3))):
+        with pytest.raises(DetectionError) as info:
+            find_sphere(image)
+        assert "\n" not in str(info.value)
+
+
+# The estimate is only the fit's start (test_cli checks the refined light to 1°);
+# with a compact highlight it is already close.
+LIGHTS = [(0, 0, 1), (-0.3, 0.4, 1), (0.8, 0.1, 1), (0.0, -0.9, 0.6)]
+
+
+@pytest.mark.parametrize("light", LIGHTS)
+@pytest.mark.parametrize("model", ["phong", "blinn"])
+def test_light_from_a_highlight(light, model):
+    case = ds.make_case("light", size=96, model=model, alpha=60, light=light)
+    estimate = estimate_light(_decoded(case), case.truth["sphere"])
+    assert _angle(estimate, light) < 2.0
+
+
+def test_light_from_a_clipped_highlight():
+    light = (0.4, 0.4, 1)
+    case = ds.make_case("bright", size=96, alpha=40, specular=1.5, light=light)
+    clipped = np.any(case.codes == 255, axis=-1)
+    assert clipped.sum() > 10
+    estimate = estimate_light(_decoded(case), case.truth["sphere"], clipped=clipped)
+    assert _angle(estimate, light) < 2.0
+
+
+def test_light_from_diffuse_shading_alone():
+    light = (0.5, 0.3, 1)
+    case = ds.make_case("matte", size=96, specular=0.0, ambient=0.02, light=light)
+    estimate = estimate_light(_decoded(case), case.truth["sphere"])
+    assert _angle(estimate, light) < 3.0
+
+
+def test_no_shading_is_an_error():
+    # A flat disc: the same colour everywhere on the sphere.
+    image = np.zeros((64, 64, 3))
+    image[ds.interior_mask(64, 64, (32, 32, 25), margin=0)] = 0.4
+    with pytest.raises(DetectionError, match="light"):
+        estimate_light(image, (32, 32, 25))
