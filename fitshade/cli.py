@@ -399,7 +399,16 @@ def _build_parser(bench=False):
     fit.add_argument("images", nargs="+", metavar="IMAGE",
                      help="PNG or OpenEXR files")
     _add(fit, "--model", choices=MODELS + ("auto",), default="phong",
-         help="specular lobe to fit (default: phong; auto is not available yet)")
+         help="specular lobe to fit (default: phong), or auto: the one the image "
+         "supports, by BIC (see the selection field of --json)")
+    _add(fit, "--supersample", type=_count(1, 8), default=2, metavar="K",
+         help="model each pixel as the mean of KxK samples, as anti-aliased "
+         "renders and camera pixels are (default: 2; 1 samples pixel centres, "
+         "faster, but reads a narrow highlight as too broad)")
+    _add(fit, "--free", choices=("rgb", "grey", "auto"), default="rgb",
+         help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
+         "grey (one specular value for all channels), or auto: grey or RGB "
+         "specular and ambient free or zero, as the image supports, by BIC")
     _add(fit, "--light", type=_light, default="auto", metavar="X,Y,Z|auto",
          help="direction towards the light, held fixed; or auto (default): "
          "estimated from the highlight or the shading, then fitted with the rest")
@@ -785,9 +794,6 @@ class _Progress:
 
 
 def _fit_command(args) -> int:
-    if args.model == "auto":
-        raise _Failure("--model", "auto (choosing the model from the image) is not "
-                       "available yet; choose phong or blinn")
     if args.output is not None:
         _check_output(args.output, "-o")
     stdout_tty = sys.stdout.isatty()
@@ -857,7 +863,8 @@ def _fit_command(args) -> int:
 
 
 def _batchable(args):
-    return args.sphere != "auto" and args.light != "auto"
+    return (args.sphere != "auto" and args.light != "auto"
+            and "auto" not in (args.model, args.free))
 
 
 def _same_scene(a, b, args):
@@ -870,9 +877,11 @@ def _fit_context(args):
 
     from .models import model_named
 
+    specular = "grey" if args.free == "grey" else "rgb"
     return dict(
-        fs=fs, model=model_named(args.model), solver=_solver(args.solver),
-        free=fs.Free(light=args.light == "auto"),
+        fs=fs, solver=_solver(args.solver),
+        model=None if args.model == "auto" else model_named(args.model),
+        free=fs.Free(specular=specular, light=args.light == "auto"),
     )
 
 
@@ -885,8 +894,11 @@ def _fit_group(group, args, context):
     height, width = first.loaded.shape
     scene = fs.Scene(width, height, fs.Sphere(*first.sphere),
                      light=fs.Directional(first.light))
+    if "auto" in (args.model, args.free):
+        yield from _select_group(group, args, context, scene)
+        return
     options = dict(solver=context["solver"], free=context["free"],
-                   max_steps=args.max_steps)
+                   max_steps=args.max_steps, supersample=args.supersample)
     started = time.perf_counter()
     if len(group) == 1:
         result = fs.fit(first.loaded.linear, scene, context["model"],
@@ -910,6 +922,29 @@ def _fit_group(group, args, context):
         own = elapsed / len(group) + (started - prepared.started if len(group) == 1
                                       else 0.0)
         yield _record(prepared, result, args, own)
+
+
+def _select_group(group, args, context, scene):
+    """`--model auto` / `--free auto`: score every candidate, fit the chosen one."""
+    from .selection import freedoms, select, to_json
+
+    fs = context["fs"]
+    models = ((fs.Phong(), fs.Blinn()) if args.model == "auto"
+              else (context["model"],))
+    free = (freedoms(light=args.light == "auto") if args.free == "auto"
+            else context["free"])
+    for prepared in group:
+        selection = select(prepared.loaded.linear, scene, models=models, free=free,
+                           exclude=prepared.exclude, solver=context["solver"],
+                           max_steps=args.max_steps, supersample=args.supersample)
+        seconds = time.perf_counter() - prepared.started
+        record = _record(prepared, selection.fit, args, seconds)
+        best = selection.best
+        record["model"] = best.name
+        record["free"] = dict(specular=best.free.specular,
+                              diffuse=best.free.diffuse, ambient=best.free.ambient)
+        record["selection"] = to_json(selection)
+        yield record
 
 
 def _record(prepared, result, args, seconds):
@@ -960,6 +995,11 @@ def _summary(record):
     spread = f" +/- {stderr:.3g}" if stderr is not None else ""
     light = "fitted" if record["light_auto"] else "given"
     sphere = "found" if record["sphere_auto"] else "given"
+    chosen = ""
+    if "selection" in record:
+        selection = record["selection"]
+        chosen = (f"\n  chosen by {selection['criterion'].upper()}: "
+                  f"{selection['reason']}")
     return (
         f"{record['image']}: {record['model']} alpha "
         f"{_num(record['alpha'], '.4g')}{spread}, "
@@ -970,6 +1010,7 @@ def _summary(record):
         f"{_fmt(record['sphere'], 2)} ({sphere})  rms {_num(record['rms'], '.3g')}  "
         f"{record['colorspace']}, {record['pixels']} pixels"
         + (f", {record['clipped']} clipped" if record["clipped"] else "")
+        + chosen
     )
 
 

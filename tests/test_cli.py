@@ -101,6 +101,19 @@ def test_fit_16_bit_linear_and_summary(files, capsys):
     assert _angle(record["light"], truth["light"]) < 1.0
 
 
+def test_model_auto_reports_its_selection(files, capsys):
+    path, truth = files["srgb8"]
+    status, out, err = run(capsys, "fit", path, "--model", "auto", "--free", "auto",
+                           "--json")
+    assert status == 0, err
+    record = json.loads(out)
+    selection = record["selection"]
+    assert record["model"] == selection["choice"]["model"] == truth["model"]
+    assert len(selection["candidates"]) == 8
+    assert sum(c["chosen"] for c in selection["candidates"]) == 1
+    assert abs(record["alpha"] / truth["alpha"] - 1) < 0.03
+
+
 def test_no_highlight_exits_3_with_the_result(files, capsys):
     path, _ = files["matte"]
     status, out, _ = run(capsys, "fit", path, "--json")
@@ -327,7 +340,7 @@ def test_bad_given_sphere(bad_folder, sphere, words, capsys):
         (["fit", "x.png", "--light", "1,nan,2"], ["--light", "finite"]),
         (["fit", "x.png", "--sphere", "1,2"], ["--sphere", "CX,CY,R"]),
         (["fit", "x.png", "--model", "cook"], ["--model", "'cook'", "phong"]),
-        (["fit", "x.png", "--model", "auto"], ["--model", "auto", "not available"]),
+        (["fit", "x.png", "--free", "rgbx"], ["--free", "'rgbx'"]),
         (["fit", "x.png", "--solver", "adam"], ["--solver", "'adam'", "dogleg"]),
         (["fit", "x.png", "--colorspace", "xyz"], ["--colorspace", "'xyz'"]),
         (["fit"], ["IMAGE", "required"]),
