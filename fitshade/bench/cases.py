@@ -3,11 +3,12 @@
 Target images come from `data_synth`, the independent float64 NumPy renderer, so
 accuracy is measured against a truth that shares no code with fitshade.
 
-- Noise 0: the noiseless linear render, one sample per pixel (the model exactly), so
-  the error is the method's own.
-- Noise σ > 0: what a file round trip of a real render gives: 2×2 supersampled
-  render, Gaussian noise σ in linear units, the sRGB curve, 8-bit codes, decoded back
-  to linear; pixels at code 255 in any channel are excluded from the fit.
+- Noise 0: the linear render as floats; with one sample per pixel it is the model
+  exactly, so the error is the method's own.
+- Noise σ > 0: what a file round trip gives: the render (the sweep supersamples it
+  2×2, as a renderer anti-aliases), Gaussian noise σ in linear units, the sRGB curve,
+  8-bit codes, decoded back to linear; pixels at the top code in any channel are
+  excluded from the fit.
 """
 
 import dataclasses
@@ -31,13 +32,11 @@ class Case:
     angle: float = 30.0
     noise: float = 0.0
     seed: int = 0
+    supersample: int = 1  # K×K samples per pixel in the render
     specular: tuple[float, float, float] = SPECULAR
     diffuse: tuple[float, float, float] = DIFFUSE
     ambient: tuple[float, float, float] = AMBIENT
-
-    @property
-    def supersample(self) -> int:
-        return 2 if self.noise > 0 else 1
+    bits: int = 8  # the file's bit depth when noise > 0
 
     @property
     def sphere(self) -> tuple[float, float, float]:
@@ -68,9 +67,10 @@ def target(case: Case) -> tuple[np.ndarray, np.ndarray]:
     if case.noise == 0:
         return image, np.zeros(image.shape[:2], bool)
     noisy = data_synth.add_noise(image, case.noise, case.seed)
-    codes = data_synth.quantise(data_synth.srgb_encode(noisy), 8)
-    exclude = np.any(codes == 255, axis=-1)
-    return data_synth.srgb_decode(codes / 255.0), exclude
+    top = 2**case.bits - 1
+    codes = data_synth.quantise(data_synth.srgb_encode(noisy), case.bits)
+    exclude = np.any(codes == top, axis=-1)
+    return data_synth.srgb_decode(codes / top), exclude
 
 
 def scene(case: Case):

@@ -76,62 +76,83 @@ def _linear_colours(target, cos_light, spec):
     return coef, rss
 
 
-def fit(
-    image, geom: Geometry, *, method="lm", init_alpha=None, exclude=None
-) -> PeerResult:
-    """Fit `(log α, ambient, diffuse, specular)` to a linear image.
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """The pixels that enter a fit: targets (P, 3) and their shading terms."""
 
-    The start is `init_alpha` (or the best of a coarse grid of exponents) with the
-    colours from linear least squares at that exponent.
-    """
-    from scipy.optimize import least_squares
+    target: np.ndarray
+    cos_light: np.ndarray
+    log_cosine: np.ndarray
 
-    target = np.asarray(image, float).reshape(-1, 3)[geom.index]
-    keep = np.all(np.isfinite(target), axis=1)
-    if exclude is not None:
-        keep &= ~np.asarray(exclude, bool).ravel()[geom.index]
-    target = target[keep]
-    cos_light, log_cosine = geom.cos_light[keep], geom.log_cosine[keep]
-    finite = np.isfinite(log_cosine)
-    safe_log = np.where(finite, log_cosine, 0.0)
+    @classmethod
+    def gather(cls, image, geom: Geometry, exclude=None) -> "Problem":
+        target = np.asarray(image, float).reshape(-1, 3)[geom.index]
+        keep = np.all(np.isfinite(target), axis=1)
+        if exclude is not None:
+            keep &= ~np.asarray(exclude, bool).ravel()[geom.index]
+        return cls(target[keep], geom.cos_light[keep], geom.log_cosine[keep])
+
+
+def _unpack(x):
+    """`(α, colours (3 blocks: ambient, diffuse, specular) × 3 channels)`."""
+    return math.exp(min(x[0], 700.0)), x[1:].reshape(3, 3)
+
+
+def residual(x, problem: Problem) -> np.ndarray:
+    """Model minus target, (3P,), pixel-major; `x = (log α, 9 colours)`."""
+    alpha, coef = _unpack(x)
+    spec = _lobe(alpha, problem.log_cosine)
+    pred = (coef[0] + np.outer(problem.cos_light, coef[1])
+            + np.outer(spec, coef[2]))
+    return (pred - problem.target).ravel()
+
+
+def jacobian(x, problem: Problem) -> np.ndarray:
+    """The analytic Jacobian of `residual`, (3P, 10)."""
+    alpha, coef = _unpack(x)
+    spec = _lobe(alpha, problem.log_cosine)
+    safe_log = np.where(np.isfinite(problem.log_cosine), problem.log_cosine, 0.0)
+    d_log_alpha = spec * safe_log * alpha  # d spec / d log α
+    pixels = spec.shape[0]
+    jac = np.zeros((pixels, 3, 10))
+    for c in range(3):
+        jac[:, c, 0] = coef[2, c] * d_log_alpha
+        jac[:, c, 1 + c] = 1.0
+        jac[:, c, 4 + c] = problem.cos_light
+        jac[:, c, 7 + c] = spec
+    return jac.reshape(3 * pixels, 10)
+
+
+def start(problem: Problem, init_alpha=None) -> np.ndarray:
+    """`(log α0, colours)`: α0 given or the best of a coarse grid, the colours by
+    linear least squares at α0."""
+    def colours(alpha):
+        return _linear_colours(problem.target, problem.cos_light,
+                               _lobe(alpha, problem.log_cosine))
 
     if init_alpha is None:
-        candidates = [_linear_colours(target, cos_light, _lobe(a, log_cosine))
-                      for a in _START_GRID]
+        candidates = [colours(a) for a in _START_GRID]
         best = int(np.argmin([rss for _, rss in candidates]))
         alpha0, coef0 = _START_GRID[best], candidates[best][0]
     else:
         alpha0 = float(init_alpha)
-        coef0, _ = _linear_colours(target, cos_light, _lobe(alpha0, log_cosine))
-    x0 = np.concatenate([[math.log(alpha0)], coef0.ravel()])
-    pixels = target.shape[0]
+        coef0, _ = colours(alpha0)
+    return np.concatenate([[math.log(alpha0)], coef0.ravel()])
 
-    def unpack(x):
-        coef = x[1:].reshape(3, 3)  # rows: ambient, diffuse, specular
-        return math.exp(min(x[0], 700.0)), coef
 
-    def residual(x):
-        alpha, coef = unpack(x)
-        spec = _lobe(alpha, log_cosine)
-        pred = coef[0] + np.outer(cos_light, coef[1]) + np.outer(spec, coef[2])
-        return (pred - target).ravel()
+def fit(
+    image, geom: Geometry, *, method="lm", init_alpha=None, exclude=None
+) -> PeerResult:
+    """Fit `(log α, ambient, diffuse, specular)` to a linear image with SciPy's
+    `least_squares` (default tolerances), from `start`."""
+    from scipy.optimize import least_squares
 
-    def jacobian(x):
-        alpha, coef = unpack(x)
-        spec = _lobe(alpha, log_cosine)
-        jac = np.zeros((pixels, 3, 10))
-        d_log_alpha = spec * safe_log * alpha  # d spec / d log α
-        for c in range(3):
-            jac[:, c, 0] = coef[2, c] * d_log_alpha
-            jac[:, c, 1 + c] = 1.0
-            jac[:, c, 4 + c] = cos_light
-            jac[:, c, 7 + c] = spec
-        return jac.reshape(3 * pixels, 10)
-
-    del finite
+    problem = Problem.gather(image, geom, exclude)
+    x0 = start(problem, init_alpha)
     with np.errstate(over="ignore", invalid="ignore"):
-        solution = least_squares(residual, x0, jac=jacobian, method=method)
-    alpha, coef = unpack(solution.x)
+        solution = least_squares(residual, x0, jac=jacobian, method=method,
+                                 args=(problem,))
+    alpha, coef = _unpack(solution.x)
     return PeerResult(
         alpha=alpha,
         specular=coef[2].copy(),

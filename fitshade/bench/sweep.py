@@ -1,30 +1,24 @@
 """The sweep: every method on the same target images, timed and scored.
 
 A *config* (method, model, dtype, image size) is one compilation; it fits every case
-(noise level × true α) of that size. Rows hold one case each. The float64 configs of
-optimistix methods run in a subprocess with `JAX_ENABLE_X64=1` (`python -m
-fitshade.bench.sweep PLAN ROWS`), since x64 is a process-wide switch.
+(noise level × true α) of that size. Rows hold one case each. Float64 configs of the
+optimistix methods need a process with `JAX_ENABLE_X64=1` (see `worker`).
 """
 
 import dataclasses
-import json
 import math
-import os
-import subprocess
-import sys
-import time
 
 import numpy as np
 
 from . import cases, peer
 from .methods import method_named
-from .timing import Progress, Repeats, once, steady
+from .timing import Repeats, once, steady
 
 COLUMNS = (
     "method", "family", "separable", "model", "dtype", "size", "noise",
     "supersample", "angle", "alpha_true", "alpha_fit", "alpha_err", "specular_err",
     "converged", "identifiable", "steps", "time_s", "time_repeats", "first_call_s",
-    "compile_s",
+    "compile_s", "error",
 )
 
 
@@ -40,7 +34,8 @@ class Config:
 
     def cases(self) -> list[cases.Case]:
         return [
-            cases.Case(self.model, self.size, alpha, self.angle, noise, seed=k)
+            cases.Case(self.model, self.size, alpha, self.angle, noise, seed=k,
+                       supersample=2 if noise > 0 else 1)
             for k, (noise, alpha) in enumerate(
                 (n, a) for n in self.noises for a in self.alphas
             )
@@ -51,12 +46,25 @@ class Config:
 
 
 def run_config(config: Config, repeats: Repeats) -> list[dict]:
-    """Fit every case of a config; the first call of the first case compiles."""
+    """Fit every case of a config; the first call of the first case compiles.
+
+    A fit that raises gives rows with `converged` False and the error's text.
+    """
     method = method_named(config.method)
     targets = [(case, *cases.target(case)) for case in config.cases()]
-    if method.is_peer:
-        return _run_peer(config, method, targets, repeats)
-    return _run_fitshade(config, method, targets, repeats)
+    try:
+        if method.is_peer:
+            return _run_peer(config, method, targets, repeats)
+        return _run_fitshade(config, method, targets, repeats)
+    except Exception as exception:  # report it in the data, keep benchmarking
+        from .stability import error_text
+
+        nan = math.nan
+        return [dict(_row(config, method, case, nan, 0, nan, nan, alpha=nan,
+                          specular=np.full(3, nan), converged=False,
+                          identifiable=None, steps=-1),
+                     error=error_text(exception))
+                for case, _, _ in targets]
 
 
 def _run_fitshade(config, method, targets, repeats):
@@ -137,6 +145,7 @@ def _row(config, method, case, time_s, n, first_s, compile_s, *, alpha, specular
         converged=converged,
         identifiable="" if identifiable is None else identifiable,
         steps=steps,
+        error="",
         time_s=time_s,
         time_repeats=n,
         first_call_s=first_s,
@@ -144,7 +153,9 @@ def _row(config, method, case, time_s, n, first_s, compile_s, *, alpha, specular
     )
 
 
-def _summary(rows) -> str:
+def summary(rows) -> str:
+    if rows and rows[0]["error"]:
+        return f"raised {rows[0]['error']}"
     time_ms = 1e3 * float(np.median([r["time_s"] for r in rows]))
     worst = max(r["alpha_err"] for r in rows)
     ok = sum(bool(r["converged"]) for r in rows)
@@ -152,69 +163,3 @@ def _summary(rows) -> str:
     compile_text = "" if math.isnan(compile_s) else f", compile {compile_s:.1f} s"
     return (f"{time_ms:.3g} ms, worst alpha err {worst:.1e}, "
             f"{ok}/{len(rows)} converged{compile_text}")
-
-
-def run_configs(configs, repeats: Repeats, progress: Progress) -> list[dict]:
-    """Run configs in this process, one progress line each."""
-    rows = []
-    for config in configs:
-        config_rows = run_config(config, repeats)
-        progress.step(f"sweep {config.label()}: {_summary(config_rows)}")
-        rows.extend(config_rows)
-    return rows
-
-
-def run_in_subprocess(configs, repeats: Repeats, progress: Progress, workdir,
-                      x64: bool) -> list[dict]:
-    """Run configs in a fresh Python with `JAX_ENABLE_X64` set; rows come back as
-    JSON Lines through a file, progress lines go straight to stderr."""
-    if not configs:
-        return []
-    plan_path = os.path.join(workdir, f"plan-x64-{int(x64)}.json")
-    rows_path = os.path.join(workdir, f"rows-x64-{int(x64)}.jsonl")
-    plan = dict(
-        configs=[dataclasses.asdict(c) for c in configs],
-        repeats=dataclasses.asdict(repeats),
-        total=progress.total,
-        done=progress.done,
-        elapsed=time.perf_counter() - progress.start,
-    )
-    with open(plan_path, "w") as file:
-        json.dump(plan, file)
-    env = dict(os.environ, JAX_ENABLE_X64="1" if x64 else "0")
-    command = [sys.executable, "-m", "fitshade.bench.sweep", plan_path, rows_path]
-    done = subprocess.run(command, env=env)
-    rows = []
-    if os.path.exists(rows_path):
-        with open(rows_path) as file:
-            rows = [json.loads(line) for line in file if line.strip()]
-        os.remove(rows_path)
-    os.remove(plan_path)
-    if done.returncode != 0:
-        raise RuntimeError(f"the sweep subprocess failed (exit {done.returncode})")
-    progress.done += len(configs)
-    return rows
-
-
-def _worker(plan_path: str, rows_path: str) -> int:
-    with open(plan_path) as file:
-        plan = json.load(file)
-    configs = [
-        Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in c.items()})
-        for c in plan["configs"]
-    ]
-    repeats = Repeats(**plan["repeats"])
-    progress = Progress(plan["total"], time.perf_counter() - plan["elapsed"],
-                        plan["done"])
-    with open(rows_path, "w") as out:
-        for config in configs:
-            config_rows = run_config(config, repeats)
-            progress.step(f"sweep {config.label()}: {_summary(config_rows)}")
-            for row in config_rows:
-                out.write(json.dumps(row) + "\n")
-            out.flush()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_worker(*sys.argv[1:3]))
