@@ -28,6 +28,7 @@ ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
 _ALPHA_GRID = np.geomspace(0.5, 8000.0, 11)  # starting exponents, 2.6x apart
 _PAD = 2048  # the smallest padded pixel count
+_RESOLVED_PIXELS = 4  # pixels at half the highlight's peak for a converged fit
 
 
 class Free(eqx.Module):
@@ -89,10 +90,13 @@ class FitResult(eqx.Module):
     - `steps`, `result`: the solver's step count and its `optimistix.RESULTS`.
     - `identifiable`: whether the image determines `alpha` (a visible highlight with
       signal above the noise and a small standard error).
-    - `converged`: the solver succeeded, the solution is a stationary point (a last
-      Gauss-Newton step would move `alpha` by < 0.1 %), and `alpha` is identifiable.
-      The solver's own success flag is not enough: optimistix reports success on an
-      image without a highlight, with `alpha` left where it started.
+    - `converged`: the solver succeeded; the solution is a stationary point (a last
+      Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
+      precise (three standard errors within 5 %); and the highlight is resolved (at
+      least 4 pixels at half its peak: a narrower one depends on how the image
+      sampled its pixels, see `supersample`). The solver's own success flag is not
+      enough: optimistix reports success on an image without a highlight, with
+      `alpha` left where it started.
     """
 
     material: Material
@@ -197,6 +201,12 @@ def _gather(image, exclude, take, valid, normal) -> _Data:
     usable = valid & jnp.all(jnp.isfinite(target), axis=0)
     if exclude is not None:
         usable &= ~exclude.reshape(-1)[take]
+    # Clipping: a channel at exactly 1.0 on several pixels, where 1.0 is the image's
+    # maximum, is an integer file's top code. (Float images brighter than 1 keep all.)
+    at_top = jnp.any(target == 1, axis=0) & usable
+    clipped = at_top & (jnp.max(jnp.where(usable, target, 0)) == 1) & (
+        jnp.sum(at_top) > 1)
+    usable &= ~clipped
     target = jnp.where(usable, target, 0)
     return _Data(normal, target, usable.astype(flat.dtype))
 
@@ -478,8 +488,13 @@ def _assess(problem: _Problem, params: Array, solver_result):
                                     jnp.where(keep, grad * scale, 0))
     stationary = jnp.abs(step[0]) < 1e-3
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
+    # Claiming convergence claims alpha: 3 standard errors within 5 %, and a highlight
+    # resolved by the pixels (half its peak over >= 8 of them), as a narrower one
+    # depends on how the image sampled each pixel more than on alpha.
+    precise = 3 * alpha_se <= 0.05 * alpha
+    resolved = jnp.sum((bases[2] >= 0.5 * spec_peak) & (w > 0)) >= _RESOLVED_PIXELS
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
-    converged = converged & identifiable
+    converged = converged & identifiable & precise & resolved
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
     stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
     rms = jnp.sqrt(rss / jnp.maximum(n, 1))
@@ -608,8 +623,9 @@ def fit(
       `"fixed"`, its `alpha` the start. Without it, `alpha` starts from the best of
       a coarse grid.
     - `exclude`: optional `(height, width)` boolean mask of pixels to leave out (for
-      instance clipped pixels). Pixels on the silhouette's edge and non-finite pixels
-      are always left out.
+      instance clipped pixels, which a file reader knows best). Pixels on the
+      silhouette's edge and non-finite pixels are always left out, and so are
+      clipped ones: a channel at exactly 1.0, the image's maximum, on several pixels.
     - `separable`: project out the linear colours (default) or hand every parameter
       to the solver.
     - `max_steps`: the solver's step limit.

@@ -50,7 +50,10 @@ def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
     assert abs(float(result.material.alpha) / alpha - 1) <= 1e-3
     assert np.abs(np.asarray(result.material.specular) - SPECULAR).max() <= 5e-3
     assert np.abs(np.asarray(result.material.diffuse) - DIFFUSE).max() <= 5e-3
-    assert bool(result.converged) and bool(result.identifiable)
+    assert bool(result.identifiable)
+    # Up to 300 the highlight spans enough pixels at this size to claim convergence.
+    if alpha <= 300:
+        assert bool(result.converged)
 
 
 def _noisy_cases(count=24, seed=1):
@@ -92,6 +95,21 @@ def test_converged_fits_recovered_alpha(noisy_fits):
 
 
 # ------------------------------------------------------------- identifiability
+
+
+def test_clipped_pixels_are_left_out_by_default():
+    linear = reference("phong", 30.0, specular=(2.0, 1.8, 1.6))
+    image = np.minimum(linear, 1.0).astype(np.float32)
+    assert (image == 1).any(-1).sum() > 20
+    result = fs.fit(image, scene(), fs.Phong())
+    assert abs(float(result.material.alpha) / 30.0 - 1) < 1e-3
+
+
+def test_under_resolved_highlight_is_not_converged():
+    # A Phong highlight about a pixel wide: alpha is not claimed.
+    image = reference("phong", 3000.0).astype(np.float32)
+    result = fs.fit(image, scene(), fs.Phong())
+    assert bool(result.identifiable) and not bool(result.converged)
 
 
 def test_no_highlight_is_not_identifiable():

@@ -27,10 +27,11 @@ from fitshade.bench.methods import METHODS, method_named
 SIZE = 64
 OPTX_METHODS = tuple(m.name for m in METHODS if not m.is_peer)
 
-# The bench's grid, coarse: at 256 px even α = 5000 spreads over a few pixels, so a
-# failure there would be the method's, not the image's.
+# The bench's grid, coarse: at 384 px even α = 5000 spreads over several pixels (the
+# fit claims no α from a highlight with fewer than 4 at half its peak), so a failure
+# there would be the method's, not the image's.
 DEFAULT_GRID = stability.Grid(
-    size=256,
+    size=384,
     true_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
     angles=(0.0, 30.0, 60.0, 85.0),
 )
@@ -38,7 +39,7 @@ DEFAULT_GRID = stability.Grid(
 # near to far.
 SMALL_GRID = stability.Grid(
     size=SIZE,
-    true_alphas=(1.0, 10.0, 100.0, 300.0),
+    true_alphas=(1.0, 10.0, 30.0, 100.0),
     init_alphas=(1.0, 30.0, 1000.0, 5000.0),
     angles=(0.0, 60.0, 85.0),
 )
@@ -169,7 +170,7 @@ def test_alpha_near_5000_on_a_small_image_is_reported(alpha, angle):
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])
-@pytest.mark.parametrize("alpha", [3.0, 30.0, 300.0])
+@pytest.mark.parametrize("alpha", [3.0, 30.0, 100.0])
 def test_float32_tiny_tolerances_terminate_honestly(noise, alpha):
     tiny = optx.LevenbergMarquardt(rtol=1e-7, atol=1e-7)
     case = cases.Case("phong", SIZE, alpha, 30.0, noise=noise, seed=6)
@@ -185,9 +186,11 @@ def test_float32_tiny_tolerances_terminate_honestly(noise, alpha):
 @pytest.mark.parametrize(("alpha", "angle"), [(300.0, 0.0), (300.0, 60.0),
                                               (1000.0, 85.0)])
 def test_highlight_of_a_few_pixels(alpha, angle):
-    """1/e radius about 1 pixel: exact data give α exactly; noisy data honestly."""
+    """1/e radius about 1 pixel: exact data give α exactly (whether the fit claims
+    it depends on the pixels at half the peak, at least 4); noisy data honestly."""
     result, error = _fit(cases.Case("phong", SIZE, alpha, angle))
-    assert bool(result.converged) and error < 1e-4
+    assert error < 1e-4 and bool(result.identifiable)
+    assert _honest(result, error)
     noisy, noisy_error = _fit(cases.Case("phong", SIZE, alpha, angle, noise=0.01,
                                          seed=3))
     assert _honest(noisy, noisy_error)
@@ -206,13 +209,6 @@ def test_half_clipped_highlight_with_the_clipped_pixels_excluded():
     assert error < 0.02
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="false success: fit leaves clipped pixels in unless exclude= is given "
-    "(issue 3 says they are left out by default). 64x64 phong, alpha 30, light 30 "
-    "deg, specular (2.0, 1.8, 1.6), 8-bit sRGB sigma 0.01 seed 4, 48 pixels at code "
-    "255: alpha 18.9 (37 % low) with converged=True",
-)
 def test_half_clipped_highlight_without_exclude_is_not_a_false_success():
     result, error = _fit(_CLIPPED, use_exclude=False)
     assert _honest(result, error)
@@ -235,39 +231,17 @@ def test_noise_sigma_005(alpha, seed):
     assert _honest(result, error)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="false success: 64x64 phong, alpha 100, light 30 deg, 8-bit sRGB with "
-    "sigma 0.05 (seed 2): alpha 93.9 (6.1 % low) with converged=True; its stderr is "
-    "4.2 (4.5 %), which the identifiability test (stderr < 10 % of alpha) accepts, "
-    "so a 1.4-sigma deviation passes as converged",
-)
 def test_noise_sigma_005_alpha_100_is_not_a_false_success():
     result, error = _fit(cases.Case("phong", SIZE, 100.0, 30.0, noise=0.05, seed=2))
     assert _honest(result, error)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="false success: a 2x2 supersampled render (noiseless, 64x64 phong, alpha "
-    "1000, light 85 deg) gives alpha 782 (22 % low) with converged=True and stderr "
-    "1.3: the fit point-samples pixel centres while the image averages each pixel, "
-    "and nothing checks the misfit against the residual level",
-)
 def test_supersampled_narrow_highlight_is_not_a_false_success():
     case = cases.Case("phong", SIZE, 1000.0, 85.0, supersample=2)
     result, error = _fit(case)
     assert _honest(result, error)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="false success: the bench's noisy stability map, 256x256 phong, true alpha "
-    "5000, light 0 deg from the viewer, sigma 0.01 8-bit sRGB, 2x2 supersampled "
-    "(seed 4), default solver and start: alpha 4584 (8.3 % low) with converged=True "
-    "and stderr 81 (1.8 %): the same supersampling bias (at 85 deg, seed 3004: "
-    "4585)",
-)
 def test_noisy_alpha_5000_on_256_pixels_is_not_a_false_success():
     grid = dataclasses.replace(DEFAULT_GRID, noise=0.01)
     result, error = _fit(grid.case(DEFAULT_GRID.true_alphas[-1], 0.0))
