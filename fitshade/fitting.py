@@ -28,7 +28,7 @@ ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
 _ALPHA_GRID = np.geomspace(0.5, 8000.0, 11)  # starting exponents, 2.6x apart
 _PAD = 2048  # the smallest padded pixel count
-_RESOLVED_PIXELS = 4  # pixels at half the highlight's peak for a converged fit
+_SAMPLING_TOLERANCE = 0.04  # largest change of log alpha with another pixel sampling
 
 
 class Free(eqx.Module):
@@ -92,11 +92,11 @@ class FitResult(eqx.Module):
       signal above the noise and a small standard error).
     - `converged`: the solver succeeded; the solution is a stationary point (a last
       Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
-      precise (three standard errors within 5 %); and the highlight is resolved (at
-      least 4 pixels at half its peak: a narrower one depends on how the image
-      sampled its pixels, see `supersample`). The solver's own success flag is not
-      enough: optimistix reports success on an image without a highlight, with
-      `alpha` left where it started.
+      precise (three standard errors within 5 %); and it does not hang on the pixel
+      sampling (another sampling of each pixel would move it by < 4 %: a
+      highlight a few pixels wide fails this, see `supersample`). The solver's own
+      success flag is not enough: optimistix reports success on an image without a
+      highlight, with `alpha` left where it started.
     """
 
     material: Material
@@ -114,6 +114,7 @@ class _Data(eqx.Module):
     """The pixels that enter a fit, gathered once: one row per pixel."""
 
     normal: Array  # (S, P, 3): S = K² sub-samples per pixel
+    other_normal: Array  # (S', P, 3): another sampling, for the sampling check
     target: Array  # (3, P): channels first, so per-channel sums run along pixels
     weight: Array  # (P,) 1 for used pixels, 0 for padding and excluded pixels
 
@@ -181,21 +182,30 @@ def _geometry(scene: Scene, supersample: int = 1):
         if len(_GEOMETRY_CACHE) >= 32:
             _GEOMETRY_CACHE.pop(next(iter(_GEOMETRY_CACHE)))
         index, normal = _orthographic_normals(scene, supersample)
+        # Another sampling (2×2 for pixel centres, else half as many per side), to
+        # measure how much alpha depends on how pixels are sampled.
+        _, other = _orthographic_normals(
+            scene, 2 if supersample == 1 else supersample // 2
+        )
         padded = _padded_size(index.size)
         take = np.zeros(padded, dtype=np.int32)
         take[: index.size] = index
         valid = np.arange(padded) < index.size
-        normal = np.concatenate(
-            [normal, np.zeros((normal.shape[0], padded - index.size, 3))], axis=1
-        )
-        normal[..., 2] += ~valid  # padding gets the benign normal (0, 0, 1)
+
+        def pad(normals):
+            normals = np.concatenate(
+                [normals, np.zeros((normals.shape[0], padded - index.size, 3))], 1
+            )
+            normals[..., 2] += ~valid  # padding gets the benign normal (0, 0, 1)
+            return jnp.asarray(normals)
+
         _GEOMETRY_CACHE[key] = (
-            jnp.asarray(take), jnp.asarray(valid), jnp.asarray(normal)
+            jnp.asarray(take), jnp.asarray(valid), pad(normal), pad(other)
         )
     return _GEOMETRY_CACHE[key]
 
 
-def _gather(image, exclude, take, valid, normal) -> _Data:
+def _gather(image, exclude, take, valid, normal, other) -> _Data:
     flat = image.reshape(-1, 3)
     target = flat[take].T
     usable = valid & jnp.all(jnp.isfinite(target), axis=0)
@@ -208,7 +218,7 @@ def _gather(image, exclude, take, valid, normal) -> _Data:
         jnp.sum(at_top) > 1)
     usable &= ~clipped
     target = jnp.where(usable, target, 0)
-    return _Data(normal, target, usable.astype(flat.dtype))
+    return _Data(normal, other, target, usable.astype(flat.dtype))
 
 
 # ------------------------------------------------------------------------ the model
@@ -488,11 +498,22 @@ def _assess(problem: _Problem, params: Array, solver_result):
                                     jnp.where(keep, grad * scale, 0))
     stationary = jnp.abs(step[0]) < 1e-3
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
-    # Claiming convergence claims alpha: 3 standard errors within 5 %, and a highlight
-    # resolved by the pixels (half its peak over >= 8 of them), as a narrower one
-    # depends on how the image sampled each pixel more than on alpha.
+    # Claiming convergence claims alpha: 3 standard errors within 5 %, and alpha must
+    # not hang on the pixel sampling: another sampling of each pixel (2×2 for pixel
+    # centres, else half as many samples per side) would move it (one Gauss-Newton
+    # step) by < 4 %. A highlight only a few pixels wide fails this, as its alpha
+    # depends on how the image averaged its pixels (see `supersample`).
     precise = 3 * alpha_se <= 0.05 * alpha
-    resolved = jnp.sum((bases[2] >= 0.5 * spec_peak) & (w > 0)) >= _RESOLVED_PIXELS
+    other_lobe = _lobe_for(data.other_normal, _light(problem, offset), problem.model)
+    shift = (_predict(colours, _bases(other_lobe, log_alpha))
+             - _predict(colours, bases)) * w
+    shift_grad = jnp.concatenate([
+        jac_nl.reshape(k_nl, -1) @ shift.reshape(-1),
+        tie.T @ (weighted_bases @ shift.T).reshape(9),
+    ])
+    sampling_step = scale * jnp.linalg.solve(bounded + 1e-7 * eye,
+                                             jnp.where(keep, shift_grad * scale, 0))
+    resolved = jnp.abs(sampling_step[0]) < _SAMPLING_TOLERANCE
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
     converged = converged & identifiable & precise & resolved
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
@@ -522,8 +543,9 @@ def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, model, free,
     separable, solver, max_steps,
 ) -> FitResult:
-    take, valid, normal = geometry
-    data = _gather(image, exclude, take, valid, normal.astype(image.dtype))
+    take, valid, normal, other = geometry
+    data = _gather(image, exclude, take, valid, normal.astype(image.dtype),
+                   other.astype(image.dtype))
     problem = _problem(data, light0, init_colours, model, free, separable)
     params0 = _start(problem, init_alpha)
     if isinstance(solver, optx.AbstractMinimiser):

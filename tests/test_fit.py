@@ -51,8 +51,9 @@ def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
     assert np.abs(np.asarray(result.material.specular) - SPECULAR).max() <= 5e-3
     assert np.abs(np.asarray(result.material.diffuse) - DIFFUSE).max() <= 5e-3
     assert bool(result.identifiable)
-    # Up to 300 the highlight spans enough pixels at this size to claim convergence.
-    if alpha <= 300:
+    # Up to 100 the highlight spans enough pixels at this size that alpha does not
+    # hang on the pixel sampling, so the fit claims convergence.
+    if alpha <= 100:
         assert bool(result.converged)
 
 

@@ -27,11 +27,11 @@ from fitshade.bench.methods import METHODS, method_named
 SIZE = 64
 OPTX_METHODS = tuple(m.name for m in METHODS if not m.is_peer)
 
-# The bench's grid, coarse: at 384 px even α = 5000 spreads over several pixels (the
-# fit claims no α from a highlight with fewer than 4 at half its peak), so a failure
+# The bench's grid, coarse: at 512 px even α = 5000 spreads over enough pixels (the
+# fit claims no α that hangs on how pixels are sampled), so a failure
 # there would be the method's, not the image's.
 DEFAULT_GRID = stability.Grid(
-    size=384,
+    size=512,
     true_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
     angles=(0.0, 30.0, 60.0, 85.0),
 )
