@@ -456,10 +456,14 @@ def _assess(problem: _Problem, params: Array, solver_result):
     colour_colour = jnp.kron(gram, jnp.eye(3, dtype=dtype))
     jtj = jnp.block([[nl_nl, nl_colour @ tie], [tie.T @ nl_colour.T,
                                                 tie.T @ colour_colour @ tie]])
-    grad = jnp.concatenate([
-        jac_nl.reshape(k_nl, -1) @ residual.reshape(-1),
-        tie.T @ (weighted_bases @ residual.T).reshape(9),
-    ])
+
+    def transpose_jacobian(r):
+        """`Jᵀ r` for a weighted (3, P) array `r`, in the free parameters."""
+        return jnp.concatenate([
+            jac_nl.reshape(k_nl, -1) @ r.reshape(-1),
+            tie.T @ (weighted_bases @ r.T).reshape(9),
+        ])
+
     k = jtj.shape[0]
     pixels = jnp.sum(w)
     n = 3 * pixels
@@ -487,33 +491,29 @@ def _assess(problem: _Problem, params: Array, solver_result):
         & (signal > 1e-3 * level)
         & (alpha_se < 0.1 * alpha)
     )
-    # Stationary: one more Gauss-Newton step would move log alpha by < 1e-3. Colours
-    # held at their bound (zero) stay there, so they are left out of that step.
-    free_colours = jnp.max(tie * colours[:, None], axis=0)  # each tie's value
-    at_bound = jnp.concatenate([jnp.zeros(k_nl, bool), free_colours <= 0])
-    keep = ~at_bound
-    bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
-                        eye)
-    step = scale * jnp.linalg.solve(bounded + 1e-7 * eye,
-                                    jnp.where(keep, grad * scale, 0))
-    stationary = jnp.abs(step[0]) < 1e-3
-    finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
-    # Claiming convergence claims alpha: 3 standard errors within 5 %, and alpha must
-    # not hang on the pixel sampling: another sampling of each pixel (2×2 for pixel
-    # centres, else half as many samples per side) would move it (one Gauss-Newton
-    # step) by < 4 %. A highlight only a few pixels wide fails this, as its alpha
-    # depends on how the image averaged its pixels (see `supersample`).
-    precise = 3 * alpha_se <= 0.05 * alpha
+    # Two Gauss-Newton steps, from one solve. Colours held at their bound (zero)
+    # stay there, so they are left out of both.
+    # - Stationary: a step on the residual would move log alpha by < 1e-3.
+    # - Claiming convergence claims alpha, so it must not hang on the pixel sampling:
+    #   a step towards another sampling of each pixel (2×2 for pixel centres, else
+    #   half as many samples per side) moves it by < 4 %. A highlight only a few
+    #   pixels wide fails this, as its alpha depends on how the image averaged its
+    #   pixels (see `supersample`).
     other_lobe = _lobe_for(data.other_normal, _light(problem, offset), problem.model)
     shift = (_predict(colours, _bases(other_lobe, log_alpha))
              - _predict(colours, bases)) * w
-    shift_grad = jnp.concatenate([
-        jac_nl.reshape(k_nl, -1) @ shift.reshape(-1),
-        tie.T @ (weighted_bases @ shift.T).reshape(9),
-    ])
-    sampling_step = scale * jnp.linalg.solve(bounded + 1e-7 * eye,
-                                             jnp.where(keep, shift_grad * scale, 0))
-    resolved = jnp.abs(sampling_step[0]) < _SAMPLING_TOLERANCE
+    free_colours = jnp.max(tie * colours[:, None], axis=0)  # each tie's value
+    keep = jnp.concatenate([jnp.ones(k_nl, bool), free_colours > 0])
+    bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
+                        eye)
+    gradients = jnp.stack([transpose_jacobian(residual), transpose_jacobian(shift)], 1)
+    steps = scale[:, None] * jnp.linalg.solve(
+        bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
+    )
+    stationary = jnp.abs(steps[0, 0]) < 1e-3
+    resolved = jnp.abs(steps[0, 1]) < _SAMPLING_TOLERANCE
+    precise = 3 * alpha_se <= 0.05 * alpha
+    finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
     converged = converged & identifiable & precise & resolved
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])

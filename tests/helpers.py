@@ -1,21 +1,9 @@
-"""Shared cases for the tests: models, solvers, scenes, and comparison helpers."""
-
-import jax
-import jax.numpy as jnp
-import numpy as np
-import optimistix as optx
+"""Shared cases for the tests: models and the scenes compared with data_synth."""
 
 import fitshade as fs
 
 MODELS = (fs.Phong(), fs.Blinn())
 MODEL_NAMES = ("phong", "blinn")
-
-# Solvers whose fits the tests hold to fitshade's accuracy targets.
-SOLVERS = (
-    fs.default_solver(),
-    optx.Dogleg(rtol=1e-4, atol=1e-5),
-    optx.BFGS(rtol=1e-5, atol=1e-6),
-)
 
 # Scenes for comparing the JAX renderer with data_synth's reference: keyword
 # arguments for both (fitshade objects are built from them by `scene_from`).
@@ -65,16 +53,3 @@ def reference_kwargs(case: dict, model: str) -> dict:
         kwargs["camera"] = "perspective"
         kwargs["camera_distance"] = case["camera_distance"]
     return kwargs
-
-
-def tree_allclose(a, b, *, rtol=1e-5, atol=1e-8) -> bool:
-    leaves_a, leaves_b = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
-    return len(leaves_a) == len(leaves_b) and all(
-        np.allclose(x, y, rtol=rtol, atol=atol) for x, y in zip(leaves_a, leaves_b)
-    )
-
-
-def finite_difference_jvp(fn, x, tangent, *, step=1e-6):
-    """Central finite difference of `fn` at `x` along `tangent`."""
-    x, tangent = jnp.asarray(x), jnp.asarray(tangent)
-    return (fn(x + step * tangent) - fn(x - step * tangent)) / (2 * step)

@@ -10,14 +10,17 @@ import fitshade as fs
 from fitshade.models import model_named
 
 
-def _interior(case, margin=1.5):
-    """Pixels whose footprint is well inside the silhouette (any camera)."""
-    width, height = case["size"]
-    hits = data_synth.coverage(width, height, case["sphere"], supersample=4,
+def _coverage(case):
+    """data_synth's share of each pixel's 4×4 samples that hit the sphere."""
+    return data_synth.coverage(*case["size"], case["sphere"], supersample=4,
                                camera="perspective" if "camera_distance" in case
                                else "orthographic",
                                camera_distance=case.get("camera_distance", 5.0))
-    inside = hits == 1
+
+
+def _interior(case, margin=1.5):
+    """Pixels whose footprint is well inside the silhouette (any camera)."""
+    inside = _coverage(case) == 1
     # Shrink by `margin` pixels so edge pixels never count.
     for _ in range(int(np.ceil(margin))):
         inside[1:, :] &= inside[:-1, :]
@@ -40,11 +43,7 @@ def test_render_matches_reference(model, case):
     error = np.abs(ours - reference)[interior]
     assert error.max() <= 2e-6
     # Outside the sphere: the background, exactly.
-    outside = data_synth.coverage(*case["size"], case["sphere"], supersample=4,
-                                  camera="perspective" if "camera_distance" in case
-                                  else "orthographic",
-                                  camera_distance=case.get("camera_distance", 5.0))
-    assert np.all(ours[outside == 0] == 0)
+    assert np.all(ours[_coverage(case) == 0] == 0)
 
 
 @pytest.mark.parametrize("model", MODEL_NAMES)
