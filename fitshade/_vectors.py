@@ -39,3 +39,12 @@ def lobe_from_gap(gap: Array, exponent: Array) -> Array:
     positive = gap < 1 - tiny(gap.dtype)
     safe_gap = jnp.where(positive, gap, 0)
     return jnp.where(positive, jnp.exp(exponent * jnp.log1p(-safe_gap)), 0)
+
+
+def mean_samples(x: Array) -> Array:
+    """The mean over the leading (sub-sample) axis, written as a sum of slices: XLA on
+    CPU reduces a short major axis some thirty times slower."""
+    total = x[0]
+    for i in range(1, x.shape[0]):
+        total = total + x[i]
+    return total / x.shape[0]

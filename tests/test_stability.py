@@ -13,7 +13,6 @@ its reason: the defect stays visible, and the mark must go once it is fixed.
 import dataclasses
 import time
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -113,14 +112,15 @@ def test_no_method_gives_a_false_success(small_map, name):
 
 
 def test_gauss_newton_fails_from_a_far_start(small_map):
-    """Undamped Gauss-Newton from α0 = 5000 overshoots (α collapses towards 0) at
-    every true α and angle of the grid; from α0 <= 30 it succeeds everywhere."""
+    """Undamped Gauss-Newton from α0 = 5000 overshoots (α runs off towards 0 or
+    infinity) at every true α and angle of the grid; from α0 <= 30 it succeeds
+    everywhere."""
     rows = small_map("GaussNewton")
     far = [r for r in rows if r["alpha_init"] == 5000.0]
     near = [r for r in rows if r["alpha_init"] <= 30.0]
     assert len(far) == 12 and len(near) == 24
     assert all(r["outcome"] == "failure" for r in far)
-    assert all(r["alpha_fit"] < 1.0 for r in far)
+    assert all(not (0.5 < r["alpha_fit"] / r["alpha_true"] < 2) for r in far)
     assert all(r["outcome"] == "correct" for r in near)
 
 
@@ -133,17 +133,10 @@ def test_adam_never_claims_convergence(small_map):
     assert np.median([r["alpha_err"] for r in failures]) < 0.05
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=eqx.EquinoxRuntimeError,
-    reason="fitshade bug: fit with optx.IndirectLevenbergMarquardt(rtol=1e-4, "
-    "atol=1e-5), float32, 64x64 phong, sphere (32, 32, 28.8), light 60 deg from the "
-    "viewer, true alpha 10, init=Material(5000) raises EquinoxRuntimeError ('A linear "
-    "solver received non-finite (NaN or inf) input') from lineax inside the solver's "
-    "inner root find instead of returning converged=False (throw=False does not "
-    "cover it); also at 85 deg for true alpha 1..300",
-)
 def test_indirect_lm_from_a_far_start_returns_a_result():
+    """Once a lineax crash inside the solver's inner root find (non-finite input
+    from a far start); the solver now sees a residual of a few well-scaled numbers.
+    """
     case = cases.Case("phong", SIZE, 10.0, 60.0)
     result, error = _fit(case, "IndirectLM", init=5000.0)
     assert _honest(result, error)

@@ -1,0 +1,112 @@
+"""Standard errors and the `identifiable` and `converged` flags at a solution.
+
+The solver's own success flag is not enough: optimistix reports success on an image
+without a highlight, with `alpha` left where it started. Everything here comes from
+one evaluation at the solution and one pass with another pixel sampling.
+"""
+
+import jax.numpy as jnp
+import optimistix as optx
+
+from ._projection import (
+    Problem, colour_map, derivative, evaluate, features, light, nonlinear_count,
+    pixel_sums, split,
+)
+from ._vectors import tiny
+from .rendering import Material
+
+SAMPLING_TOLERANCE = 0.04  # largest change of log alpha with another pixel sampling
+
+
+def assess(problem: Problem, params, solver_result):
+    """`(material, stderr, light, rms, pixels, identifiable, converged)`.
+
+    The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
+    the light offsets, the free colours), whatever the solver saw: its colour block is
+    the bases' Gram matrix, and only the ≤ 3 nonlinear directions need derivatives.
+    """
+    dtype = params.dtype
+    free = problem.free
+    pixels = jnp.sum(problem.pixels.weight)
+    n = nonlinear_count(free)
+    log_alpha, offset, z = split(problem, params)
+    tie, fixed = colour_map(free, dtype)  # (9, n_colour)
+    given = None if z is None else tie @ z + fixed * problem.init_colours
+    e = evaluate(problem, params[:n], given)
+    colours = e.colours
+    kron = jnp.kron(e.gram, jnp.eye(3, dtype=dtype))
+    jtj = jnp.block([[e.d_d, e.x_d @ tie], [tie.T @ e.x_d.T, tie.T @ kron @ tie]])
+
+    f = e.features
+    w = problem.pixels.weight[: f.spec.size]  # the lit rows
+
+    def transpose_jacobian(r, dark_x_r):
+        """`Jᵀ r` in the free parameters, for a weighted `(3, L)` array `r` on the
+        lit rows and `Xᵀr` on the dark rows."""
+        big_d = derivative(f, colours)
+        rows = [sum(big_d[j, c] * r[c] for c in range(3)) for j in range(n)]
+        rows += [r[c] for c in range(3)]  # the basis 1
+        rows += [b * r[c] for b in (f.diffuse, f.spec) for c in range(3)]
+        sums = pixel_sums(rows)
+        return jnp.concatenate([sums[:n], tie.T @ (sums[n:] + dark_x_r)])
+
+    k = jtj.shape[0]
+    count = 3 * pixels
+    sigma2 = e.squares / jnp.maximum(count - k, 1)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
+    eye = jnp.eye(k, dtype=dtype)
+    inverse = jnp.linalg.solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
+    inverse = inverse * scale[:, None] * scale
+    free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
+    alpha = jnp.exp(log_alpha)
+    alpha_se = alpha * free_se[0]
+    colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
+    colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
+    colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
+
+    # Identifiable: the highlight's shoulder is seen, its signal stands above the
+    # noise and the image's own level, and alpha's standard error is small.
+    spec_peak = jnp.max(jnp.where(w > 0, f.spec, 0))
+    signal = jnp.max(colours[6:9]) * spec_peak
+    level = jnp.max(jnp.abs(problem.pixels.target))
+    identifiable = (
+        (spec_peak >= 0.25)
+        & (signal > 5 * jnp.sqrt(sigma2))
+        & (signal > 1e-3 * level)
+        & (alpha_se < 0.1 * alpha)
+    )
+    # Two Gauss-Newton steps, from one solve. Colours held at their bound (zero)
+    # stay there, so they are left out of both.
+    # - Stationary: a step on the residual would move log alpha by < 1e-3.
+    # - Claiming convergence claims alpha, so it must not hang on the pixel sampling:
+    #   a step towards another sampling of each pixel (2×2 for pixel centres, else
+    #   half as many samples per side) moves it by < 4 %. A highlight only a few
+    #   pixels wide fails this, as its alpha depends on how the image averaged its
+    #   pixels (see `supersample`).
+    other = features(problem, params[:n], other=True)
+    shift = (colours[3:6, None] * (other.diffuse - f.diffuse)
+             + colours[6:9, None] * (other.spec - f.spec)) * w
+    dark_shift = jnp.zeros(9, dtype)
+    if problem.dark is not None:  # only the diffuse basis changes on the dark rows
+        dark_shift = jnp.concatenate([problem.dark.shift[:, None] * colours[3:6],
+                                      jnp.zeros((1, 3), dtype)]).reshape(9)
+    free_colours = jnp.max(tie * colours[:, None], axis=0)  # each tie's value
+    keep = jnp.concatenate([jnp.ones(n, bool), free_colours > 0])
+    bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
+                        eye)
+    gradient = jnp.concatenate([e.d_r, tie.T @ e.x_r])
+    gradients = jnp.stack([gradient, transpose_jacobian(shift, dark_shift)], 1)
+    steps = scale[:, None] * jnp.linalg.solve(
+        bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
+    )
+    stationary = jnp.abs(steps[0, 0]) < 1e-3
+    resolved = jnp.abs(steps[0, 1]) < SAMPLING_TOLERANCE
+    precise = 3 * alpha_se <= 0.05 * alpha
+    finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
+    converged = (solver_result == optx.RESULTS.successful) & finite & stationary
+    converged = converged & identifiable & precise & resolved
+    material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
+    stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
+    rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
+    return (material, stderr, light(problem, offset), rms, pixels, identifiable,
+            converged)

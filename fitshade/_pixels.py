@@ -1,0 +1,227 @@
+"""The pixels a fit uses and their geometry, computed once per scene and cached.
+
+The fit supports the orthographic camera and a directional light, where `L` and `V`
+are one vector each: a pixel's geometry is its sub-sample normals, and for a light
+held fixed the whole per-pixel part of the lobe (`log` of its cosine) is a constant
+that every solver step reuses.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array
+from ._vectors import dot, mean_samples, tiny
+from .models import AbstractSpecular
+from .scene import Directional, Orthographic, Scene
+
+_PAD = 1024  # the smallest padded pixel count
+_START_PIXELS = 2048  # how many pixels the starting-exponent grid looks at
+_NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
+
+
+class Lobe(eqx.Module):
+    """What the light sets per pixel: `max(N·L, 0)` and `log` of the lobe cosine (a
+    large negative number where the lobe is 0), so that `spec = exp(alpha*log)`."""
+
+    cos_light: Array  # (P,) averaged over the pixel's sub-samples
+    log_cosine: Array  # (S, P) per sub-sample
+
+
+class Geometry(eqx.Module):
+    """The interior pixels of one scene, padded to a size shared by similar scenes.
+
+    `lobe` and `other_lobe` hold the fixed light's per-pixel lobe for the pixel
+    sampling of the fit (`K×K` sub-samples) and for another sampling (2×2 for pixel
+    centres, else half as many per side), which measures how much `alpha` depends on
+    the sampling. The rows are ordered so that the pixels with a lobe come first:
+    on the rest (often half the sphere) spec is 0 for every `alpha`, and the fit
+    sums them once. `start` picks the pixels the starting grid looks at.
+    """
+
+    take: Array  # (P,) flat pixel index of each row (0 for padding)
+    valid: Array  # (P,) False for padding
+    normal: Array  # (S, P, 3)
+    other_normal: Array  # (S', P, 3)
+    lobe: Lobe  # cos_light (P,), log_cosine (S, L) for the first L rows
+    other_lobe: Lobe
+    start: Array  # (≤ _START_PIXELS,) rows for the starting grid
+
+    @property
+    def lit(self) -> int:
+        """`L`: the rows that may hold a lobe come first; the rest have none."""
+        return self.lobe.log_cosine.shape[1]
+
+
+def orthographic_normals(scene: Scene, supersample: int):
+    """Interior pixel indices and their sub-sample normals, in NumPy (float64).
+
+    The orthographic geometry is a closed form: computing it here, once, avoids
+    dozens of small JAX dispatches at start-up. A pixel is interior when its centre
+    and its four corners lie inside the outline.
+    """
+    s = scene.sphere
+    cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
+    x = np.arange(scene.width) + 0.5
+    y = np.arange(scene.height)[:, None] + 0.5
+    inside = (x - cx) ** 2 + (y - cy) ** 2 < r**2
+    for dx in (-0.5, 0.5):
+        for dy in (-0.5, 0.5):
+            inside &= (x + dx - cx) ** 2 + (y + dy - cy) ** 2 < r**2
+    index = np.flatnonzero(inside)
+    rows, columns = np.divmod(index, scene.width)
+    k = supersample
+    offsets = (np.arange(k) + 0.5) / k
+    sub_x = columns[None, None, :] + offsets[None, :, None]  # (1, K, P)
+    sub_y = rows[None, None, :] + offsets[:, None, None]  # (K, 1, P)
+    dx, dy = np.broadcast_arrays(sub_x - cx, cy - sub_y)
+    z = np.sqrt(np.maximum(r**2 - dx**2 - dy**2, 0))
+    normal = np.stack([dx, dy, z], axis=-1) / r  # (K, K, P, 3)
+    return index, normal.reshape(k * k, index.size, 3)
+
+
+def padded_size(count: int, least: int = _PAD) -> int:
+    """Pixel counts padded to steps 19 % apart, so similar spheres share compiled code.
+    """
+    size = least
+    while size < count:
+        size = int(np.ceil(size * 2**0.25 / 256) * 256)
+    return size
+
+
+def lobe_for(normal: Array, light: Array, model: AbstractSpecular) -> Lobe:
+    """The per-pixel lobe for unit `normal`s `(S, P, 3)` and a unit light."""
+    view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
+    cos_light = dot(normal, light)
+    gap = model.gap(normal, light, view)
+    positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
+    log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), _NO_LOBE)
+    return Lobe(mean_samples(jnp.maximum(cos_light, 0)), log_cosine)
+
+
+@eqx.filter_jit
+def _lobes(normal, other_normal, light, model):
+    return lobe_for(normal, light, model), lobe_for(other_normal, light, model)
+
+
+def _start_rows(log_cosine: np.ndarray, count: int) -> np.ndarray:
+    """Rows for the starting grid: the pixels nearest the highlight's peak (half of
+    them) and an even spread of the rest, so a narrow highlight is always seen."""
+    if count <= _START_PIXELS:
+        return np.arange(count)
+    nearest = np.argsort(-np.max(log_cosine[:, :count], axis=0), kind="stable")
+    near = nearest[: _START_PIXELS // 2]
+    rest = np.setdiff1d(np.arange(count), near)
+    spread = rest[np.linspace(0, rest.size - 1, _START_PIXELS - near.size).astype(int)]
+    return np.sort(np.concatenate([near, spread]))
+
+
+def _scene_key(scene: Scene):
+    leaves, treedef = jax.tree_util.tree_flatten(scene)
+    return treedef, tuple(tuple(np.asarray(leaf).ravel().tolist()) for leaf in leaves)
+
+
+_CACHE: dict = {}
+
+
+def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
+             free_light: bool = False) -> Geometry:
+    """The scene's `Geometry` for `model`, in `dtype`; cached per scene."""
+    if not isinstance(scene.camera, Orthographic) or not isinstance(
+        scene.light, Directional
+    ):
+        raise ValueError("fit supports a directional light and the orthographic camera")
+    key = (_scene_key(scene), type(model), supersample, np.dtype(dtype), free_light)
+    if key not in _CACHE:
+        if len(_CACHE) >= 32:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = _build(scene, model, supersample, dtype, free_light)
+    return _CACHE[key]
+
+
+def _build(scene, model, supersample, dtype, free_light) -> Geometry:
+    index, normal = orthographic_normals(scene, supersample)
+    _, other = orthographic_normals(scene, 2 if supersample == 1 else supersample // 2)
+    count = index.size
+    light = np.asarray(scene.light.vector, float)
+    light = jnp.asarray(light / np.linalg.norm(light), dtype)
+    # The lobes in pixel order, padded so that the compiled code is shared.
+    natural = padded_size(count)
+    lobe, other_lobe = _lobes(_pad_normals(normal, natural, dtype),
+                              _pad_normals(other, natural, dtype), light, model)
+    lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
+                        for v in (lobe, other_lobe))
+    # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
+    # spec is 0 there for every alpha), each padded; a free light lights any pixel.
+    if free_light:
+        lit = np.ones(count, bool)
+    else:
+        lit = np.any(lobe.log_cosine > _NO_LOBE / 2, axis=0)
+        lit |= np.any(other_lobe.log_cosine > _NO_LOBE / 2, axis=0)
+    lit_rows, dark_rows = np.flatnonzero(lit), np.flatnonzero(~lit)
+    lit_size = padded_size(lit_rows.size)
+    dark_size = padded_size(dark_rows.size, least=256) if dark_rows.size else 0
+    select = np.full(lit_size + dark_size, -1)
+    select[: lit_rows.size] = lit_rows
+    select[lit_size: lit_size + dark_rows.size] = dark_rows
+    valid = select >= 0
+    source = np.where(valid, select, 0)
+
+    def rows(x, fill, size=None):
+        x = np.where(valid, np.asarray(x)[..., source], fill)[..., :size]
+        return jnp.asarray(x, dtype)
+
+    def normals(n):
+        n = np.where(valid[:, None], n[:, source], 0)
+        n[..., 2] += ~valid  # padding gets the benign normal (0, 0, 1)
+        return jnp.asarray(n, dtype)
+
+    def lobe_rows(v):
+        return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
+
+    start = _start_rows(lobe.log_cosine[:, lit_rows], lit_rows.size)
+    return Geometry(
+        take=jnp.asarray(np.where(valid, index[source], 0), np.int32),
+        valid=jnp.asarray(valid),
+        normal=normals(normal),
+        other_normal=normals(other),
+        lobe=lobe_rows(lobe),
+        other_lobe=lobe_rows(other_lobe),
+        start=jnp.asarray(start, np.int32),
+    )
+
+
+def _pad_normals(normals: np.ndarray, size: int, dtype) -> Array:
+    count = normals.shape[1]
+    padded = np.zeros((normals.shape[0], size, 3))
+    padded[:, :count] = normals
+    padded[:, count:, 2] = 1  # the benign normal (0, 0, 1)
+    return jnp.asarray(padded, dtype)
+
+
+class Pixels(eqx.Module):
+    """The target values of the pixels that enter a fit: one column per pixel."""
+
+    target: Array  # (3, P): channels first, so per-channel sums run along pixels
+    weight: Array  # (P,) 1 for used pixels, 0 for padding and excluded pixels
+
+
+def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
+    """The interior pixels of `image`, leaving out non-finite, excluded and clipped
+    ones."""
+    flat = image.reshape(-1, 3)
+    target = flat[geometry.take].T
+    # Per-channel tests are written out: XLA on CPU reduces a short major axis slowly.
+    r, g, b = target
+    usable = geometry.valid & jnp.isfinite(r) & jnp.isfinite(g) & jnp.isfinite(b)
+    if exclude is not None:
+        usable &= ~exclude.reshape(-1)[geometry.take]
+    # Clipping: a channel at exactly 1.0 on several pixels, where 1.0 is the image's
+    # maximum, is an integer file's top code. (Float images brighter than 1 keep all.)
+    at_top = ((r == 1) | (g == 1) | (b == 1)) & usable
+    brightest = jnp.max(jnp.where(usable, jnp.maximum(jnp.maximum(r, g), b), 0))
+    clipped = at_top & (brightest == 1) & (jnp.sum(at_top) > 1)
+    usable &= ~clipped
+    target = jnp.where(usable, target, 0)
+    return Pixels(target, usable.astype(flat.dtype))
