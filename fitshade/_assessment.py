@@ -12,6 +12,7 @@ from ._projection import (
     Problem, colour_map, derivative, evaluate, features, light, nonlinear_count,
     pixel_sums, split,
 )
+from ._small_linalg import spd_solve
 from ._vectors import tiny
 from .rendering import Material
 
@@ -55,7 +56,7 @@ def assess(problem: Problem, params, solver_result):
     sigma2 = e.squares / jnp.maximum(count - k, 1)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
     eye = jnp.eye(k, dtype=dtype)
-    inverse = jnp.linalg.solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
+    inverse = spd_solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
     inverse = inverse * scale[:, None] * scale
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
     alpha = jnp.exp(log_alpha)
@@ -96,7 +97,7 @@ def assess(problem: Problem, params, solver_result):
                         eye)
     gradient = jnp.concatenate([e.d_r, tie.T @ e.x_r])
     gradients = jnp.stack([gradient, transpose_jacobian(shift, dark_shift)], 1)
-    steps = scale[:, None] * jnp.linalg.solve(
+    steps = scale[:, None] * spd_solve(
         bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
     )
     stationary = jnp.abs(steps[0, 0]) < 1e-3

@@ -26,6 +26,7 @@ import numpy as np
 
 from ._custom_types import Array, Vector
 from ._pixels import Geometry, Lobe, Pixels, lobe_for
+from ._small_linalg import cholesky, lower_solve, spd_solve
 from ._vectors import mean_samples, normalise, tiny
 from .models import AbstractSpecular
 
@@ -101,7 +102,7 @@ def dark_part(pixels: Pixels, geometry: Geometry) -> Dark:
     hessian = jnp.array([[sums[0], sums[1]], [sums[1], sums[2]]])
     right = jnp.stack([sums[3:6], sums[6:9]])
     dtype = y.dtype
-    best = jnp.linalg.solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
+    best = spd_solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
     residual = (best[0][:, None] + best[1][:, None] * d - y) * w  # (3, D)
     squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
     shift = (geometry.other_lobe.cos_light[lit:] - d) * w
@@ -166,29 +167,22 @@ def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Ar
     a = a * scale[:, None] * scale[None, :]
     b = b * scale
     eye = jnp.eye(k, dtype=dtype)
-    z = jnp.linalg.solve(a + 1e-6 * eye, b)
+    z = spd_solve(a + 1e-6 * eye, b)
     if nonnegative:
         # One active-set round: colours that came out negative are held at zero and
         # the rest re-solved. (Each solve adds to the compile time, so one round.)
         keep = z > 0
         a_active = jnp.where(keep[:, None] & keep[None, :], a, eye)
-        z = jnp.linalg.solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
+        z = spd_solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
     z = jnp.maximum(z, 0) * scale
     return tie @ z + fixed_colours
 
 
 def pixel_sums(rows: list[Array]) -> Array:
-    """Sums over the pixels of each row.
-
-    The rows are stacked and summed by adding halves first: XLA on CPU reduces an
-    axis one element at a time, but adds two halves as one vectorised loop. (Skinny
-    matrix products over the pixels are slower still.)
-    """
-    x = jnp.stack(rows)
-    while x.shape[-1] % 2 == 0 and x.shape[-1] > 256:
-        half = x.shape[-1] // 2
-        x = x[:, :half] + x[:, half:]
-    return jnp.sum(x, axis=-1)
+    """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
+    products into its reduction. (Stacking the rows first costs a copy of them all;
+    skinny matrix products over the pixels are slower still on the CPU.)"""
+    return jnp.stack([jnp.sum(row) for row in rows])
 
 
 def constant_sums(pixels: Pixels, cos_light: Array) -> Array:
@@ -333,7 +327,7 @@ def reduced(problem: Problem, e: Evaluation):
     right = jnp.where(active[:, None],
                       jnp.concatenate([e.x_d @ tie, (e.x_r @ tie)[None]]).T, 0)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(x_x), tiny(dtype)))
-    solved = scale[:, None] * jnp.linalg.solve(
+    solved = scale[:, None] * spd_solve(
         x_x * scale[:, None] * scale + 1e-7 * jnp.eye(k, dtype=dtype),
         right * scale[:, None],
     )
@@ -366,8 +360,8 @@ def _compact_and_jacobian(theta: Array, problem: Problem):
     n = theta.size
     dtype = theta.dtype
     jitter = 1e-7 * jnp.max(jnp.diag(matrix)) + tiny(dtype)
-    lower = jnp.linalg.cholesky(matrix + jitter * jnp.eye(n, dtype=dtype))
-    u = jax.scipy.linalg.solve_triangular(lower, gradient, lower=True)
+    lower = cholesky(matrix + jitter * jnp.eye(n, dtype=dtype))
+    u = lower_solve(lower, gradient)
     rest = jnp.sqrt(jnp.maximum(e.squares - u @ u, 0))
     spread = jnp.asarray(_spread(n), dtype)
     value = spread @ jnp.concatenate([u, rest[None]])

@@ -1,0 +1,42 @@
+"""Solves of the fit's tiny symmetric positive-definite systems.
+
+The factorisation for the ≤ 3 nonlinear parameters is unrolled into scalar
+arithmetic (a handful of fused operations, which `vmap` runs across a batch at
+once); the larger colour systems use one LAPACK call each.
+"""
+
+import jax.numpy as jnp
+
+from ._custom_types import Array
+
+
+def spd_solve(a: Array, b: Array) -> Array:
+    """`a⁻¹ b` for a small symmetric positive-definite `a` (a LAPACK solve: one call
+    in the compiled program, where an unrolled elimination adds dozens of kernels
+    and seconds of compile time)."""
+    return jnp.linalg.solve(a, b)
+
+
+def cholesky(a: Array) -> Array:
+    """The lower Cholesky factor of a small symmetric positive-definite matrix,
+    unrolled (meant for the ≤ 3 nonlinear parameters)."""
+    k = a.shape[0]
+    lower = [[None] * k for _ in range(k)]
+    for j in range(k):
+        diagonal = a[j, j] - sum(lower[j][m] ** 2 for m in range(j))
+        lower[j][j] = jnp.sqrt(jnp.maximum(diagonal, 0))
+        for i in range(j + 1, k):
+            off = a[i, j] - sum(lower[i][m] * lower[j][m] for m in range(j))
+            lower[i][j] = off / lower[j][j]
+    zero = jnp.zeros((), a.dtype)
+    return jnp.stack([jnp.stack([zero if x is None else x for x in row])
+                      for row in lower])
+
+
+def lower_solve(lower: Array, b: Array) -> Array:
+    """`L⁻¹ b` for a small lower-triangular `L`, by forward substitution."""
+    k = lower.shape[0]
+    x = []
+    for i in range(k):
+        x.append((b[i] - sum(lower[i, m] * x[m] for m in range(i))) / lower[i, i])
+    return jnp.stack(x)
