@@ -9,8 +9,15 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ._projection import (
-    Problem, colour_map, derivative, evaluate, features, light, nonlinear_count,
-    pixel_sums, split,
+    Problem,
+    colour_map,
+    derivative,
+    evaluate,
+    features,
+    light,
+    nonlinear_count,
+    pixel_sums,
+    split,
 )
 from ._small_linalg import spd_solve
 from ._vectors import tiny

@@ -414,7 +414,8 @@ def grid_losses(problem: Problem, rows: Array, log_alphas: Array) -> Array:
     lobe = problem.lobe
     d = lobe.cos_light[rows]
     log_cosine = lobe.log_cosine[:, rows]
-    spec = mean_samples(jnp.exp(jnp.exp(log_alphas)[None, :, None] * log_cosine[:, None]))
+    alphas = jnp.exp(log_alphas)[None, :, None]
+    spec = mean_samples(jnp.exp(alphas * log_cosine[:, None]))  # (G, P)
     rows_ = jnp.concatenate([jnp.stack([jnp.ones_like(d), d]), y]) * w  # (5, P)
     plain = rows_ @ jnp.stack([jnp.ones_like(d), d]).T  # (5, 2)
     with_spec = rows_ @ spec.T  # (5, G)

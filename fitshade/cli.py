@@ -576,6 +576,10 @@ def _configure_jax(no_cache):
     # Cache even quick compilations: every one of them repeats on each run.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # And the traced fits, so that a second run skips tracing too.
+    from . import _exported
+
+    _exported.enable(os.path.join(base, "fitshade", "traced"))
     return jax
 
 

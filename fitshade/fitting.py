@@ -17,7 +17,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from . import _pixels, _projection
+from . import _exported, _pixels, _projection
 from ._assessment import assess
 from ._custom_types import Array, Scalar, Vector
 from .models import AbstractSpecular
@@ -251,6 +251,11 @@ def fit(
     exclude = None if exclude is None else jnp.asarray(exclude, bool)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    if _exported.enabled():
+        return _exported.solve(
+            _solve, FitResult, (image, exclude, geometry, light0, colours, init_alpha),
+            (model, free, separable, solver, max_steps),
+        )
     return _solve_one(image, exclude, geometry, light0, colours, init_alpha, model,
                       free, separable, solver, max_steps)
 

@@ -1,0 +1,88 @@
+"""The compact residual the solvers see carries the full residual's information.
+
+Checked against an independent float64 NumPy computation of variable projection over
+every pixel (a plain least-squares solve for the nine colours, the per-pixel residual,
+Kaufman's Jacobian from finite differences of the specular basis), on a data_synth
+image, for both models and for the lit/dark split of the rows.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import data_synth
+import fitshade as fs
+from fitshade import _pixels, _projection
+from fitshade.models import model_named
+
+SIZE = 64
+SPHERE = (32.0, 32.0, 28.0)
+LIGHT = (0.5, 0.2, 1.0)
+
+
+def _problem(model, alpha):
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    linear = data_synth.render_sphere(
+        SIZE, SIZE, sphere=SPHERE, model=model, alpha=alpha,
+        specular=(0.6, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), ambient=(0.02, 0.02, 0.03),
+        light=LIGHT)
+    image = data_synth.add_noise(linear, 0.01, seed=3).astype(np.float32)
+    geometry = _pixels.geometry(scene, model_named(model), 1, np.float32)
+    pixels = _pixels.gather(jnp.asarray(image), None, geometry)
+    problem = _projection.make_problem(pixels, geometry, np.asarray(LIGHT),
+                                       np.zeros(9), model_named(model), fs.Free(), True)
+    return problem, geometry
+
+
+def _reference(problem, geometry, log_alpha):
+    """`(‖r‖², Jᵀr, JᵀJ)` of the projected residual, in float64 over every row."""
+    w = np.asarray(problem.pixels.weight, float)
+    y = np.asarray(problem.pixels.target, float)  # (3, P)
+    d = np.asarray(geometry.lobe.cos_light, float)
+    log_cosine = np.asarray(geometry.lobe.log_cosine, float)
+    rows = w.size
+
+    def spec(la):
+        s = np.exp(np.exp(la) * log_cosine).mean(0)
+        return np.concatenate([s, np.zeros(rows - s.size)])  # no lobe past the lit rows
+
+    def design(s):
+        bases = np.stack([np.ones(rows), d, s]) * w  # (3 bases, P)
+        x = np.zeros((3 * rows, 9))
+        for b in range(3):
+            for c in range(3):
+                x[c * rows:(c + 1) * rows, 3 * b + c] = bases[b]
+        return x
+
+    target = (y * w).reshape(-1)
+    x = design(spec(log_alpha))
+    colours = np.linalg.lstsq(x, target, rcond=None)[0]
+    assert (colours > 0).all()  # the unconstrained solution is the constrained one
+    residual = x @ colours - target
+    h = 1e-4
+    d_spec = (spec(log_alpha + h) - spec(log_alpha - h)) / (2 * h)
+    derivative = (design(d_spec) @ colours)[:, None]  # D at fixed colours
+    projected = derivative - x @ np.linalg.lstsq(x, derivative, rcond=None)[0]
+    return residual @ residual, projected.T @ residual, projected.T @ projected
+
+
+@pytest.mark.parametrize("model", ["phong", "blinn"])
+@pytest.mark.parametrize("alpha,at", [(10.0, 10.0), (10.0, 13.0), (200.0, 150.0)])
+def test_compact_residual_matches_the_full_one(model, alpha, at):
+    problem, geometry = _problem(model, alpha)
+    if model == "phong":
+        assert geometry.lit < problem.pixels.weight.size  # the split is exercised
+    theta = jnp.array([np.log(at)], jnp.float32)
+    value = np.asarray(_projection.compact_residual(theta, problem), float)
+    jacobian = np.asarray(jax.jacfwd(_projection.compact_residual)(theta, problem),
+                          float)
+    squares, gradient, matrix = _reference(problem, geometry, np.log(at))
+    assert value @ value == pytest.approx(squares, rel=1e-4)
+    floor = 1e-4 * np.sqrt(squares * matrix[0, 0])  # float32 rounding near zero
+    assert jacobian.T @ value == pytest.approx(gradient, rel=2e-3, abs=floor)
+    assert jacobian.T @ jacobian == pytest.approx(matrix, rel=1e-3)
+    # Minimisers see the squared norm; its gradient is 2 Jᵀr.
+    grad = jax.grad(_projection.compact_loss)(theta, problem)
+    assert float(grad[0]) == pytest.approx(2 * (jacobian.T @ value)[0], rel=1e-5,
+                                           abs=1e-6)
