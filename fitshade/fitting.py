@@ -244,12 +244,13 @@ def fit(
     **Returns:**
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
-    solver, model and `free`; the geometry is cached per scene.
+    solver, model and `free` whose pixel counts (those the lobe can reach and the
+    rest, each padded to steps 19 % apart) agree; the geometry is cached per scene.
     """
     image = jnp.asarray(image)
     _check_image(image, scene, batched=False)
     exclude = None if exclude is None else jnp.asarray(exclude, bool)
-    geometry = _pixels.geometry(scene, model, supersample, image.dtype)
+    geometry = _pixels.geometry(scene, model, supersample, image.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     if _exported.enabled():
         return _exported.solve(
@@ -288,7 +289,7 @@ def fit_batch(
     devices = jax.local_devices()
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
-    geometry = _pixels.geometry(scene, model, supersample, images.dtype)
+    geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     result = _solve_many(images, excludes, geometry, light0, colours, init_alpha,
                          model, free, separable, solver, max_steps)
