@@ -17,7 +17,7 @@ from .models import AbstractSpecular
 from .scene import Directional, Orthographic, Scene
 
 _PAD = 1024  # the smallest padded pixel count
-_START_PIXELS = 2048  # how many pixels the starting-exponent grid looks at
+_START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
 _NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
 
 
