@@ -330,8 +330,8 @@ Blinn fit | the difference of the two fits x10.
 def _cache_option(parser):
     parser.add_argument(
         "--no-cache", action="store_true",
-        help="do not use the compilation cache in $XDG_CACHE_HOME/fitshade/jax "
-        "(also FITSHADE_NO_CACHE=1)",
+        help="do not keep compiled code and traced fits in $XDG_CACHE_HOME/fitshade "
+        "(also FITSHADE_NO_CACHE=1); with them a second run starts seconds sooner",
     )
 
 

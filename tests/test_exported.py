@@ -1,0 +1,44 @@
+"""Traced fits kept on disk (what the command line turns on) give the same fits."""
+
+import numpy as np
+import pytest
+
+import data_synth
+import fitshade as fs
+from fitshade import _exported
+
+SIZE = 64
+SPHERE = (32.0, 32.0, 28.0)
+LIGHT = (0.3, 0.4, 1.0)
+
+
+@pytest.fixture
+def store(tmp_path):
+    _exported.enable(str(tmp_path))
+    _exported._LOADED.clear()
+    yield tmp_path
+    _exported.enable(None)
+    _exported._LOADED.clear()
+
+
+def test_a_stored_fit_matches_the_direct_one(store):
+    linear = data_synth.render_sphere(
+        SIZE, SIZE, sphere=SPHERE, model="blinn", alpha=40.0,
+        specular=(0.6, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), light=LIGHT)
+    image = data_synth.add_noise(linear, 0.01, seed=2).astype(np.float32)
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    stored = fs.fit(image, scene, fs.Blinn())
+    assert len(list(store.glob("fit-*.jaxexport"))) == 1
+    _exported._LOADED.clear()  # as a new process: load from the file
+    loaded = fs.fit(image, scene, fs.Blinn())
+    _exported.enable(None)
+    direct = fs.fit(image, scene, fs.Blinn())
+    assert abs(float(direct.material.alpha) / 40.0 - 1) < 0.05
+    for result in (stored, loaded):
+        assert float(result.material.alpha) == pytest.approx(
+            float(direct.material.alpha), rel=1e-6)
+        assert np.allclose(result.material.specular, direct.material.specular,
+                           rtol=1e-6)
+        assert bool(result.converged) == bool(direct.converged)
+        assert result.result == direct.result
+        assert int(result.steps) == int(direct.steps)
