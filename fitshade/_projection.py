@@ -224,7 +224,7 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
 
 
 def derivative(f: Features, colours: Array) -> Array:
-    """`D`: the derivative of the prediction along each of `θ`, `(n, 3, P)`."""
+    """`D`: the derivative of the prediction along each of `θ`, `(n, 3, L)`."""
     ks, kd = colours[6:9], colours[3:6]
     d = ks[None, :, None] * f.d_spec[:, None, :]
     if f.d_diffuse is not None:
@@ -281,7 +281,7 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
     if colours is None:
         colours = project(problem, gram, cross)
     a, kd, ks = colours[0:3], colours[3:6], colours[6:9]
-    residual = (a[:, None] + kd[:, None] * d + ks[:, None] * s - y) * w  # (3, P)
+    residual = (a[:, None] + kd[:, None] * d + ks[:, None] * s - y) * w  # (3, L)
     if fixed_light:
         # Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, summed beside ‖r‖² (not expanded into sums of
         # the first pass, which would cancel near the solution).
@@ -296,7 +296,7 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
         x_d = (d_x[:, None] * ks[None]).reshape(1, 9)
     else:
         squares = jnp.sum(residual**2)
-        big_d = derivative(f, colours) * w  # (n, 3, P)
+        big_d = derivative(f, colours) * w  # (n, 3, L)
         flat = big_d.reshape(n, -1)
         d_r = jnp.sum(flat * residual.reshape(1, -1), -1)
         d_d = jnp.sum(flat[:, None] * flat[None], -1)
