@@ -10,6 +10,7 @@ import optimistix as optx
 
 from ._projection import (
     Problem,
+    active_colours,
     colour_map,
     derivative,
     evaluate,
@@ -19,7 +20,6 @@ from ._projection import (
     pixel_sums,
     split,
 )
-from ._small_linalg import spd_solve
 from ._vectors import tiny
 from .rendering import Material
 
@@ -63,7 +63,7 @@ def assess(problem: Problem, params, solver_result):
     sigma2 = e.squares / jnp.maximum(count - k, 1)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
     eye = jnp.eye(k, dtype=dtype)
-    inverse = spd_solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
+    inverse = jnp.linalg.solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
     inverse = inverse * scale[:, None] * scale
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
     alpha = jnp.exp(log_alpha)
@@ -98,13 +98,13 @@ def assess(problem: Problem, params, solver_result):
     if problem.dark is not None:  # only the diffuse basis changes on the dark rows
         dark_shift = jnp.concatenate([problem.dark.shift[:, None] * colours[3:6],
                                       jnp.zeros((1, 3), dtype)]).reshape(9)
-    free_colours = jnp.max(tie * colours[:, None], axis=0)  # each tie's value
-    keep = jnp.concatenate([jnp.ones(n, bool), free_colours > 0])
+    _, active = active_colours(problem, colours)
+    keep = jnp.concatenate([jnp.ones(n, bool), active])
     bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
                         eye)
     gradient = jnp.concatenate([e.d_r, tie.T @ e.x_r])
     gradients = jnp.stack([gradient, transpose_jacobian(shift, dark_shift)], 1)
-    steps = scale[:, None] * spd_solve(
+    steps = scale[:, None] * jnp.linalg.solve(
         bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
     )
     stationary = jnp.abs(steps[0, 0]) < 1e-3

@@ -105,12 +105,13 @@ def _lobes(normal, other_normal, light, model):
     return lobe_for(normal, light, model), lobe_for(other_normal, light, model)
 
 
-def _start_rows(log_cosine: np.ndarray, count: int) -> np.ndarray:
+def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
     """Rows for the starting grid: the pixels nearest the highlight's peak (half of
     them) and an even spread of the rest, so a narrow highlight is always seen."""
+    count = log_cosine.shape[1]
     if count <= _START_PIXELS:
         return np.arange(count)
-    nearest = np.argsort(-np.max(log_cosine[:, :count], axis=0), kind="stable")
+    nearest = np.argsort(-np.max(log_cosine, axis=0), kind="stable")
     near = nearest[: _START_PIXELS // 2]
     rest = np.setdiff1d(np.arange(count), near)
     spread = rest[np.linspace(0, rest.size - 1, _START_PIXELS - near.size).astype(int)]
@@ -147,9 +148,10 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     light = np.asarray(scene.light.vector, float)
     light = jnp.asarray(light / np.linalg.norm(light), dtype)
     # The lobes in pixel order, padded so that the compiled code is shared.
-    natural = padded_size(count)
-    lobe, other_lobe = _lobes(_pad_normals(normal, natural, dtype),
-                              _pad_normals(other, natural, dtype), light, model)
+    natural = np.arange(padded_size(count))
+    in_order = np.minimum(natural, count - 1), natural < count
+    lobe, other_lobe = _lobes(_arrange(normal, *in_order, dtype),
+                              _arrange(other, *in_order, dtype), light, model)
     lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
                         for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
@@ -172,32 +174,27 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         x = np.where(valid, np.asarray(x)[..., source], fill)[..., :size]
         return jnp.asarray(x, dtype)
 
-    def normals(n):
-        n = np.where(valid[:, None], n[:, source], 0)
-        n[..., 2] += ~valid  # padding gets the benign normal (0, 0, 1)
-        return jnp.asarray(n, dtype)
-
     def lobe_rows(v):
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
 
-    start = _start_rows(lobe.log_cosine[:, lit_rows], lit_rows.size)
+    start = _start_rows(lobe.log_cosine[:, lit_rows])
     return Geometry(
         take=jnp.asarray(np.where(valid, index[source], 0), np.int32),
         valid=jnp.asarray(valid),
-        normal=normals(normal),
-        other_normal=normals(other),
+        normal=_arrange(normal, source, valid, dtype),
+        other_normal=_arrange(other, source, valid, dtype),
         lobe=lobe_rows(lobe),
         other_lobe=lobe_rows(other_lobe),
         start=jnp.asarray(start, np.int32),
     )
 
 
-def _pad_normals(normals: np.ndarray, size: int, dtype) -> Array:
-    count = normals.shape[1]
-    padded = np.zeros((normals.shape[0], size, 3))
-    padded[:, :count] = normals
-    padded[:, count:, 2] = 1  # the benign normal (0, 0, 1)
-    return jnp.asarray(padded, dtype)
+def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
+    """Sub-sample normals `(S, N, 3)` in the row order `source`; padding rows (not
+    `valid`) get the benign normal (0, 0, 1)."""
+    arranged = np.where(valid[:, None], normals[:, source], 0)
+    arranged[..., 2] += ~valid
+    return jnp.asarray(arranged, dtype)
 
 
 class Pixels(eqx.Module):

@@ -26,7 +26,7 @@ import numpy as np
 
 from ._custom_types import Array, Vector
 from ._pixels import Geometry, Lobe, Pixels, lobe_for
-from ._small_linalg import cholesky, lower_solve, spd_solve
+from ._small_linalg import cholesky, lower_solve
 from ._vectors import mean_samples, normalise, tiny
 from .models import AbstractSpecular
 
@@ -65,7 +65,7 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
     g = geometry
     const, dark = None, None
     if not free.light:
-        const = constant_sums(pixels, g.lobe.cos_light)
+        const = constant_sums(pixels.weight, pixels.target, g.lobe.cos_light)
         if g.lit < pixels.weight.size:
             dark = dark_part(pixels, g)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, const,
@@ -96,13 +96,11 @@ def dark_part(pixels: Pixels, geometry: Geometry) -> Dark:
     lit = geometry.lit
     w, y = pixels.weight[lit:], pixels.target[:, lit:]
     d = geometry.lobe.cos_light[lit:]
-    wd = w * d
-    sums = pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
-                       *(wd * y[c] for c in range(3))])
+    sums = constant_sums(w, y, d)
     hessian = jnp.array([[sums[0], sums[1]], [sums[1], sums[2]]])
     right = jnp.stack([sums[3:6], sums[6:9]])
     dtype = y.dtype
-    best = spd_solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
+    best = jnp.linalg.solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
     residual = (best[0][:, None] + best[1][:, None] * d - y) * w  # (3, D)
     squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
     shift = (geometry.other_lobe.cos_light[lit:] - d) * w
@@ -167,13 +165,13 @@ def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Ar
     a = a * scale[:, None] * scale[None, :]
     b = b * scale
     eye = jnp.eye(k, dtype=dtype)
-    z = spd_solve(a + 1e-6 * eye, b)
+    z = jnp.linalg.solve(a + 1e-6 * eye, b)
     if nonnegative:
         # One active-set round: colours that came out negative are held at zero and
         # the rest re-solved. (Each solve adds to the compile time, so one round.)
         keep = z > 0
         a_active = jnp.where(keep[:, None] & keep[None, :], a, eye)
-        z = spd_solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
+        z = jnp.linalg.solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
     z = jnp.maximum(z, 0) * scale
     return tie @ z + fixed_colours
 
@@ -185,12 +183,12 @@ def pixel_sums(rows: list[Array]) -> Array:
     return jnp.stack([jnp.sum(row) for row in rows])
 
 
-def constant_sums(pixels: Pixels, cos_light: Array) -> Array:
+def constant_sums(w: Array, y: Array, d: Array) -> Array:
     """The sums of the normal equations that do not involve `spec`: `Σw`, `Σwd`,
-    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for diffuse basis `d`."""
-    w, y = pixels.weight, pixels.target
-    wd = w * cos_light
-    return pixel_sums([w, wd, wd * cos_light, *(w * y[c] for c in range(3)),
+    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for weights `w`, targets `y` (3, P) and
+    diffuse basis `d`."""
+    wd = w * d
+    return pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
                        *(wd * y[c] for c in range(3))])
 
 
@@ -259,7 +257,7 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
     lit = s.size
     w, y = data.weight[:lit], data.target[:, :lit]
     if problem.constant_sums is None:
-        const = constant_sums(data, d)
+        const = constant_sums(w, y, d)
     else:
         const = problem.constant_sums
     ws = w * s
@@ -327,7 +325,7 @@ def reduced(problem: Problem, e: Evaluation):
     right = jnp.where(active[:, None],
                       jnp.concatenate([e.x_d @ tie, (e.x_r @ tie)[None]]).T, 0)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(x_x), tiny(dtype)))
-    solved = scale[:, None] * spd_solve(
+    solved = scale[:, None] * jnp.linalg.solve(
         x_x * scale[:, None] * scale + 1e-7 * jnp.eye(k, dtype=dtype),
         right * scale[:, None],
     )

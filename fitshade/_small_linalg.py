@@ -1,20 +1,13 @@
-"""Solves of the fit's tiny symmetric positive-definite systems.
+"""The Cholesky factor of the ≤ 3 nonlinear parameters' Gauss-Newton matrix.
 
-The factorisation for the ≤ 3 nonlinear parameters is unrolled into scalar
-arithmetic (a handful of fused operations, which `vmap` runs across a batch at
-once); the larger colour systems use one LAPACK call each.
+Unrolled into scalar arithmetic: a handful of fused operations, which `vmap` runs
+across a batch at once. (The larger colour systems use `jnp.linalg.solve`, one LAPACK
+call each: an unrolled elimination there adds seconds of compile time.)
 """
 
 import jax.numpy as jnp
 
 from ._custom_types import Array
-
-
-def spd_solve(a: Array, b: Array) -> Array:
-    """`a⁻¹ b` for a small symmetric positive-definite `a` (a LAPACK solve: one call
-    in the compiled program, where an unrolled elimination adds dozens of kernels
-    and seconds of compile time)."""
-    return jnp.linalg.solve(a, b)
 
 
 def cholesky(a: Array) -> Array:

@@ -132,12 +132,8 @@ def speed_accuracy(rows, size, method_names, title, path):
         ax.grid(True, which="major", alpha=0.3)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    _legend(fig, plt, [m for m in method_names if any(r["method"] == m for r in rows)],
-            colours, pareto=True)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 0.8, 0.95))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _legend(fig, plt, _present(method_names, rows), colours, pareto=True)
+    _save(fig, plt, title, path, top=0.95, right=0.8)
 
 
 def _log_y(ax, ys):
@@ -150,6 +146,18 @@ def _log_y(ax, ys):
         ax.set_ylim(centre / 5, centre * 5)
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def _present(method_names, rows):
+    """The methods, in order, that have rows."""
+    return [m for m in method_names if any(r["method"] == m for r in rows)]
+
+
+def _save(fig, plt, title, path, top, right=1.0):
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, right, top))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _legend(fig, plt, names, colours, pareto=False, lines=False):
@@ -205,12 +213,8 @@ def time_vs_size(rows, model, alpha, method_names, title, path):
         noise_text = "noiseless" if noise == 0 else f"noise σ={noise:g}, 8-bit sRGB"
         ax.set_title(f"{model}, α={alpha:g}, {noise_text}", fontsize=9)
         ax.grid(True, which="major", alpha=0.3)
-    _legend(fig, plt, [m for m in method_names if any(r["method"] == m for r in rows)],
-            colours, lines=True)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 0.8, 0.94))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _legend(fig, plt, _present(method_names, rows), colours, lines=True)
+    _save(fig, plt, title, path, top=0.94, right=0.8)
 
 
 def compile_cost(rows, size, method_names, title, path):
@@ -260,10 +264,7 @@ def compile_cost(rows, size, method_names, title, path):
     lines.grid(True, alpha=0.3)
     if lines.lines:
         lines.legend(fontsize=7)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.94))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, plt, title, path, top=0.94)
 
 
 def stability_map(rows, grid, title, path):
