@@ -12,7 +12,7 @@ from ._projection import (
     Problem,
     active_colours,
     colour_map,
-    derivative,
+    derivative_along,
     evaluate,
     features,
     light,
@@ -49,10 +49,9 @@ def assess(problem: Problem, params, solver_result):
     w = problem.pixels.weight[: f.spec.size]  # the lit rows
 
     def transpose_jacobian(r, dark_x_r):
-        """`Jᵀ r` in the free parameters, for a weighted `(3, L)` array `r` on the
-        lit rows and `Xᵀr` on the dark rows."""
-        big_d = derivative(f, colours)
-        rows = [sum(big_d[j, c] * r[c] for c in range(3)) for j in range(n)]
+        """`Jᵀ r` in the free parameters, for weighted rows `r` (one per channel) on
+        the lit rows and `Xᵀr` on the dark rows."""
+        rows = [derivative_along(f, colours, j, r) for j in range(n)]
         rows += [r[c] for c in range(3)]  # the basis 1
         rows += [b * r[c] for b in (f.diffuse, f.spec) for c in range(3)]
         sums = pixel_sums(rows)
@@ -92,8 +91,9 @@ def assess(problem: Problem, params, solver_result):
     #   pixels wide fails this, as its alpha depends on how the image averaged its
     #   pixels (see `supersample`).
     other = features(problem, params[:n], other=True)
-    shift = (colours[3:6, None] * (other.diffuse - f.diffuse)
-             + colours[6:9, None] * (other.spec - f.spec)) * w
+    # Per channel: as one (3, L) array XLA would compute every channel per row.
+    shift_d, shift_s = (other.diffuse - f.diffuse) * w, (other.spec - f.spec) * w
+    shift = [colours[3 + c] * shift_d + colours[6 + c] * shift_s for c in range(3)]
     dark_shift = jnp.zeros(9, dtype)
     if problem.dark is not None:  # only the diffuse basis changes on the dark rows
         dark_shift = jnp.concatenate([problem.dark.shift[:, None] * colours[3:6],

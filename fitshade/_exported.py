@@ -65,11 +65,12 @@ def _unpack(leaves, result_type):
     )
 
 
-def solve(solve_function, result_type, arrays: tuple, static: tuple):
+def solve(solve_function, result_type, arrays: tuple, static: tuple,
+          compiler_options: dict):
     """`solve_function(*arrays, *static)` through a saved (or newly saved) trace.
 
     `arrays` is a pytree of arrays (and Nones); `static` holds everything else and
-    is part of the key, by its `repr`.
+    is part of the key, by its `repr`. `compiler_options` go to XLA.
     """
     leaves, treedef = jax.tree_util.tree_flatten(arrays)
     leaves = [jnp.asarray(leaf) for leaf in leaves]
@@ -77,9 +78,10 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple):
     key_text = repr((treedef, signature, static, jax.__version__,
                      jax.default_backend(), _source_hash()))
     key = hashlib.sha256(key_text.encode()).hexdigest()[:32]
-    exported = _LOADED.get(key)
-    if exported is None:
-        exported = _load(key)
+    call = _LOADED.get(key)
+    if call is not None:
+        return _unpack(call(*leaves), result_type)
+    exported = _load(key)
     if exported is None:
 
         def flat(*leaves):
@@ -89,8 +91,8 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple):
         specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
         exported = jax.export.export(jax.jit(flat))(*specs)
         _save(key, exported)
-    _LOADED[key] = exported
-    return _unpack(exported.call(*leaves), result_type)
+    _LOADED[key] = call = jax.jit(exported.call, compiler_options=compiler_options)
+    return _unpack(call(*leaves), result_type)
 
 
 def _path(key: str) -> str:

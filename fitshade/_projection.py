@@ -101,7 +101,7 @@ def dark_part(pixels: Pixels, geometry: Geometry) -> Dark:
     right = jnp.stack([sums[3:6], sums[6:9]])
     dtype = y.dtype
     best = jnp.linalg.solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
-    residual = (best[0][:, None] + best[1][:, None] * d - y) * w  # (3, D)
+    residual = [(best[0, c] + best[1, c] * d - y[c]) * w for c in range(3)]
     squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
     shift = (geometry.other_lobe.cos_light[lit:] - d) * w
     totals = pixel_sums([squared, *residual, *(d * r for r in residual), shift,
@@ -221,6 +221,16 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
     return Features(spec, d_spec, diffuse, d_diffuse)
 
 
+def derivative_along(f: Features, colours: Array, j: int, r: list[Array]) -> Array:
+    """`Σ_c D[j, c]·r_c` for rows `r` (one per channel): the derivative of the
+    prediction along parameter `j` against `r`, as one row."""
+    ks, kd = colours[6:9], colours[3:6]
+    row = f.d_spec[j] * (ks[0] * r[0] + ks[1] * r[1] + ks[2] * r[2])
+    if f.d_diffuse is not None:
+        row = row + f.d_diffuse[j] * (kd[0] * r[0] + kd[1] * r[1] + kd[2] * r[2])
+    return row
+
+
 def derivative(f: Features, colours: Array) -> Array:
     """`D`: the derivative of the prediction along each of `θ`, `(n, 3, L)`."""
     ks, kd = colours[6:9], colours[3:6]
@@ -279,7 +289,7 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
     if colours is None:
         colours = project(problem, gram, cross)
     a, kd, ks = colours[0:3], colours[3:6], colours[6:9]
-    residual = (a[:, None] + kd[:, None] * d + ks[:, None] * s - y) * w  # (3, L)
+    residual = channel_residuals(colours, d, s, y, w)
     if fixed_light:
         # Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, summed beside ‖r‖² (not expanded into sums of
         # the first pass, which would cancel near the solution).
@@ -293,6 +303,7 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
         d_d = (ks @ ks * sums[9]).reshape(1, 1)
         x_d = (d_x[:, None] * ks[None]).reshape(1, 9)
     else:
+        residual = jnp.stack(residual)
         squares = jnp.sum(residual**2)
         big_d = derivative(f, colours) * w  # (n, 3, L)
         flat = big_d.reshape(n, -1)
@@ -302,6 +313,15 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
         x_d = jnp.sum(b[None, :, None] * big_d[:, None], -1).reshape(n, 9)
     x_r = (gram @ colours.reshape(3, 3) - cross).reshape(9)
     return Evaluation(colours, f, squares, gram, d_r, d_d, x_d, x_r)
+
+
+def channel_residuals(colours: Array, d: Array, s: Array, y: Array, w: Array
+                      ) -> list[Array]:
+    """The weighted residual of each channel, `(a + kd·d + ks·s − y)·w`, as three
+    rows: written as one `(3, L)` array, XLA computes all three channels in the
+    fusion of each channel's consumer, three times the work."""
+    return [(colours[c] + colours[3 + c] * d + colours[6 + c] * s - y[c]) * w
+            for c in range(3)]
 
 
 def active_colours(problem: Problem, colours: Array):

@@ -152,17 +152,58 @@ def _solve(
     )
 
 
-_solve_one = eqx.filter_jit(_solve)
+def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
+                 solver_arrays, model, free, separable, solver_rest, max_steps):
+    solver = eqx.combine(solver_arrays, solver_rest)
+    return _solve(image, exclude, geometry, light0, init_colours, init_alpha, model,
+                  free, separable, solver, max_steps)
 
 
-@eqx.filter_jit
-def _solve_many(images, excludes, *args):
+def _solve_stack(images, excludes, *args):
     # `excludes` is None or a stack; closures keep `args` (scene, solver) unbatched.
     if excludes is None:
-        return jax.vmap(lambda image: _solve(image, None, *args))(images)
-    return jax.vmap(lambda image, exclude: _solve(image, exclude, *args))(
+        return jax.vmap(lambda image: _solve_split(image, None, *args))(images)
+    return jax.vmap(lambda image, exclude: _solve_split(image, exclude, *args))(
         images, excludes
     )
+
+
+# On XLA:CPU the default fusion emitters make compiling a fit ~40 % slower (3.4 s
+# against 2.1 s for one 256×256 fit here) and run no faster.
+_CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_STATIC = (7, 8, 9, 10, 11)  # model, free, separable, solver_rest, max_steps
+_COMPILED: dict = {}
+
+
+def compiler_options() -> dict:
+    """The XLA options fits compile with on the default backend."""
+    return dict(_CPU_OPTIONS) if jax.default_backend() == "cpu" else {}
+
+
+def _compiled(function):
+    """`function` jitted with its static arguments (a plain `jax.jit`: its dispatch
+    costs ~0.07 ms against ~0.4 ms for `eqx.filter_jit`)."""
+    backend = jax.default_backend()
+    key = (function, backend)
+    if key not in _COMPILED:
+        _COMPILED[key] = jax.jit(function, static_argnums=_STATIC,
+                                 compiler_options=compiler_options())
+    return _COMPILED[key]
+
+
+_SPLIT: dict = {}
+
+
+def _split(solver):
+    """`solver`'s arrays (traced) and the rest (static), once per solver object."""
+    entry = _SPLIT.get(id(solver))
+    if entry is None or entry[0] is not solver:
+        if len(_SPLIT) >= 16:
+            _SPLIT.pop(next(iter(_SPLIT)))
+        # The entry keeps `solver` alive, so its id is not reused while cached.
+        entry = (solver, *eqx.partition(solver, eqx.is_array))
+        _SPLIT[id(solver)] = entry
+    return entry[1], entry[2]
 
 
 _DEFAULT_SOLVER = None
@@ -255,10 +296,12 @@ def fit(
     if _exported.enabled():
         return _exported.solve(
             _solve, FitResult, (image, exclude, geometry, light0, colours, init_alpha),
-            (model, free, separable, solver, max_steps),
+            (model, free, separable, solver, max_steps), compiler_options(),
         )
-    return _solve_one(image, exclude, geometry, light0, colours, init_alpha, model,
-                      free, separable, solver, max_steps)
+    solver_arrays, solver_rest = _split(solver)
+    return _compiled(_solve_split)(image, exclude, geometry, light0, colours,
+                                   init_alpha, solver_arrays, model, free, separable,
+                                   solver_rest, max_steps)
 
 
 def fit_batch(
@@ -291,8 +334,10 @@ def fit_batch(
         images, excludes = _shard(images, excludes, devices)
     geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
-    result = _solve_many(images, excludes, geometry, light0, colours, init_alpha,
-                         model, free, separable, solver, max_steps)
+    solver_arrays, solver_rest = _split(solver)
+    result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
+                                     init_alpha, solver_arrays, model, free,
+                                     separable, solver_rest, max_steps)
     return jax.tree_util.tree_map(lambda leaf: leaf[:batch], result)
 
 

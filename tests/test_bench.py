@@ -106,9 +106,9 @@ def test_sweep_rows_of_fitshade():
     # the stability tests' default fits.
     config = sweep.Config("LM", "phong", "float32", 64, alphas=(10.0,))
     # Earlier tests may have compiled this fit already; measure a real compile.
-    from fitshade.fitting import _solve_one
+    from fitshade import fitting
 
-    _solve_one._cached.clear_cache()
+    fitting._compiled(fitting._solve_split).clear_cache()
     rows = sweep.run_config(config, _ONCE)
     assert len(rows) == 2 and not any(r["error"] for r in rows)
     assert rows[0]["converged"] and rows[0]["alpha_err"] < 1e-4

@@ -12,7 +12,7 @@ import pytest
 
 import data_synth
 import fitshade as fs
-from fitshade.fitting import _solve_one
+from fitshade import fitting
 from fitshade.images import srgb_decode
 from fitshade.models import model_named
 
@@ -260,11 +260,12 @@ def test_standard_errors_describe_the_scatter():
 def test_repeated_fits_reuse_compiled_code():
     images = [reference("phong", a).astype(np.float32) for a in (20.0, 40.0)]
     fs.fit(images[0], scene(), fs.Phong())
-    before = _solve_one._cached._cache_size()
+    compiled = fitting._compiled(fitting._solve_split)
+    before = compiled._cache_size()
     other_light = scene((0.1, -0.2, 1.0))
     fs.fit(images[1], scene(), fs.Phong())
     fs.fit(images[1], other_light, fs.Phong())
-    assert _solve_one._cached._cache_size() == before
+    assert compiled._cache_size() == before
 
 
 def _batch_images():
