@@ -23,7 +23,10 @@ from ._projection import (
 from ._vectors import tiny
 from .rendering import Material
 
-SAMPLING_TOLERANCE = 0.04  # largest change of log alpha with another pixel sampling
+# The largest change of log alpha with another pixel sampling. The estimate is one
+# Gauss-Newton step, which falls short of the change on narrow highlights: at 4 %
+# a few noisy 64×64 fits at alpha ~130 passed off by 5-7 %; at 2.5 % none do.
+SAMPLING_TOLERANCE = 0.025
 
 
 def assess(problem: Problem, params, solver_result):
@@ -87,7 +90,7 @@ def assess(problem: Problem, params, solver_result):
     # - Stationary: a step on the residual would move log alpha by < 1e-3.
     # - Claiming convergence claims alpha, so it must not hang on the pixel sampling:
     #   a step towards another sampling of each pixel (2×2 for pixel centres, else
-    #   half as many samples per side) moves it by < 4 %. A highlight only a few
+    #   half as many samples per side) moves it by < 2.5 %. A highlight only a few
     #   pixels wide fails this, as its alpha depends on how the image averaged its
     #   pixels (see `supersample`).
     other = features(problem, params[:n], other=True)

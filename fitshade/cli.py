@@ -27,7 +27,7 @@ from .images import (
 )
 
 MODELS = ("phong", "blinn")
-SOLVERS = ("lm", "dogleg", "gauss-newton", "bfgs", "nelder-mead")
+SOLVERS = ("dogleg", "lm", "gauss-newton", "bfgs", "nelder-mead")
 _MIN_SIDE = 8  # pixels; smaller images cannot show a sphere worth fitting
 _MIN_RADIUS = 3.0
 _MIN_PIXELS = 20  # usable sphere pixels a fit needs
@@ -417,8 +417,8 @@ def _build_parser(bench=False):
          "from the silhouette")
     _add(fit, "--colorspace", choices=("auto", "srgb", "linear"), default="auto",
          help="how to decode integer pixels (default: auto, from the file)")
-    _add(fit, "--solver", choices=SOLVERS, default="lm",
-         help="optimistix solver: lm (Levenberg-Marquardt, default), dogleg, "
+    _add(fit, "--solver", choices=SOLVERS, default="dogleg",
+         help="optimistix solver: dogleg (default), lm (Levenberg-Marquardt), "
          "gauss-newton, bfgs, nelder-mead")
     _add(fit, "--max-steps", type=_count(1, 100000), default=256, metavar="N",
          help="solver step limit (default: 256)")
@@ -616,14 +616,16 @@ def _write_text_atomic(path, text):
 
 
 def _solver(name):
+    import lineax as lx
     import optimistix as optx
 
     from .fitting import default_solver
 
-    if name == "lm":
-        return default_solver()
     if name == "dogleg":
-        return optx.Dogleg(rtol=1e-4, atol=1e-5)
+        return default_solver()
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=1e-4, atol=1e-5,
+                                       linear_solver=lx.Normal(lx.Cholesky()))
     if name == "gauss-newton":
         return optx.GaussNewton(rtol=1e-4, atol=1e-5)
     if name == "bfgs":

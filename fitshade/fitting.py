@@ -91,7 +91,7 @@ class FitResult(eqx.Module):
     - `converged`: the solver succeeded; the solution is a stationary point (a last
       Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
       precise (three standard errors within 5 %); and it does not hang on the pixel
-      sampling (another sampling of each pixel would move it by < 4 %: a
+      sampling (another sampling of each pixel would move it by < 2.5 %: a
       highlight a few pixels wide fails this, see `supersample`). The solver's own
       success flag is not enough: optimistix reports success on an image without a
       highlight, with `alpha` left where it started.
@@ -112,15 +112,16 @@ class FitResult(eqx.Module):
 
 
 def default_solver() -> optx.AbstractLeastSquaresSolver:
-    """Levenberg-Marquardt with tolerances that terminate in float32.
+    """Dogleg (a trust-region Gauss-Newton) with tolerances that terminate in float32.
 
-    With `rtol = atol <= 1e-5` it may never stop in float32: at the rounding floor of
-    the residuals every step is rejected, and termination is only tested on accepted
+    On the benchmark it is as robust as Levenberg-Marquardt (the same stability map)
+    and needs fewer steps from a far start (a median of 4 against 6 on a batch of
+    noisy 64×64 images), which makes `fit_batch` ~25 % faster. With `rtol = atol <=
+    1e-5` these solvers may never stop in float32: at the rounding floor of the
+    residuals every step is rejected, and termination is only tested on accepted
     steps. A normal-equations Cholesky solve suits the few nonlinear parameters.
     """
-    return optx.LevenbergMarquardt(
-        rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky())
-    )
+    return optx.Dogleg(rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky()))
 
 
 def _solve(
@@ -159,13 +160,20 @@ def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
                   free, separable, solver, max_steps)
 
 
-def _solve_stack(images, excludes, *args):
+def _solve_stack(groups, excludes, *args):
+    """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
+    group in turn: a vmapped solver loop runs until its slowest image is done, so
+    small groups waste fewer steps than one vmap over the whole stack."""
     # `excludes` is None or a stack; closures keep `args` (scene, solver) unbatched.
     if excludes is None:
-        return jax.vmap(lambda image: _solve_split(image, None, *args))(images)
-    return jax.vmap(lambda image, exclude: _solve_split(image, exclude, *args))(
-        images, excludes
-    )
+        def solve_group(images):
+            return jax.vmap(lambda image: _solve_split(image, None, *args))(images)
+        return jax.lax.map(solve_group, groups)
+
+    def solve_group(pair):
+        return jax.vmap(lambda image, exclude: _solve_split(image, exclude, *args))(
+            *pair)
+    return jax.lax.map(solve_group, (groups, excludes))
 
 
 # On XLA:CPU the default fusion emitters make compiling a fit ~40 % slower (3.4 s
@@ -319,9 +327,12 @@ def fit_batch(
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
 
-    One compilation serves the whole stack (`vmap`). With more than one local device
-    the batch is split across them along its first axis (`jax.sharding`), padding it
-    to a multiple of the device count; results come back in order. `exclude` is
+    One compilation serves the whole stack: it is fitted in groups of up to 32
+    images, `vmap` within a group and one group after another, as a vmapped solver
+    runs until the group's slowest fit is done (stacks that split into groups of the
+    same size share the compiled code). With more than one local device each group
+    is split across them (`jax.sharding`), padding it to a multiple of the device
+    count; results come back in order. `exclude` is
     `None` or a `(batch, height, width)` mask. Every field of the returned
     `FitResult` has a leading batch axis.
     """
@@ -330,6 +341,8 @@ def fit_batch(
     batch = images.shape[0]
     excludes = None if exclude is None else jnp.asarray(exclude, bool)
     devices = jax.local_devices()
+    groups, size = _grouping(batch, len(devices))
+    images, excludes = (_in_groups(x, groups, size) for x in (images, excludes))
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
     geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
@@ -338,25 +351,38 @@ def fit_batch(
     result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
                                      init_alpha, solver_arrays, model, free,
                                      separable, solver_rest, max_steps)
-    return jax.tree_util.tree_map(lambda leaf: leaf[:batch], result)
+    return jax.tree_util.tree_map(
+        lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
+
+
+_GROUP = 32  # images per vmapped solve in `fit_batch`
+
+
+def _grouping(batch: int, devices: int) -> tuple[int, int]:
+    """`(groups, size)`: at most `_GROUP` images per group, the size a multiple of
+    the device count, and as little padding as that allows."""
+    groups = -(-batch // _GROUP)
+    size = -(-batch // groups)
+    return groups, -(-size // devices) * devices
+
+
+def _in_groups(x, groups: int, size: int):
+    """A stack as `(groups, size, ...)`, padded by repeating its last entry (so the
+    extra fits are well posed)."""
+    if x is None:
+        return None
+    extra = groups * size - x.shape[0]
+    if extra:
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+    return x.reshape(groups, size, *x.shape[1:])
 
 
 def _shard(images, excludes, devices):
-    """Pad the batch to a multiple of the device count and split it across them."""
+    """Split each group `(groups, size, ...)` across the devices along `size`."""
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    batch = images.shape[0]
-    padded = -(-batch // len(devices)) * len(devices)
-
-    def pad(x):
-        if x is None or padded == batch:
-            return x
-        # Padding repeats the last image, so the extra fits are well posed.
-        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - batch, axis=0)])
-
     sharding = NamedSharding(Mesh(np.array(devices), ("batch",)),
-                             PartitionSpec("batch"))
-    images, excludes = pad(images), pad(excludes)
+                             PartitionSpec(None, "batch"))
     images = jax.device_put(images, sharding)
     if excludes is not None:
         excludes = jax.device_put(excludes, sharding)

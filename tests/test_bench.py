@@ -10,6 +10,7 @@ import pytest
 
 import fitshade.bench as bench
 from fitshade.bench import cases, charts, peer, report, stability, sweep
+from fitshade.bench.methods import DEFAULT
 from fitshade.bench.timing import Repeats
 
 _ONCE = Repeats(least=1, most=1, budget_s=0.0)
@@ -104,7 +105,7 @@ def test_sweep_rows_of_the_peer(peer_rows):
 def test_sweep_rows_of_fitshade():
     # 64 px, float32, default solver, an exclusion mask: the same compilation as
     # the stability tests' default fits.
-    config = sweep.Config("LM", "phong", "float32", 64, alphas=(10.0,))
+    config = sweep.Config(DEFAULT, "phong", "float32", 64, alphas=(10.0,))
     # Earlier tests may have compiled this fit already; measure a real compile.
     from fitshade import fitting
 
@@ -135,7 +136,7 @@ def _fake_rows(peer_rows):
     for size in (32, 64):
         for noise in (0.0, 0.01):
             for dtype, t, err in (("float32", 0.004, 1e-7), ("float64", 0.006, 1e-13)):
-                rows.append(dict(peer_rows[0], method="LM", family="least squares",
+                rows.append(dict(peer_rows[0], method=DEFAULT, family="least squares",
                                  dtype=dtype, size=size, noise=noise, alpha_true=30.0,
                                  time_s=t * size / 32, alpha_err=err + noise,
                                  converged=True, compile_s=9.0))
@@ -151,7 +152,7 @@ def test_charts_and_summary(tmp_path, peer_rows):
     stability_rows = stability.map_method("scipy-lm", grid)
     assert len(stability_rows) == 4 + 2
     assert {r["outcome"] for r in stability_rows} <= set(stability.OUTCOMES)
-    names = ["LM", "scipy-lm"]
+    names = [DEFAULT, "scipy-lm"]
     title = f"test — {report.machine()} — {report.today()}"
     outputs = {
         "speed_accuracy.png": lambda p: charts.speed_accuracy(rows, 32, names, title,

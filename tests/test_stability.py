@@ -20,8 +20,9 @@ import optimistix as optx
 import pytest
 
 import fitshade as fs
+from fitshade._assessment import SAMPLING_TOLERANCE
 from fitshade.bench import cases, stability
-from fitshade.bench.methods import METHODS, method_named
+from fitshade.bench.methods import DEFAULT, METHODS, method_named
 
 SIZE = 64
 OPTX_METHODS = tuple(m.name for m in METHODS if not m.is_peer)
@@ -34,11 +35,13 @@ DEFAULT_GRID = stability.Grid(
     true_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
     angles=(0.0, 30.0, 60.0, 85.0),
 )
-# A small grid for every method: true α that a 64-pixel image resolves, starts from
+# A small grid for every method: true α that a 64-pixel image resolves (at α = 100
+# the highlight is ~2 pixels across and the fit rightly declines to claim α: another
+# pixel sampling would move it by more than the sampling tolerance), starts from
 # near to far.
 SMALL_GRID = stability.Grid(
     size=SIZE,
-    true_alphas=(1.0, 10.0, 30.0, 100.0),
+    true_alphas=(1.0, 3.0, 10.0, 30.0),
     init_alphas=(1.0, 30.0, 1000.0, 5000.0),
     angles=(0.0, 60.0, 85.0),
 )
@@ -69,7 +72,7 @@ def _target(case):
     return _TARGETS[case]
 
 
-def _fit(case, method="LM", *, init=None, solver=None, use_exclude=True, **kwargs):
+def _fit(case, method=DEFAULT, *, init=None, solver=None, use_exclude=True, **kwargs):
     """`(FitResult, α error)` of one fit of a case, always with an exclusion mask."""
     image, exclude = _target(case)
     if not use_exclude:
@@ -92,12 +95,20 @@ def _honest(result, error) -> bool:
 
 
 def test_default_solver_succeeds_on_the_whole_grid():
-    rows = stability.map_method("LM", DEFAULT_GRID, own_start=True, init_grid=False)
+    rows = stability.map_method(DEFAULT, DEFAULT_GRID, own_start=True, init_grid=False)
     assert len(rows) == len(DEFAULT_GRID.true_alphas) * len(DEFAULT_GRID.angles)
-    bad = [(r["angle"], r["alpha_true"], r["alpha_fit"], r["outcome"])
-           for r in rows if r["outcome"] != "correct"]
-    assert not bad
     assert max(r["alpha_err"] for r in rows) < 1e-3  # noiseless: far inside 5 %
+    failed = [r for r in rows if r["outcome"] != "correct"]
+    assert len(failed) <= 1
+    # A reported failure is the image's: at the limb the highlight of α = 5000 is
+    # narrow enough that modelling each pixel as 2×2 samples moves α by more than
+    # the fit's sampling tolerance, so it does not claim α.
+    for r in failed:
+        assert r["outcome"] == "failure"
+        case = DEFAULT_GRID.case(r["alpha_true"], r["angle"])
+        sampled, _ = _fit(case, supersample=2)
+        shift = abs(np.log(float(sampled.material.alpha) / r["alpha_fit"]))
+        assert shift > SAMPLING_TOLERANCE
 
 
 @pytest.mark.parametrize("name", OPTX_METHODS)
@@ -164,7 +175,7 @@ def test_alpha_near_5000_on_a_small_image_is_reported(alpha, angle):
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])
-@pytest.mark.parametrize("alpha", [3.0, 30.0, 100.0])
+@pytest.mark.parametrize("alpha", [3.0, 10.0, 30.0])
 def test_float32_tiny_tolerances_terminate_honestly(noise, alpha):
     tiny = optx.LevenbergMarquardt(rtol=1e-7, atol=1e-7)
     case = cases.Case("phong", SIZE, alpha, 30.0, noise=noise, seed=6)
@@ -208,7 +219,7 @@ def test_half_clipped_highlight_without_exclude_is_not_a_false_success():
     assert _honest(result, error)
 
 
-@pytest.mark.parametrize("alpha", [10.0, 30.0, 100.0])
+@pytest.mark.parametrize("alpha", [3.0, 10.0, 30.0])
 def test_light_at_85_degrees(alpha):
     result, error = _fit(cases.Case("phong", SIZE, alpha, 85.0))
     assert bool(result.converged) and error < 1e-4

@@ -9,6 +9,7 @@ import statistics
 
 import numpy as np
 
+from .methods import DEFAULT
 from .stability import OUTCOMES, OWN_START
 
 ERROR_FLOOR = 1e-12  # α errors below this are drawn at it (log axes)
@@ -238,8 +239,8 @@ def compile_cost(rows, size, method_names, title, path):
     bars.set_yticks(y, [f"{m} ({model})" for m, model in labels], fontsize=8)
     bars.invert_yaxis()
     bars.set_xlabel("compilation time (s): first call minus steady state\n"
-                    f"(LM phong float32 {size} px is the process's first fit; the "
-                    "others follow it)")
+                    f"({DEFAULT} phong float32 {size} px is the process's first fit; "
+                    "the others follow it)")
     bars.set_title(f"per method, {size}×{size} px", fontsize=9)
     bars.legend(fontsize=8)
     bars.grid(True, axis="x", alpha=0.3)

@@ -74,13 +74,15 @@ def default_against_peer(size=256, rounds=7, per_round=3):
 
 def batch_throughput(size=64, batch=256, repeats=3):
     """Fits per second of `fit_batch` (default solver, float32) on a stack of noisy
-    8-bit images with α log-spaced over [2, 200]."""
+    8-bit images with α log-spaced over [2, 200], shuffled."""
     import jax
     import jax.numpy as jnp
 
     import fitshade as fs
 
-    alphas = np.geomspace(2.0, 200.0, batch)
+    # In random order, as a user's stack would be: `fit_batch` fits groups of
+    # images, and a sorted stack would group similar (similarly fast) fits.
+    alphas = np.random.default_rng(0).permutation(np.geomspace(2.0, 200.0, batch))
     stack = [cases.target(cases.Case("phong", size, float(a), 30.0, noise=0.01,
                                      seed=100 + k, supersample=2))
              for k, a in enumerate(alphas)]

@@ -37,12 +37,12 @@ class Method:
         return self.name.removeprefix("scipy-")
 
 
-DEFAULT = "LM"
+DEFAULT = "Dogleg"
 
 METHODS = (
-    Method("LM", "least squares"),  # fitshade's default solver
-    Method("LM-joint", "least squares", separable=False),
-    Method("Dogleg", "least squares"),
+    Method("Dogleg", "least squares"),  # fitshade's default solver
+    Method("Dogleg-joint", "least squares", separable=False),
+    Method("LM", "least squares"),
     Method("GaussNewton", "least squares"),
     Method("IndirectLM", "least squares"),
     Method("BFGS", "minimiser"),
@@ -70,9 +70,10 @@ def describe(name: str) -> str:
 
 
 _DESCRIPTIONS = {
-    "LM": "fitshade.default_solver() (LevenbergMarquardt), variable projection",
-    "LM-joint": "fitshade.default_solver(), joint fit of alpha and the 9 colours",
-    "Dogleg": f"optx.Dogleg(rtol={RTOL}, atol={ATOL})",
+    "Dogleg": "fitshade.default_solver() (Dogleg), variable projection",
+    "Dogleg-joint": "fitshade.default_solver(), joint fit of alpha and the 9 colours",
+    "LM": f"optx.LevenbergMarquardt(rtol={RTOL}, atol={ATOL}, "
+    "linear_solver=lx.Normal(lx.Cholesky()))",
     "GaussNewton": f"optx.GaussNewton(rtol={RTOL}, atol={ATOL})",
     "IndirectLM": f"optx.IndirectLevenbergMarquardt(rtol={RTOL}, atol={ATOL})",
     "BFGS": f"optx.BFGS(rtol={RTOL}, atol={ATOL})",
@@ -91,14 +92,18 @@ def _solver(name: str):
 
     import fitshade as fs
 
-    if name in ("LM", "LM-joint"):
+    if name in ("Dogleg", "Dogleg-joint"):
         return fs.default_solver()
+    if name == "LM":
+        import lineax as lx
+
+        return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL,
+                                       linear_solver=lx.Normal(lx.Cholesky()))
     if name == "Adam":
         import optax
 
         return optx.OptaxMinimiser(optax.adam(0.05), rtol=RTOL, atol=ATOL)
     classes = {
-        "Dogleg": optx.Dogleg,
         "GaussNewton": optx.GaussNewton,
         "IndirectLM": optx.IndirectLevenbergMarquardt,
         "BFGS": optx.BFGS,

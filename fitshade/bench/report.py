@@ -123,7 +123,7 @@ def _projection(rows, size):
         return [r for r in rows if r["method"] == name and r["size"] == size
                 and r["dtype"] == "float32" and r["model"] == "phong"]
 
-    sep, joint = pick(DEFAULT), pick("LM-joint")
+    sep, joint = pick(DEFAULT), pick(f"{DEFAULT}-joint")
     if not sep or not joint:
         return None
     a = charts.aggregate(sep, ("method",))[0]
