@@ -65,9 +65,15 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
     g = geometry
     const, dark = None, None
     if not free.light:
-        const = constant_sums(pixels.weight, pixels.target, g.lobe.cos_light)
-        if g.lit < pixels.weight.size:
+        # Summed apart, lit and dark rows: on the CPU two reductions of half the
+        # rows are faster than one over them all (XLA splits the larger one across
+        # threads, which costs more than it saves at this size).
+        lit = g.lit
+        w, y, d = pixels.weight, pixels.target, g.lobe.cos_light
+        const = constant_sums(w[:lit], y[:, :lit], d[:lit])
+        if lit < w.size:
             dark = dark_part(pixels, g)
+            const = const + dark.sums
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, const,
                    dark, light0, tangents, colours, model, free, separable)
 
@@ -80,6 +86,7 @@ class Dark(eqx.Module):
     from per-pixel residuals (expanding `Σ(a + kd·d − y)²` would cancel).
     """
 
+    sums: Array  # their `constant_sums`
     hessian: Array  # (2, 2): Σw·[1, d]ᵀ[1, d]
     best: Array  # (2, 3): (a, kd) per channel
     least: Array  # the squared residual at `best`
@@ -107,7 +114,7 @@ def dark_part(pixels: Pixels, geometry: Geometry) -> Dark:
     totals = pixel_sums([squared, *residual, *(d * r for r in residual), shift,
                          d * shift])
     gradient = jnp.stack([totals[1:4], totals[4:7]])
-    return Dark(hessian, best, totals[0], gradient, totals[7:9])
+    return Dark(sums, hessian, best, totals[0], gradient, totals[7:9])
 
 
 def nonlinear_count(free) -> int:
