@@ -15,9 +15,9 @@ import tempfile
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import optimistix as optx
 
+from ._pixels import on_device
 from .rendering import Material
 
 _FOLDER: str | None = None
@@ -73,7 +73,7 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple,
     is part of the key, by its `repr`. `compiler_options` go to XLA.
     """
     leaves, treedef = jax.tree_util.tree_flatten(arrays)
-    leaves = [jnp.asarray(leaf) for leaf in leaves]
+    leaves = [on_device(leaf) for leaf in leaves]
     signature = [(leaf.shape, str(leaf.dtype)) for leaf in leaves]
     key_text = repr((treedef, signature, static, jax.__version__,
                      jax.default_backend(), _source_hash()))

@@ -81,6 +81,15 @@ def orthographic_normals(scene: Scene, supersample: int):
     return index, normal.reshape(k * k, index.size, 3)
 
 
+def on_device(x, dtype=None):
+    """`x` as a JAX array: host arrays are cast by NumPy and copied over, as
+    `jnp.asarray` of a NumPy array compiles a copy (or a cast) per new shape, ~13 ms
+    each in a new process."""
+    if isinstance(x, jax.Array):
+        return x if dtype is None or x.dtype == dtype else x.astype(dtype)
+    return jax.device_put(np.asarray(x, dtype))
+
+
 def padded_size(count: int, least: int = _PAD) -> int:
     """Pixel counts padded to steps 19 % apart, so similar spheres share compiled code.
     """
@@ -146,7 +155,7 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     _, other = orthographic_normals(scene, 2 if supersample == 1 else supersample // 2)
     count = index.size
     light = np.asarray(scene.light.vector, float)
-    light = jnp.asarray(light / np.linalg.norm(light), dtype)
+    light = on_device(light / np.linalg.norm(light), dtype)
     # The lobes in pixel order, padded so that the compiled code is shared.
     natural = np.arange(padded_size(count))
     in_order = np.minimum(natural, count - 1), natural < count
@@ -172,20 +181,20 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
 
     def rows(x, fill, size=None):
         x = np.where(valid, np.asarray(x)[..., source], fill)[..., :size]
-        return jnp.asarray(x, dtype)
+        return on_device(x, dtype)
 
     def lobe_rows(v):
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
     return Geometry(
-        take=jnp.asarray(np.where(valid, index[source], 0), np.int32),
-        valid=jnp.asarray(valid),
+        take=on_device(np.where(valid, index[source], 0), np.int32),
+        valid=on_device(valid),
         normal=_arrange(normal, source, valid, dtype),
         other_normal=_arrange(other, source, valid, dtype),
         lobe=lobe_rows(lobe),
         other_lobe=lobe_rows(other_lobe),
-        start=jnp.asarray(start, np.int32),
+        start=on_device(start, np.int32),
     )
 
 
@@ -194,7 +203,7 @@ def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
     `valid`) get the benign normal (0, 0, 1)."""
     arranged = np.where(valid[:, None], normals[:, source], 0)
     arranged[..., 2] += ~valid
-    return jnp.asarray(arranged, dtype)
+    return on_device(arranged, dtype)
 
 
 class Pixels(eqx.Module):

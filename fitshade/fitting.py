@@ -296,9 +296,9 @@ def fit(
     solver, model and `free` whose pixel counts (those the lobe can reach and the
     rest, each padded to steps 19 % apart) agree; the geometry is cached per scene.
     """
-    image = jnp.asarray(image)
+    image = _pixels.on_device(image)
     _check_image(image, scene, batched=False)
-    exclude = None if exclude is None else jnp.asarray(exclude, bool)
+    exclude = None if exclude is None else _pixels.on_device(exclude, bool)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     if _exported.enabled():
@@ -336,10 +336,10 @@ def fit_batch(
     `None` or a `(batch, height, width)` mask. Every field of the returned
     `FitResult` has a leading batch axis.
     """
-    images = jnp.asarray(images)
+    images = _pixels.on_device(images)
     _check_image(images, scene, batched=True)
     batch = images.shape[0]
-    excludes = None if exclude is None else jnp.asarray(exclude, bool)
+    excludes = None if exclude is None else _pixels.on_device(exclude, bool)
     devices = jax.local_devices()
     groups, size = _grouping(batch, len(devices))
     images, excludes = (_in_groups(x, groups, size) for x in (images, excludes))
