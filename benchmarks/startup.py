@@ -1,0 +1,82 @@
+"""Wall time of `fitshade fit` on one 256×256 PNG, first and later runs, beside what
+the start-up cannot avoid: importing JAX (and optimistix), and loading and running
+the already traced and compiled fit with nothing of fitshade imported.
+
+    python benchmarks/startup.py [--runs 3]
+
+Each figure is the median of `--runs` fresh processes; the `fitshade fit` runs use a
+fresh `XDG_CACHE_HOME` (first run: nothing cached; later runs: JAX's compilation
+cache and fitshade's traced fits from the first).
+"""
+
+import argparse
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+# Imports JAX only, then calls the traced fit that `fitshade fit` stored: the part
+# of a cached run that no change to fitshade can remove.
+_FLOOR = """
+import glob, sys
+import jax
+import numpy as np
+jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "/jax")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+(path,) = glob.glob(sys.argv[1] + "/traced/*.jaxexport")
+with open(path, "rb") as file:
+    exported = jax.export.deserialize(bytearray(file.read()))
+args = [np.zeros(a.shape, a.dtype) for a in exported.in_avals]
+jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
+"""
+
+
+def _seconds(command, env=None) -> float:
+    start = time.perf_counter()
+    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3)
+    runs = parser.parse_args().runs
+    python = sys.executable
+    fitshade = [python, "-m", "fitshade"]
+    with tempfile.TemporaryDirectory() as folder:
+        image = os.path.join(folder, "s.png")
+        subprocess.run([*fitshade, "render", "-o", image, "--size", "256"],
+                       check=True, stdout=subprocess.DEVNULL)
+        figures = {
+            "import jax": [_seconds([python, "-c", "import jax"])
+                           for _ in range(runs)],
+            "import jax, optimistix": [
+                _seconds([python, "-c", "import jax, optimistix"])
+                for _ in range(runs)],
+        }
+        first, later = [], []
+        for k in range(runs):
+            env = dict(os.environ, XDG_CACHE_HOME=os.path.join(folder, f"cache{k}"))
+            first.append(_seconds([*fitshade, "fit", image], env))
+            later.append(_seconds([*fitshade, "fit", image], env))
+        figures["fitshade fit, first run"] = first
+        figures["fitshade fit, second run"] = later
+        cache = os.path.join(folder, "cache0", "fitshade")
+        # The compiler options are read from fitshade's source, not imported.
+        source = pathlib.Path(__file__).parents[1] / "fitshade" / "fitting.py"
+        options = next(line for line in source.read_text().splitlines()
+                       if line.startswith("_CPU_OPTIONS = "))
+        floor = options.replace("_CPU_OPTIONS", "OPTIONS") + "\n" + _FLOOR
+        figures["import jax + load and run the cached fit"] = [
+            _seconds([python, "-c", floor, cache]) for _ in range(runs)]
+    print(f"median of {runs} processes each")
+    for name, values in figures.items():
+        print(f"  {name:42s} {statistics.median(values):6.2f} s")
+
+
+if __name__ == "__main__":
+    main()
