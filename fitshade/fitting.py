@@ -327,7 +327,7 @@ def fit_batch(
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
 
-    One compilation serves the whole stack: it is fitted in groups of up to 32
+    One compilation serves the whole stack: it is fitted in groups of up to 128
     images, `vmap` within a group and one group after another, as a vmapped solver
     runs until the group's slowest fit is done (stacks that split into groups of the
     same size share the compiled code). With more than one local device each group
@@ -355,7 +355,9 @@ def fit_batch(
         lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
 
 
-_GROUP = 32  # images per vmapped solve in `fit_batch`
+# Images per vmapped solve in `fit_batch`: on noisy 64×64 stacks (2 cores) 128 gave
+# ~3,000 fits/s, 32 ~2,850, 64 ~2,870 and one vmap over all 512 ~2,450.
+_GROUP = 128
 
 
 def _grouping(batch: int, devices: int) -> tuple[int, int]:

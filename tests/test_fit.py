@@ -285,15 +285,17 @@ def test_batch_matches_single_fits():
 
 
 def test_batch_of_several_groups_comes_back_in_order():
-    # 37 images: two groups of 19 (the last image repeated once as padding).
+    # One group and a bit: two groups (the last image repeated as padding).
     small, sphere = 40, (20.0, 20.0, 17.0)
-    alphas = np.geomspace(2.0, 40.0, 37)
+    count = fitting._GROUP + 5
+    alphas = np.geomspace(2.0, 40.0, count)
     images = np.stack([reference("phong", a, sphere=sphere, size=small)
                        for a in alphas]).astype(np.float32)
     batch = fs.fit_batch(images, scene(sphere=sphere, size=small), fs.Phong())
-    assert batch.material.alpha.shape == (37,)
+    assert batch.material.alpha.shape == (count,)
     assert np.allclose(batch.material.alpha, alphas, rtol=1e-3)
-    for i in (0, 18, 19, 36):
+    half = -(-count // 2)
+    for i in (0, half - 1, half, count - 1):
         single = fs.fit(images[i], scene(sphere=sphere, size=small), fs.Phong())
         assert np.isclose(batch.material.alpha[i], single.material.alpha, rtol=1e-4)
 
