@@ -12,7 +12,6 @@ from ._projection import (
     Problem,
     active_colours,
     colour_map,
-    derivative_along,
     evaluate,
     features,
     light,
@@ -51,14 +50,26 @@ def assess(problem: Problem, params, solver_result):
     f = e.features
     w = problem.pixels.weight[: f.spec.size]  # the lit rows
 
-    def transpose_jacobian(r, dark_x_r):
-        """`Jᵀ r` in the free parameters, for weighted rows `r` (one per channel) on
-        the lit rows and `Xᵀr` on the dark rows."""
-        rows = [derivative_along(f, colours, j, r) for j in range(n)]
-        rows += [r[c] for c in range(3)]  # the basis 1
-        rows += [b * r[c] for b in (f.diffuse, f.spec) for c in range(3)]
-        sums = pixel_sums(rows)
-        return jnp.concatenate([sums[:n], tie.T @ (sums[n:] + dark_x_r)])
+    def transpose_jacobian(base, dark_x_r):
+        """`Jᵀ r` in the free parameters, where on the lit rows channel `c` of `r` is
+        `kd_c·base[0] + ks_c·base[1]` (weighted rows), and `Xᵀr` on the dark rows.
+
+        Every sum is of a basis or derivative against one of the two base rows; the
+        colours combine the sums. (A colour times a row would make XLA write it
+        out as a whole row, and per channel every sum would be done three times.)
+        """
+        kd, ks = colours[3:6], colours[6:9]
+        against = [*f.d_spec]  # rows x, for Σ x·r_c
+        if f.d_diffuse is not None:
+            against += [*f.d_diffuse]
+        against += [jnp.ones_like(f.spec), f.diffuse, f.spec]
+        sums = pixel_sums([x * b for x in against for b in base]).reshape(-1, 2)
+        per_channel = kd * sums[:, :1] + ks * sums[:, 1:]  # (rows x, 3)
+        d_r = per_channel[:n] @ ks
+        if f.d_diffuse is not None:
+            d_r = d_r + per_channel[n: 2 * n] @ kd
+        basis = per_channel[-3:].reshape(9)  # bases 1, d, spec; channels in each
+        return jnp.concatenate([d_r, tie.T @ (basis + dark_x_r)])
 
     k = jtj.shape[0]
     count = 3 * pixels
@@ -95,8 +106,8 @@ def assess(problem: Problem, params, solver_result):
     #   pixels (see `supersample`).
     other = features(problem, params[:n], other=True)
     # Per channel: as one (3, L) array XLA would compute every channel per row.
-    shift_d, shift_s = (other.diffuse - f.diffuse) * w, (other.spec - f.spec) * w
-    shift = [colours[3 + c] * shift_d + colours[6 + c] * shift_s for c in range(3)]
+    # Per channel the shift is kd_c·shift_d + ks_c·shift_s.
+    shift = ((other.diffuse - f.diffuse) * w, (other.spec - f.spec) * w)
     dark_shift = jnp.zeros(9, dtype)
     if problem.dark is not None:  # only the diffuse basis changes on the dark rows
         dark_shift = jnp.concatenate([problem.dark.shift[:, None] * colours[3:6],

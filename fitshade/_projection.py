@@ -228,16 +228,6 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
     return Features(spec, d_spec, diffuse, d_diffuse)
 
 
-def derivative_along(f: Features, colours: Array, j: int, r: list[Array]) -> Array:
-    """`Σ_c D[j, c]·r_c` for rows `r` (one per channel): the derivative of the
-    prediction along parameter `j` against `r`, as one row."""
-    ks, kd = colours[6:9], colours[3:6]
-    row = f.d_spec[j] * (ks[0] * r[0] + ks[1] * r[1] + ks[2] * r[2])
-    if f.d_diffuse is not None:
-        row = row + f.d_diffuse[j] * (kd[0] * r[0] + kd[1] * r[1] + kd[2] * r[2])
-    return row
-
-
 def derivative(f: Features, colours: Array) -> Array:
     """`D`: the derivative of the prediction along each of `θ`, `(n, 3, L)`."""
     ks, kd = colours[6:9], colours[3:6]
@@ -300,9 +290,11 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
     if fixed_light:
         # Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, summed beside ‖r‖² (not expanded into sums of
         # the first pass, which would cancel near the solution).
-        rho = ks[0] * residual[0] + ks[1] * residual[1] + ks[2] * residual[2]
+        # The colours multiply the per-channel sums, not the rows: a per-image
+        # scalar times a row makes XLA write the scalar out as a whole row.
         squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
-        squares, d_r = pixel_sums([squared, ds * rho])
+        totals = pixel_sums([squared, *(ds * r for r in residual)])
+        squares, d_r = totals[0], ks @ totals[1:]
         if problem.dark is not None:
             squares = squares + problem.dark.squares(a, kd)
         d_r = d_r[None]
