@@ -105,7 +105,6 @@ def assess(problem: Problem, params, solver_result):
     #   pixels wide fails this, as its alpha depends on how the image averaged its
     #   pixels (see `supersample`).
     other = features(problem, params[:n], other=True)
-    # Per channel: as one (3, L) array XLA would compute every channel per row.
     # Per channel the shift is kd_c·shift_d + ks_c·shift_s.
     shift = ((other.diffuse - f.diffuse) * w, (other.spec - f.spec) * w)
     dark_shift = jnp.zeros(9, dtype)
