@@ -81,17 +81,24 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple,
     call = _LOADED.get(key)
     if call is not None:
         return _unpack(call(*leaves), result_type)
+
+    def flat(*leaves):
+        unflat = jax.tree_util.tree_unflatten(treedef, leaves)
+        return _pack(solve_function(*unflat, *static))
+
     exported = _load(key)
     if exported is None:
-
-        def flat(*leaves):
-            unflat = jax.tree_util.tree_unflatten(treedef, leaves)
-            return _pack(solve_function(*unflat, *static))
-
         specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
-        exported = jax.export.export(jax.jit(flat))(*specs)
-        _save(key, exported)
-    _LOADED[key] = call = jax.jit(exported.call, compiler_options=compiler_options)
+        try:
+            exported = jax.export.export(jax.jit(flat))(*specs)
+        except ValueError:
+            # A solver whose trace cannot be kept (e.g. a LAPACK call without
+            # jax.export's compatibility guarantee): fit it in this process only.
+            exported = None
+        else:
+            _save(key, exported)
+    function = flat if exported is None else exported.call
+    _LOADED[key] = call = jax.jit(function, compiler_options=compiler_options)
     return _unpack(call(*leaves), result_type)
 
 

@@ -627,7 +627,10 @@ def _solver(name):
         return optx.LevenbergMarquardt(rtol=1e-4, atol=1e-5,
                                        linear_solver=lx.Normal(lx.Cholesky()))
     if name == "gauss-newton":
-        return optx.GaussNewton(rtol=1e-4, atol=1e-5)
+        # Cholesky on the normal equations, as the default: lineax's automatic
+        # choice (QR) calls LAPACK in a way a stored trace cannot keep.
+        return optx.GaussNewton(rtol=1e-4, atol=1e-5,
+                                linear_solver=lx.Normal(lx.Cholesky()))
     if name == "bfgs":
         return optx.BFGS(rtol=1e-5, atol=1e-6)
     return optx.NelderMead(rtol=1e-5, atol=1e-6)

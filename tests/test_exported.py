@@ -42,3 +42,19 @@ def test_a_stored_fit_matches_the_direct_one(store):
         assert bool(result.converged) == bool(direct.converged)
         assert result.result == direct.result
         assert int(result.steps) == int(direct.steps)
+
+
+def test_a_solver_whose_trace_cannot_be_stored_still_fits(store):
+    # GaussNewton's automatic linear solver (QR) calls LAPACK's ormqr, which
+    # jax.export does not keep: the fit runs in the process and stores nothing.
+    import optimistix as optx
+
+    linear = data_synth.render_sphere(
+        SIZE, SIZE, sphere=SPHERE, model="phong", alpha=20.0,
+        specular=(0.6, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), light=LIGHT)
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    solver = optx.GaussNewton(rtol=1e-4, atol=1e-5)
+    result = fs.fit(linear.astype(np.float32), scene, fs.Phong(), solver=solver)
+    assert not list(store.glob("fit-*.jaxexport"))
+    assert bool(result.converged)
+    assert float(result.material.alpha) == pytest.approx(20.0, rel=1e-4)
