@@ -66,7 +66,8 @@ def main():
         figures["fitshade fit, first run"] = first
         figures["fitshade fit, second run"] = later
         cache = os.path.join(folder, "cache0", "fitshade")
-        # The compiler options are read from fitshade's source, not imported.
+        # The compiler options are read from fitshade's source: importing fitshade
+        # would add its own import time to the floor.
         source = pathlib.Path(__file__).parents[1] / "fitshade" / "fitting.py"
         options = next(line for line in source.read_text().splitlines()
                        if line.startswith("_CPU_OPTIONS = "))
