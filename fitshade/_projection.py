@@ -453,13 +453,25 @@ def grid_losses(problem: Problem, rows: Array, log_alphas: Array) -> Array:
     return jax.vmap(loss)(with_spec.T, spec_spec)
 
 
+def _vertex(log_grid: Array, losses: Array) -> Array:
+    """The minimum of the parabola through the grid's best point and its two
+    neighbours, kept within one grid step of that point."""
+    i = jnp.clip(jnp.argmin(losses), 1, losses.size - 2)
+    below, best, above = losses[i - 1], losses[i], losses[i + 1]
+    h = log_grid[1] - log_grid[0]
+    curvature = below - 2 * best + above
+    offset = 0.5 * h * (below - above) / jnp.where(curvature > 0, curvature, 1)
+    offset = jnp.where(curvature > 0, jnp.clip(offset, -h, h), 0)
+    return log_grid[i] + offset
+
+
 def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
     """The solver's starting vector; `alpha` from a coarse grid unless given."""
     dtype = problem.pixels.target.dtype
     base = jnp.zeros(nonlinear_count(problem.free), dtype)
     if init_alpha is None:
         log_grid = jnp.log(jnp.asarray(grid, dtype))
-        log_alpha = log_grid[jnp.argmin(grid_losses(problem, rows, log_grid))]
+        log_alpha = _vertex(log_grid, grid_losses(problem, rows, log_grid))
     else:
         log_alpha = jnp.log(jnp.asarray(init_alpha, dtype))
     params = base.at[0].set(log_alpha)

@@ -23,10 +23,11 @@ from ._custom_types import Array, Scalar, Vector
 from .models import AbstractSpecular
 from .rendering import Material
 from .scene import Directional, Scene
+from .solvers import TolerantDogleg
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
-_ALPHA_GRID = np.geomspace(0.5, 8000.0, 11)  # starting exponents, 2.6x apart
+_ALPHA_GRID = np.geomspace(0.5, 8000.0, 41)  # starting exponents, 27 % apart
 
 
 class Free(eqx.Module):
@@ -121,7 +122,7 @@ def default_solver() -> optx.AbstractLeastSquaresSolver:
     residuals every step is rejected, and termination is only tested on accepted
     steps. A normal-equations Cholesky solve suits the few nonlinear parameters.
     """
-    return optx.Dogleg(rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky()))
+    return TolerantDogleg(rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky()))
 
 
 def _solve(
