@@ -28,8 +28,11 @@ from .rendering import Material
 SAMPLING_TOLERANCE = 0.025
 
 
-def assess(problem: Problem, params, solver_result):
+def assess(problem: Problem, params, solver_result, at_solution=None):
     """`(material, stderr, light, rms, pixels, identifiable, converged)`.
+
+    `at_solution` is the `Evaluation` at `params` without its features (a solver's
+    `aux`), or None to evaluate it here.
 
     The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
     the light offsets, the free colours), whatever the solver saw: its colour block is
@@ -42,12 +45,15 @@ def assess(problem: Problem, params, solver_result):
     log_alpha, offset, z = split(problem, params)
     tie, fixed = colour_map(free, dtype)  # (9, n_colour)
     given = None if z is None else tie @ z + fixed * problem.init_colours
-    e = evaluate(problem, params[:n], given)
+    if at_solution is None:
+        e = evaluate(problem, params[:n], given)
+        f = e.features
+    else:
+        e, f = at_solution, features(problem, params[:n])
     colours = e.colours
     kron = jnp.kron(e.gram, jnp.eye(3, dtype=dtype))
     jtj = jnp.block([[e.d_d, e.x_d @ tie], [tie.T @ e.x_d.T, tie.T @ kron @ tie]])
 
-    f = e.features
     w = problem.pixels.weight[: f.spec.size]  # the lit rows
 
     def transpose_jacobian(base, dark_x_r):
@@ -89,7 +95,7 @@ def assess(problem: Problem, params, solver_result):
     # noise and the image's own level, and alpha's standard error is small.
     spec_peak = jnp.max(jnp.where(w > 0, f.spec, 0))
     signal = jnp.max(colours[6:9]) * spec_peak
-    level = jnp.max(jnp.abs(problem.pixels.target))
+    level = problem.pixels.level
     identifiable = (
         (spec_peak >= 0.25)
         & (signal > 5 * jnp.sqrt(sigma2))

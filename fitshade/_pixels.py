@@ -18,6 +18,7 @@ from .scene import Directional, Orthographic, Scene
 
 _PAD = 1024  # the smallest padded pixel count
 _START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
+_REFERENCE_PIXELS = 256  # how many pixels the reference colours come from
 _NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
 
 
@@ -37,7 +38,9 @@ class Geometry(eqx.Module):
     centres, else half as many per side), which measures how much `alpha` depends on
     the sampling. The rows are ordered so that the pixels with a lobe come first:
     on the rest (often half the sphere) spec is 0 for every `alpha`, and the fit
-    sums them once. `start` picks the pixels the starting grid looks at.
+    sums them once. `start` picks the pixels the starting grid looks at, and
+    `reference` those for the colours the fit's sums are centred on (dark rows,
+    which spec does not touch, where there are some).
     """
 
     take: Array  # (P,) flat pixel index of each row (0 for padding)
@@ -47,6 +50,7 @@ class Geometry(eqx.Module):
     lobe: Lobe  # cos_light (P,), log_cosine (S, L) for the first L rows
     other_lobe: Lobe
     start: Array  # (≤ _START_PIXELS,) rows for the starting grid
+    reference: Array  # (≤ _REFERENCE_PIXELS,) rows for the reference colours
 
     @property
     def lit(self) -> int:
@@ -127,9 +131,23 @@ def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([near, spread]))
 
 
+_KEYS: dict = {}
+
+
 def _scene_key(scene: Scene):
+    """The scene's values as a hashable key; remembered per scene object when its
+    leaves cannot change (reading JAX arrays back costs ~30 µs a fit)."""
+    entry = _KEYS.get(id(scene))
+    if entry is not None and entry[0] is scene:
+        return entry[1]
     leaves, treedef = jax.tree_util.tree_flatten(scene)
-    return treedef, tuple(tuple(np.asarray(leaf).ravel().tolist()) for leaf in leaves)
+    key = treedef, tuple(tuple(np.asarray(leaf).ravel().tolist()) for leaf in leaves)
+    if all(isinstance(leaf, (jax.Array, int, float)) for leaf in leaves):
+        if len(_KEYS) >= 32:
+            _KEYS.pop(next(iter(_KEYS)))
+        # The entry keeps `scene` alive, so its id is not reused while cached.
+        _KEYS[id(scene)] = (scene, key)
+    return key
 
 
 _CACHE: dict = {}
@@ -187,6 +205,10 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
+    first, count = (lit_size, dark_rows.size) if dark_rows.size >= 64 else (
+        0, lit_rows.size)
+    reference = first + np.unique(
+        np.linspace(0, count - 1, min(count, _REFERENCE_PIXELS)).astype(int))
     return Geometry(
         take=on_device(np.where(valid, index[source], 0), np.int32),
         valid=on_device(valid),
@@ -195,6 +217,7 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         lobe=lobe_rows(lobe),
         other_lobe=lobe_rows(other_lobe),
         start=on_device(start, np.int32),
+        reference=on_device(reference, np.int32),
     )
 
 
@@ -211,6 +234,7 @@ class Pixels(eqx.Module):
 
     target: Array  # (3, P): channels first, so per-channel sums run along pixels
     weight: Array  # (P,) 1 for used pixels, 0 for padding and excluded pixels
+    level: Array  # the largest |value| of the usable pixels (clipped ones included)
 
 
 def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
@@ -226,8 +250,13 @@ def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
     # Clipping: a channel at exactly 1.0 on several pixels, where 1.0 is the image's
     # maximum, is an integer file's top code. (Float images brighter than 1 keep all.)
     at_top = ((r == 1) | (g == 1) | (b == 1)) & usable
-    brightest = jnp.max(jnp.where(usable, jnp.maximum(jnp.maximum(r, g), b), 0))
-    clipped = at_top & (brightest == 1) & (jnp.sum(at_top) > 1)
+    magnitude = jnp.maximum(jnp.maximum(jnp.abs(r), jnp.abs(g)), jnp.abs(b))
+    zero = jnp.zeros((), flat.dtype)
+    # The largest magnitude and the number of pixels at the top, in one pass.
+    level, tops = jax.lax.reduce(
+        (jnp.where(usable, magnitude, 0), at_top.astype(flat.dtype)), (zero, zero),
+        lambda x, y: (jnp.maximum(x[0], y[0]), x[1] + y[1]), (0,))
+    clipped = at_top & (level == 1) & (tops > 1)
     usable &= ~clipped
     target = jnp.where(usable, target, 0)
-    return Pixels(target, usable.astype(flat.dtype))
+    return Pixels(target, usable.astype(flat.dtype), level)

@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Vector
-from ._pixels import Geometry, Lobe, Pixels, lobe_for
-from ._small_linalg import cholesky, lower_solve
+from ._pixels import _NO_LOBE, Geometry, Lobe, Pixels, lobe_for
+from ._small_linalg import cholesky, lower_solve, spd_solve
 from ._vectors import mean_samples, normalise, tiny
 from .models import AbstractSpecular
 
@@ -41,6 +41,7 @@ class Problem(eqx.Module):
     other_normal: Array  # (S', P, 3)
     constant_sums: Array | None  # see `constant_sums`; None for a free light
     dark: "Dark | None"  # the rows without a lobe, summed once
+    lit: "LitRows | None"  # the lit rows as every evaluation uses them; fixed light
     light0: Vector  # the light direction (the start, when it is free)
     tangents: Array  # (2, 3) directions in which a free light may move
     init_colours: Array  # (9,) colours held fixed come from here
@@ -63,58 +64,118 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
     tangents = jnp.stack([t1, jnp.cross(light0, t1)])
     colours = jnp.asarray(init_colours, dtype)
     g = geometry
-    const, dark = None, None
+    const, dark, lit_rows = None, None, None
     if not free.light:
-        # Summed apart, lit and dark rows: on the CPU two reductions of half the
-        # rows are faster than one over them all (XLA splits the larger one across
-        # threads, which costs more than it saves at this size).
+        reference = reference_colours(pixels, g)
         lit = g.lit
-        w, y, d = pixels.weight, pixels.target, g.lobe.cos_light
-        const = constant_sums(w[:lit], y[:, :lit], d[:lit])
-        if lit < w.size:
-            dark = dark_part(pixels, g)
-            const = const + dark.sums
+        w, y, d = pixels.weight[:lit], pixels.target[:, :lit], g.lobe.cos_light[:lit]
+        lit_rows = LitRows.make(w, y, d, reference, g.lobe.log_cosine)
+        # Summed apart, lit and dark rows: on the CPU two passes over half the rows
+        # are faster than one over them all (XLA splits the larger one across
+        # threads, which costs more than it saves at this size).
+        sums = _centred_sums(lit_rows.basis, w, d)
+        if lit < pixels.weight.size:
+            dark = dark_part(pixels, g, reference)
+            sums = sums + dark.sums
+        const = _absolute_sums(sums, reference)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, const,
-                   dark, light0, tangents, colours, model, free, separable)
+                   dark, lit_rows, light0, tangents, colours, model, free, separable)
+
+
+def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:
+    """`(a0, kd0)` per channel `(2, 3)`: the best colours without spec on a sample of
+    rows (`Geometry.reference`). The residuals against them, `q`, are small, so the
+    sums of `q` that stand for the target stay accurate where those of the target
+    itself would cancel."""
+    rows = geometry.reference
+    w, y = pixels.weight[rows], pixels.target[:, rows]
+    d = geometry.lobe.cos_light[rows]
+    basis = jnp.stack([w, w * d])
+    hessian = basis @ jnp.stack([jnp.ones_like(d), d]).T  # Σw·[1, d]ᵀ[1, d]
+    right = basis @ y.T  # (2, 3): Σw·[1, d]·y_c
+    dtype = y.dtype
+    return jnp.linalg.solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
+
+
+def _centred_rows(w, y, d, reference) -> tuple[Array, ...]:
+    """`w`, `w·d` and `q_c = (a0_c + kd0_c·d − y_c)·w` for the three channels."""
+    q = [(reference[0, c] + reference[1, c] * d - y[c]) * w for c in range(3)]
+    return (w, w * d, *q)
+
+
+def _centred_sums(basis: Array, w: Array, d: Array) -> Array:
+    """`Σw`, `Σwd`, `Σwd²`, `Σq_c` (3) and `Σd·q_c` (3) of rows `[w, w·d, q_r, q_g,
+    q_b]` (`w` 0 or 1): two matrix-vector products."""
+    on_w, on_d = basis @ w, basis @ d
+    return jnp.concatenate([on_w[:2], on_d[1:2], on_w[2:], on_d[2:]])
+
+
+def _absolute_sums(sums: Array, reference: Array) -> Array:
+    """`constant_sums` (with `Σw·y_c` and `Σw·d·y_c`) from `_centred_sums`."""
+    w, wd, wdd, q, dq = sums[0], sums[1], sums[2], sums[3:6], sums[6:9]
+    a0, kd0 = reference
+    return jnp.concatenate([sums[:3], a0 * w + kd0 * wd - q, a0 * wd + kd0 * wdd - dq])
+
+
+class LitRows(eqx.Module):
+    """The lit rows of a fit with a fixed light, in the form each evaluation uses.
+
+    Every sum an evaluation needs is of `spec` or `∂spec` against a fixed row, or
+    of `spec` against itself: the fixed rows are stacked into `basis`, and one
+    matrix-vector product gives all their sums (on the CPU ~5x faster than a
+    reduction per row). The target enters as `q_c = (a0_c + kd0_c·d − y_c)·w`, its
+    residual against `reference_colours`, so that sums against it stay small near
+    a solution instead of cancelling.
+    """
+
+    rows: tuple[Array, ...]  # (L,) each: w, w·d, q_r, q_g, q_b
+    basis: Array  # (5, L): the same rows stacked (a slice of it would be a copy)
+    reference: Array  # (2, 3): ambient and diffuse colours (a0, kd0)
+    log_cosine: Array  # (S, L), unused rows masked (spec is 0 there)
+
+    @staticmethod
+    def make(w, y, d, reference, log_cosine) -> "LitRows":
+        rows = _centred_rows(w, y, d, reference)
+        return LitRows(rows, jnp.stack(rows), reference,
+                       jnp.where(w > 0, log_cosine, _NO_LOBE))
 
 
 class Dark(eqx.Module):
     """The rows without a lobe, where the model is `a + kd·d` whatever `alpha` is.
 
     Their squared residual is a quadratic in `(a, kd)` per channel, kept exactly as
-    its value, gradient and Hessian at the least-squares point `best`, each summed
-    from per-pixel residuals (expanding `Σ(a + kd·d − y)²` would cancel).
+    its value, gradient and Hessian at `reference_colours` (which lie near its
+    minimum), each summed from the residuals `q` there (expanding `Σ(a + kd·d − y)²`
+    about zero would cancel).
     """
 
-    sums: Array  # their `constant_sums`
+    sums: Array  # their `_centred_sums`
     hessian: Array  # (2, 2): Σw·[1, d]ᵀ[1, d]
-    best: Array  # (2, 3): (a, kd) per channel
-    least: Array  # the squared residual at `best`
-    gradient: Array  # (2, 3): Σw·[1, d]·r_c at `best`
+    at: Array  # (2, 3): the (a, kd) per channel the quadratic is kept at
+    least: Array  # the squared residual at `at`
+    gradient: Array  # (2, 3): Σw·[1, d]·q_c at `at`
     shift: Array  # (2,): Σw·[1, d]·(d' − d), d' from the other pixel sampling
 
     def squares(self, ambient: Array, diffuse: Array) -> Array:
-        delta = jnp.stack([ambient, diffuse]) - self.best  # (2, 3)
+        delta = jnp.stack([ambient, diffuse]) - self.at  # (2, 3)
         quadratic = jnp.sum(delta * (self.hessian @ delta))
         return self.least + 2 * jnp.sum(delta * self.gradient) + quadratic
 
 
-def dark_part(pixels: Pixels, geometry: Geometry) -> Dark:
+def dark_part(pixels: Pixels, geometry: Geometry, reference: Array) -> Dark:
+    """The dark rows' quadratic, from one pass over them."""
     lit = geometry.lit
     w, y = pixels.weight[lit:], pixels.target[:, lit:]
     d = geometry.lobe.cos_light[lit:]
-    sums = constant_sums(w, y, d)
+    rows = _centred_rows(w, y, d, reference)
+    basis = jnp.stack(rows)
+    sums = _centred_sums(basis, w, d)
+    q = rows[2:]
+    least = jnp.sum(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)
+    shift = basis[:2] @ (geometry.other_lobe.cos_light[lit:] - d)
     hessian = jnp.array([[sums[0], sums[1]], [sums[1], sums[2]]])
-    right = jnp.stack([sums[3:6], sums[6:9]])
-    dtype = y.dtype
-    best = jnp.linalg.solve(hessian + tiny(dtype) * jnp.eye(2, dtype=dtype), right)
-    residual = [(best[0, c] + best[1, c] * d - y[c]) * w for c in range(3)]
-    squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
-    shift = (geometry.other_lobe.cos_light[lit:] - d) * w
-    totals = pixel_sums([squared, *residual, *(d * r for r in residual), shift,
-                         d * shift])
-    gradient = jnp.stack([totals[1:4], totals[4:7]])
-    return Dark(sums, hessian, best, totals[0], gradient, totals[7:9])
+    gradient = jnp.stack([sums[3:6], sums[6:9]])
+    return Dark(sums, hessian, reference, least, gradient, shift)
 
 
 def nonlinear_count(free) -> int:
@@ -157,6 +218,15 @@ def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Ar
     held at zero and the rest re-solved. The nine colours are ordered `(ambient rgb,
     diffuse rgb, specular rgb)`.
     """
+    blocks = _channel_blocks(problem.free)
+    if blocks is not None:
+        return _project_per_channel(problem, gram, cross, *blocks, nonnegative)
+    return _project_tied(problem, gram, cross, nonnegative)
+
+
+def _project_tied(problem: Problem, gram: Array, cross: Array, nonnegative: bool
+                  ) -> Array:
+    """`project` for any colour map, grey colours included: one 9×9 solve."""
     dtype = gram.dtype
     tie, fixed = colour_map(problem.free, dtype)
     normal_matrix = jnp.kron(gram, jnp.eye(3, dtype=dtype))  # (9, 9)
@@ -183,6 +253,44 @@ def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Ar
     return tie @ z + fixed_colours
 
 
+def _channel_blocks(free):
+    """`(free, fixed)` flags of the bases (ambient, diffuse, specular), when the
+    colour systems fall apart into one `≤ 3×3` system per channel with the bases'
+    Gram matrix; None when a grey colour ties the channels together."""
+    kinds = [free.ambient, free.diffuse, free.specular]
+    if "grey" in kinds:
+        return None
+    return (np.array([k == "rgb" for k in kinds]),
+            np.array([k == "fixed" for k in kinds]))
+
+
+def _project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegative):
+    """`project` with no grey colour: one system per channel, unrolled (cheaper than
+    a LAPACK call on the 9×9 one, most of all inside the solver's loop)."""
+    dtype = gram.dtype
+    held = jnp.asarray(fixed_bases[:, None], dtype)
+    fixed = held * problem.init_colours.reshape(3, 3)  # (basis, channel)
+    if not free_bases.any():
+        return fixed.reshape(9)
+    eye = jnp.eye(3, dtype=dtype)
+    free = free_bases[:, None]
+    a = jnp.where(free & free.T, gram, eye)
+    b = jnp.where(free, cross - gram @ fixed, 0)  # (basis, channel)
+    # Unit diagonal, so that a dark basis does not upset the solve.
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(a), tiny(dtype)))
+    a = a * scale[:, None] * scale[None, :]
+    b = b * scale[:, None]
+    z = spd_solve(a + 1e-6 * eye, b)
+    if nonnegative:
+        # One active-set round, as in `project`; now a system per channel.
+        keep = (z > 0) & free  # (basis, channel)
+        a_active = jnp.where(keep[:, None] & keep[None, :], a[:, :, None],
+                             eye[:, :, None])
+        z = spd_solve(a_active + 1e-6 * eye[:, :, None], jnp.where(keep, b, 0))
+    z = jnp.where(free, jnp.maximum(z, 0) * scale[:, None], 0)
+    return (z + fixed).reshape(9)
+
+
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
     products into its reduction. (Stacking the rows first costs a copy of them all;
@@ -192,11 +300,11 @@ def pixel_sums(rows: list[Array]) -> Array:
 
 def constant_sums(w: Array, y: Array, d: Array) -> Array:
     """The sums of the normal equations that do not involve `spec`: `Σw`, `Σwd`,
-    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for weights `w`, targets `y` (3, P) and
-    diffuse basis `d`."""
-    wd = w * d
-    return pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
-                       *(wd * y[c] for c in range(3))])
+    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for 0/1 weights `w`, targets `y`
+    (3, P), 0 where `w` is, and diffuse basis `d`: two matrix-vector products."""
+    rows = jnp.stack([w, w * d, *y])
+    on_w, on_d = rows @ w, rows @ d
+    return jnp.concatenate([on_w[:2], on_d[1:2], on_w[2:], on_d[2:]])
 
 
 class Features(eqx.Module):
@@ -212,10 +320,12 @@ class Features(eqx.Module):
 def features(problem: Problem, theta: Array, other: bool = False) -> Features:
     if not problem.free.light:
         lobe = problem.other_lobe if other else problem.lobe
+        # The fit's own sampling has unused rows masked: spec is 0 there.
+        log_cosine = lobe.log_cosine if other else problem.lit.log_cosine
         alpha = jnp.exp(theta[0])
-        lobes = jnp.exp(alpha * lobe.log_cosine)
+        lobes = jnp.exp(alpha * log_cosine)
         spec = mean_samples(lobes)
-        d_spec = alpha * mean_samples(lobe.log_cosine * lobes)
+        d_spec = alpha * mean_samples(log_cosine * lobes)
         return Features(spec, d_spec[None], lobe.cos_light[: spec.size], None)
 
     def at(t):
@@ -244,7 +354,7 @@ class Evaluation(eqx.Module):
     matrix of the nine colours."""
 
     colours: Array  # (9,)
-    features: Features
+    features: Features | None  # None in the solver's `aux`
     squares: Array  # ‖r‖², r = prediction − target over the pixels used
     gram: Array  # (3, 3) the bases' Gram matrix
     d_r: Array  # (n,) Dᵀr
@@ -257,59 +367,76 @@ def evaluate(problem: Problem, theta: Array, colours: Array | None = None
              ) -> Evaluation:
     """Colours by projection (unless given), then residual sums at nonlinear
     parameters `theta`."""
+    if problem.lit is not None:
+        return _evaluate_fixed_light(problem, theta, colours)
     data = problem.pixels
     n = theta.size
     f = features(problem, theta)
     s, d = f.spec, f.diffuse
-    lit = s.size
-    w, y = data.weight[:lit], data.target[:, :lit]
-    if problem.constant_sums is None:
-        const = constant_sums(w, y, d)
-    else:
-        const = problem.constant_sums
+    w, y = data.weight, data.target  # a free light lights every row
+    const = constant_sums(w, y, d)
     ws = w * s
-    fixed_light = f.d_diffuse is None
-    rows = [ws, ws * d, ws * s, *(s * y[c] for c in range(3))]  # y is 0 where w is
-    if fixed_light:
-        # Only spec moves, so D = ks ⊗ ∂spec, and every product with D is a sum of
-        # ∂spec against a basis or the target: all in the same pass.
-        ds = f.d_spec[0]
-        wds = w * ds
-        rows += [wds, wds * d, wds * s, wds * ds]
-    sums = pixel_sums(rows)
+    sums = pixel_sums([ws, ws * d, ws * s, *(s * y[c] for c in range(3))])
+    gram, cross = _normal_equations(const, sums[:3], sums[3:6])
+    if colours is None:
+        colours = project(problem, gram, cross)
+    residual = jnp.stack(channel_residuals(colours, d, s, y, w))
+    squares = jnp.sum(residual**2)
+    big_d = derivative(f, colours) * w  # (n, 3, L)
+    flat = big_d.reshape(n, -1)
+    d_r = jnp.sum(flat * residual.reshape(1, -1), -1)
+    d_d = jnp.sum(flat[:, None] * flat[None], -1)
+    b = jnp.stack([jnp.ones_like(s), d, s])
+    x_d = jnp.sum(b[None, :, None] * big_d[:, None], -1).reshape(n, 9)
+    x_r = (gram @ colours.reshape(3, 3) - cross).reshape(9)
+    return Evaluation(colours, f, squares, gram, d_r, d_d, x_d, x_r)
+
+
+def _normal_equations(const: Array, spec_sums: Array, spec_target: Array):
+    """The bases' Gram matrix `(3, 3)` and their products with the target
+    `(basis, channel)`, from the constant sums and `Σw·s`, `Σw·d·s`, `Σw·s²` and
+    `Σw·s·y_c`."""
     gram = jnp.array([
-        [const[0], const[1], sums[0]],
-        [const[1], const[2], sums[1]],
-        [sums[0], sums[1], sums[2]],
+        [const[0], const[1], spec_sums[0]],
+        [const[1], const[2], spec_sums[1]],
+        [spec_sums[0], spec_sums[1], spec_sums[2]],
     ])
-    cross = jnp.stack([const[3:6], const[6:9], sums[3:6]])  # (basis, channel)
+    cross = jnp.stack([const[3:6], const[6:9], spec_target])
+    return gram, cross
+
+
+def _evaluate_fixed_light(problem: Problem, theta: Array, colours: Array | None
+                          ) -> Evaluation:
+    """`evaluate` for a fixed light: only spec moves, so `D = ks ⊗ ∂spec`, and every
+    sum but `‖r‖²` is of `spec` or `∂spec` against the rows of `LitRows.basis` or
+    against each other. `‖r‖²` is summed from the residual itself: expanded, its
+    terms would cancel to float32's rounding (the solver compares it step to step).
+    """
+    rows = problem.lit
+    const = problem.constant_sums
+    f = features(problem, theta)
+    s, ds = f.spec, f.d_spec[0]
+    on_s, on_ds = rows.basis @ s, rows.basis @ ds  # against w, w·d, q_r, q_g, q_b
+    s_s, s_ds, ds_ds = jnp.sum(s * s), jnp.sum(s * ds), jnp.sum(ds * ds)
+    a0, kd0 = rows.reference
+    # Σ s·y_c from Σ s·q_c: q_c = (a0_c + kd0_c·d − y_c)·w, and s is 0 where w is.
+    s_y = a0 * on_s[0] + kd0 * on_s[1] - on_s[2:]
+    gram, cross = _normal_equations(const, jnp.stack([on_s[0], on_s[1], s_s]), s_y)
     if colours is None:
         colours = project(problem, gram, cross)
     a, kd, ks = colours[0:3], colours[3:6], colours[6:9]
-    residual = channel_residuals(colours, d, s, y, w)
-    if fixed_light:
-        # Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, summed beside ‖r‖² (not expanded into sums of
-        # the first pass, which would cancel near the solution).
-        # The colours multiply the per-channel sums, not the rows: a per-image
-        # scalar times a row makes XLA write the scalar out as a whole row.
-        squared = residual[0] ** 2 + residual[1] ** 2 + residual[2] ** 2
-        totals = pixel_sums([squared, *(ds * r for r in residual)])
-        squares, d_r = totals[0], ks @ totals[1:]
-        if problem.dark is not None:
-            squares = squares + problem.dark.squares(a, kd)
-        d_r = d_r[None]
-        d_x = sums[6:9]  # ∂spec against the bases 1, d, spec
-        d_d = (ks @ ks * sums[9]).reshape(1, 1)
-        x_d = (d_x[:, None] * ks[None]).reshape(1, 9)
-    else:
-        residual = jnp.stack(residual)
-        squares = jnp.sum(residual**2)
-        big_d = derivative(f, colours) * w  # (n, 3, L)
-        flat = big_d.reshape(n, -1)
-        d_r = jnp.sum(flat * residual.reshape(1, -1), -1)
-        d_d = jnp.sum(flat[:, None] * flat[None], -1)
-        b = jnp.stack([jnp.ones_like(s), d, s])
-        x_d = jnp.sum(b[None, :, None] * big_d[:, None], -1).reshape(n, 9)
+    da, dkd = a - a0, kd - kd0
+    # The residual of channel c is q_c + Δa_c·w + Δkd_c·w·d + ks_c·s.
+    w, wd, *q = rows.rows
+    squares = sum(jnp.sum((q[c] + da[c] * w + dkd[c] * wd + ks[c] * s) ** 2)
+                  for c in range(3))
+    if problem.dark is not None:
+        squares = squares + problem.dark.squares(a, kd)
+    # Dᵀr = Σ_c ks_c·Σ ∂spec·r_c, from the same sums.
+    d_r = (ks @ (on_ds[2:] + da * on_ds[0] + dkd * on_ds[1] + ks * s_ds))[None]
+    d_x = jnp.stack([on_ds[0], on_ds[1], s_ds])  # ∂spec against the bases 1, d, spec
+    d_d = (ks @ ks * ds_ds).reshape(1, 1)
+    x_d = (d_x[:, None] * ks[None]).reshape(1, 9)
     x_r = (gram @ colours.reshape(3, 3) - cross).reshape(9)
     return Evaluation(colours, f, squares, gram, d_r, d_d, x_d, x_r)
 
@@ -333,6 +460,14 @@ def active_colours(problem: Problem, colours: Array):
 def reduced(problem: Problem, e: Evaluation):
     """`(Jᵀr, JᵀJ)` for Kaufman's Jacobian `J = (I − P)·D` of the projected residual:
     the colour directions are projected out of `D` with one small solve."""
+    blocks = _channel_blocks(problem.free)
+    if blocks is not None:
+        return _reduced_per_channel(e, blocks[0])
+    return _reduced_tied(problem, e)
+
+
+def _reduced_tied(problem: Problem, e: Evaluation):
+    """`reduced` for any colour map, grey colours included: one 9×9 solve."""
     tie, active = active_colours(problem, e.colours)
     if tie.shape[1] == 0:
         return e.d_r, e.d_d
@@ -355,6 +490,25 @@ def reduced(problem: Problem, e: Evaluation):
     return gradient, (matrix + matrix.T) / 2
 
 
+def _reduced_per_channel(e: Evaluation, free_bases: np.ndarray):
+    """`reduced` with no grey colour: one unrolled system per channel."""
+    n = e.d_r.size
+    dtype = e.colours.dtype
+    active = (e.colours.reshape(3, 3) > 0) & free_bases[:, None]  # (basis, channel)
+    x_d = e.x_d.reshape(n, 3, 3).transpose(1, 0, 2)  # (basis, n, channel)
+    right = jnp.concatenate([x_d, e.x_r.reshape(3, 1, 3)], axis=1)
+    right = jnp.where(active[:, None], right, 0)
+    eye = jnp.eye(3, dtype=dtype)[:, :, None]
+    x_x = jnp.where(active[:, None] & active[None, :], e.gram[:, :, None], eye)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diagonal(x_x).T, tiny(dtype)))  # (basis, ch)
+    scaled = x_x * scale[:, None] * scale[None, :] + 1e-7 * eye
+    solved = scale[:, None] * spd_solve(scaled, right * scale[:, None])
+    x_d = right[:, :n]
+    gradient = e.d_r - jnp.einsum("bnc,bc->n", x_d, solved[:, n])
+    matrix = e.d_d - jnp.einsum("bnc,bmc->nm", x_d, solved[:, :n])
+    return gradient, (matrix + matrix.T) / 2
+
+
 def _spread(n: int) -> np.ndarray:
     """An orthogonal (Householder) matrix taking the last axis of `n + 1` to the
     diagonal `(1, …, 1)/√(n + 1)`.
@@ -372,6 +526,7 @@ def _spread(n: int) -> np.ndarray:
 
 
 def _compact_and_jacobian(theta: Array, problem: Problem):
+    """`(r̃, J̃, evaluation)` at `theta`."""
     e = evaluate(problem, theta)
     gradient, matrix = reduced(problem, e)
     n = theta.size
@@ -383,7 +538,7 @@ def _compact_and_jacobian(theta: Array, problem: Problem):
     spread = jnp.asarray(_spread(n), dtype)
     value = spread @ jnp.concatenate([u, rest[None]])
     jacobian = spread @ jnp.concatenate([lower.T, jnp.zeros((1, n), dtype)])
-    return value, jacobian
+    return value, jacobian, e
 
 
 @jax.custom_jvp
@@ -397,8 +552,27 @@ def compact_residual(theta: Array, problem: Problem) -> Array:
 def _compact_residual_jvp(primals, tangents):
     theta, problem = primals
     theta_dot, _ = tangents
-    value, jacobian = _compact_and_jacobian(theta, problem)
+    value, jacobian, _ = _compact_and_jacobian(theta, problem)
     return value, jacobian @ theta_dot
+
+
+@jax.custom_jvp
+def compact_residual_and_sums(theta: Array, problem: Problem):
+    """`(r̃(θ), the evaluation's sums)`: the sums (an `Evaluation` without its
+    per-pixel features) are the solver's `aux`, so that the assessment at the
+    solution need not evaluate it again."""
+    value, _, e = _compact_and_jacobian(theta, problem)
+    return value, eqx.tree_at(lambda e: e.features, e, None)
+
+
+@compact_residual_and_sums.defjvp
+def _compact_residual_and_sums_jvp(primals, tangents):
+    theta, problem = primals
+    theta_dot, _ = tangents
+    value, jacobian, e = _compact_and_jacobian(theta, problem)
+    sums = eqx.tree_at(lambda e: e.features, e, None)
+    return (value, sums), (jacobian @ theta_dot,
+                           jax.tree_util.tree_map(jnp.zeros_like, sums))
 
 
 def compact_loss(theta: Array, problem: Problem) -> Array:

@@ -1,8 +1,10 @@
-"""The Cholesky factor of the ≤ 3 nonlinear parameters' Gauss-Newton matrix.
+"""Small symmetric positive-definite systems, unrolled into scalar arithmetic.
 
-Unrolled into scalar arithmetic: a handful of fused operations, which `vmap` runs
-across a batch at once. (The larger colour systems use `jnp.linalg.solve`, one LAPACK
-call each: an unrolled elimination there adds seconds of compile time.)
+The ≤ 3 nonlinear parameters' Gauss-Newton matrix, and the colours' normal
+equations when they fall apart into one ≤ 3×3 system per channel (no grey colour):
+a handful of fused operations, which `vmap` runs across a batch at once, instead of
+a LAPACK call each. (The tied 9×9 colour systems keep `jnp.linalg.solve`: an
+unrolled elimination there adds seconds of compile time.)
 """
 
 import jax.numpy as jnp
@@ -21,7 +23,7 @@ def cholesky(a: Array) -> Array:
         for i in range(j + 1, k):
             off = a[i, j] - sum(lower[i][m] * lower[j][m] for m in range(j))
             lower[i][j] = off / lower[j][j]
-    zero = jnp.zeros((), a.dtype)
+    zero = jnp.zeros(a.shape[2:], a.dtype)  # batch axes, if any
     return jnp.stack([jnp.stack([zero if x is None else x for x in row])
                       for row in lower])
 
@@ -33,3 +35,20 @@ def lower_solve(lower: Array, b: Array) -> Array:
     for i in range(k):
         x.append((b[i] - sum(lower[i, m] * x[m] for m in range(i))) / lower[i, i])
     return jnp.stack(x)
+
+
+def upper_solve(lower: Array, b: Array) -> Array:
+    """`L⁻ᵀ b` for a small lower-triangular `L`, by back substitution."""
+    k = lower.shape[0]
+    x = [None] * k
+    for i in reversed(range(k)):
+        x[i] = (b[i] - sum(lower[m, i] * x[m] for m in range(i + 1, k))) / lower[i, i]
+    return jnp.stack(x)
+
+
+def spd_solve(a: Array, b: Array) -> Array:
+    """`a⁻¹ b` for small symmetric positive-definite `a`, unrolled. Trailing axes
+    broadcast: `a` `(k, k, ...)` and `b` `(k, ...)` solve a batch of systems at once
+    (elementwise over those axes)."""
+    lower = cholesky(a)
+    return upper_solve(lower, lower_solve(lower, b))

@@ -137,17 +137,27 @@ def _solve(
         residual, loss = _projection.compact_residual, _projection.compact_loss
     else:
         residual, loss = _projection.joint_residual, _projection.joint_loss
+    at_solution = None
     if isinstance(solver, optx.AbstractMinimiser):
         solution = optx.minimise(
             loss, solver, params0, args=problem, max_steps=max_steps, throw=False
         )
+    elif separable and isinstance(solver, optx.AbstractGaussNewton):
+        # The Gauss-Newton family keeps the `aux` of its last accepted point, the
+        # solution, in its state (`solution.aux` is the one before): the assessment
+        # reuses those sums instead of evaluating the solution again.
+        solution = optx.least_squares(
+            _projection.compact_residual_and_sums, solver, params0, args=problem,
+            has_aux=True, max_steps=max_steps, throw=False,
+        )
+        at_solution = solution.state.aux
     else:
         solution = optx.least_squares(
             residual, solver, params0, args=problem, max_steps=max_steps, throw=False
         )
     params, result = solution.value, solution.result
     steps = solution.stats["num_steps"]
-    assessed = assess(problem, params, result)
+    assessed = assess(problem, params, result, at_solution)
     material, stderr, light, rms, pixels, identifiable, converged = assessed
     return FitResult(
         material, stderr, light, rms, pixels, steps, result, identifiable, converged

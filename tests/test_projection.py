@@ -9,6 +9,7 @@ image, for both models and for the lit/dark split of the rows.
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 import pytest
 
 import data_synth
@@ -86,3 +87,24 @@ def test_compact_residual_matches_the_full_one(model, alpha, at):
     grad = jax.grad(_projection.compact_loss)(theta, problem)
     assert float(grad[0]) == pytest.approx(2 * (jacobian.T @ value)[0], rel=1e-5,
                                            abs=1e-6)
+
+
+def test_solver_state_keeps_the_sums_of_its_solution():
+    """`fit` hands the assessment the Gauss-Newton state's `aux` instead of
+    evaluating the solution again: it must be the evaluation at the returned point
+    (optimistix's `solution.aux` is the one before)."""
+    problem, _ = _problem("phong", 40.0)
+    start = jnp.array([np.log(25.0)], jnp.float32)
+    # Stopped after a long step, so that the point before it is far from it.
+    solution = optx.least_squares(
+        _projection.compact_residual_and_sums, fs.default_solver(), start,
+        args=problem, has_aux=True, max_steps=2, throw=False)
+    kept = solution.state.aux
+    fresh = _projection.evaluate(problem, solution.value)
+    assert abs(float(solution.value[0] - start[0])) > 0.1
+    for name in ("colours", "squares", "gram", "d_r", "d_d", "x_d", "x_r"):
+        # Xᵀr is ~0 at the projection, a difference of sums ~1e4: their rounding.
+        atol = 1e-3 if name == "x_r" else 1e-6
+        np.testing.assert_allclose(np.asarray(getattr(kept, name)),
+                                   np.asarray(getattr(fresh, name)),
+                                   rtol=1e-5, atol=atol, err_msg=name)
