@@ -168,6 +168,7 @@ def test_charts_and_summary(tmp_path, peer_rows):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     head = dict(size=32, case=dict(alpha=30.0, angle=30.0, noise=0.01),
                 first_call_s=10.0, compile_s=9.9, fitshade_s=0.002,
+                fitshade_repeats=70, fitshade_after_pause_s=0.003,
                 fitshade_alpha_err=1e-3, fitshade_specular_err=1e-3,
                 fitshade_converged=True)
     for method in ("lm", "trf"):

@@ -11,10 +11,13 @@ from .methods import DEFAULT, method_named
 from .timing import once
 
 
-def default_against_peer(size=256, rounds=7, per_round=3):
+def default_against_peer(size=256, rounds=7, per_round=10):
     """Time the default fit and the SciPy peer (lm, trf) in alternation, after a
-    warm-up call of each. Returns a dict of figures (the compile time of the first
-    fit comes from the sweep, whose default config runs first)."""
+    warm-up call of each: each round, `per_round` fits back to back (steady state),
+    then one SciPy fit per method. Returns a dict of figures, among them the median
+    of the first fit of each round (after SciPy's ~0.5 s: colder caches, idle worker
+    threads). The compile time of the first fit comes from the sweep, whose default
+    config runs first."""
     import jax
     import jax.numpy as jnp
 
@@ -38,11 +41,14 @@ def default_against_peer(size=256, rounds=7, per_round=3):
     for method in ("lm", "trf"):
         once(peer_call(method))  # warm-up
     times = {"fitshade": [], "lm": [], "trf": []}
+    first_in_round = []
     results = {}
     for _ in range(rounds):
-        for _ in range(per_round):
+        for k in range(per_round):
             seconds, results["fitshade"] = once(fitshade_call)
             times["fitshade"].append(seconds)
+            if k == 0:
+                first_in_round.append(seconds)
         for method in ("lm", "trf"):
             seconds, results[method] = once(peer_call(method))
             times[method].append(seconds)
@@ -55,6 +61,7 @@ def default_against_peer(size=256, rounds=7, per_round=3):
         case=dataclasses.asdict(case),
         fitshade_s=median["fitshade"],
         fitshade_repeats=len(times["fitshade"]),
+        fitshade_after_pause_s=statistics.median(first_in_round),
         fitshade_alpha_err=cases.alpha_error(fit.material.alpha, case.alpha),
         fitshade_specular_err=cases.specular_error(fit.material.specular,
                                                    case.specular),

@@ -63,7 +63,9 @@ def summary(head, batch, sweep_rows, stability_rows, *, ref_size, quick, machine
         "",
         f"One {head['size']}×{head['size']} Phong fit (α = {case['alpha']:g}, light "
         f"{case['angle']:g}° from the viewer, noise σ = {case['noise']:g}, 8-bit sRGB, "
-        "2×2 supersampled), steady state, median of interleaved repeats:",
+        "2×2 supersampled), steady state: the median of "
+        f"{head['fitshade_repeats']} fits in rounds of back-to-back fits, each round "
+        "followed by one fit of each SciPy method:",
         "",
         "| method | time (ms) | time / fitshade | α error | specular error | "
         "converged |",
@@ -83,6 +85,8 @@ def summary(head, batch, sweep_rows, stability_rows, *, ref_size, quick, machine
         "",
         "| figure | value |",
         "|---|---|",
+        "| fitshade `fit`, the first of each round (after the SciPy fits: colder "
+        f"caches, idle worker threads) | {_ms(head['fitshade_after_pause_s'])} ms |",
         f"| compilation of the first fit ({head['size']}×{head['size']}, float32) | "
         f"{head['compile_s']:.1f} s |",
         f"| `fit_batch` throughput, {batch['size']}×{batch['size']} images, batch "
@@ -188,7 +192,7 @@ def methods_table(names) -> str:
 
 HEADLINE_COLUMNS = (
     "size", "first_call_s", "compile_s", "fitshade_s", "fitshade_repeats",
-    "fitshade_alpha_err", "fitshade_specular_err", "fitshade_converged",
+    "fitshade_after_pause_s", "fitshade_alpha_err", "fitshade_specular_err", "fitshade_converged",
     "scipy_lm_s", "scipy_lm_repeats", "scipy_lm_alpha_err", "scipy_lm_specular_err",
     "scipy_lm_converged", "ratio_lm", "scipy_trf_s", "scipy_trf_repeats",
     "scipy_trf_alpha_err", "scipy_trf_specular_err", "scipy_trf_converged",
