@@ -73,7 +73,7 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
         # Summed apart, lit and dark rows: on the CPU two passes over half the rows
         # are faster than one over them all (XLA splits the larger one across
         # threads, which costs more than it saves at this size).
-        sums = _centred_sums(lit_rows.basis, w, d)
+        sums = _centred_sums(lit_rows.rows, d)
         if lit < pixels.weight.size:
             dark = dark_part(pixels, g, reference)
             sums = sums + dark.sums
@@ -103,11 +103,16 @@ def _centred_rows(w, y, d, reference) -> tuple[Array, ...]:
     return (w, w * d, *q)
 
 
-def _centred_sums(basis: Array, w: Array, d: Array) -> Array:
-    """`Σw`, `Σwd`, `Σwd²`, `Σq_c` (3) and `Σd·q_c` (3) of rows `[w, w·d, q_r, q_g,
-    q_b]` (`w` 0 or 1): two matrix-vector products."""
-    on_w, on_d = basis @ w, basis @ d
-    return jnp.concatenate([on_w[:2], on_d[1:2], on_w[2:], on_d[2:]])
+def _centred_sums(rows: tuple[Array, ...], d: Array) -> Array:
+    """`Σw`, `Σwd`, `Σwd²`, `Σq_c` (3) and `Σd·q_c` (3) of `rows` `w, w·d, q_r, q_g,
+    q_b` (`w` 0 or 1). One reduction each: a matrix-vector product is faster but
+    rounds more coarsely along the rows, and these sums set the colours, whose error
+    the normal equations amplify when the lobe is broad (the spec basis then nearly
+    a mix of the others): on the noiseless 16-bit Blinn α = 3 image of
+    `tests/test_fit.py` the colours come out within 4e-6 of a float64 projection
+    this way and 2.5e-5 with matrix-vector products, and α then 1.5e-5 off."""
+    w, wd, *q = rows
+    return pixel_sums([w, wd, wd * d, *q, *(d * x for x in q)])
 
 
 def _absolute_sums(sums: Array, reference: Array) -> Array:
@@ -123,9 +128,10 @@ class LitRows(eqx.Module):
     Every sum an evaluation needs is of `spec` or `∂spec` against a fixed row, or
     of `spec` against itself: the fixed rows are stacked into `basis`, and one
     matrix-vector product gives all their sums (on the CPU ~5x faster than a
-    reduction per row). The target enters as `q_c = (a0_c + kd0_c·d − y_c)·w`, its
-    residual against `reference_colours`, so that sums against it stay small near
-    a solution instead of cancelling.
+    reduction per row; its coarser rounding is harmless here, unlike in
+    `_centred_sums`). The target enters as `q_c = (a0_c + kd0_c·d − y_c)·w`, its
+    residual against `reference_colours`, so that sums against it stay small near a
+    solution instead of cancelling.
     """
 
     rows: tuple[Array, ...]  # (L,) each: w, w·d, q_r, q_g, q_b
@@ -168,11 +174,11 @@ def dark_part(pixels: Pixels, geometry: Geometry, reference: Array) -> Dark:
     w, y = pixels.weight[lit:], pixels.target[:, lit:]
     d = geometry.lobe.cos_light[lit:]
     rows = _centred_rows(w, y, d, reference)
-    basis = jnp.stack(rows)
-    sums = _centred_sums(basis, w, d)
+    sums = _centred_sums(rows, d)
     q = rows[2:]
     least = jnp.sum(q[0] ** 2 + q[1] ** 2 + q[2] ** 2)
-    shift = basis[:2] @ (geometry.other_lobe.cos_light[lit:] - d)
+    change = geometry.other_lobe.cos_light[lit:] - d
+    shift = pixel_sums([rows[0] * change, rows[1] * change])
     hessian = jnp.array([[sums[0], sums[1]], [sums[1], sums[2]]])
     gradient = jnp.stack([sums[3:6], sums[6:9]])
     return Dark(sums, hessian, reference, least, gradient, shift)
@@ -291,20 +297,29 @@ def _project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegat
     return (z + fixed).reshape(9)
 
 
+def _sums(rows: list[Array]) -> Array:
+    """The sums of several rows in one pass (a variadic reduction)."""
+    zero = jnp.zeros((), rows[0].dtype)
+    return jnp.stack(jax.lax.reduce(
+        tuple(rows), (zero,) * len(rows),
+        lambda x, y: tuple(a + b for a, b in zip(x, y)), (0,)))
+
+
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
-    products into its reduction. (Stacking the rows first costs a copy of them all;
-    skinny matrix products over the pixels are slower still on the CPU.)"""
+    products into its reduction. (Stacking the rows first costs a copy of them all.
+    A matrix-vector product against rows that stay fixed is ~5x faster, but it
+    accumulates its rounding along the row: see `_centred_sums`.)"""
     return jnp.stack([jnp.sum(row) for row in rows])
 
 
 def constant_sums(w: Array, y: Array, d: Array) -> Array:
     """The sums of the normal equations that do not involve `spec`: `Σw`, `Σwd`,
-    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for 0/1 weights `w`, targets `y`
-    (3, P), 0 where `w` is, and diffuse basis `d`: two matrix-vector products."""
-    rows = jnp.stack([w, w * d, *y])
-    on_w, on_d = rows @ w, rows @ d
-    return jnp.concatenate([on_w[:2], on_d[1:2], on_w[2:], on_d[2:]])
+    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for weights `w`, targets `y` (3, P) and
+    diffuse basis `d`."""
+    wd = w * d
+    return pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
+                       *(wd * y[c] for c in range(3))])
 
 
 class Features(eqx.Module):
@@ -428,12 +443,17 @@ def _evaluate_fixed_light(problem: Problem, theta: Array, colours: Array | None
     da, dkd = a - a0, kd - kd0
     # The residual of channel c is q_c + Δa_c·w + Δkd_c·w·d + ks_c·s.
     w, wd, *q = rows.rows
-    squares = sum(jnp.sum((q[c] + da[c] * w + dkd[c] * wd + ks[c] * s) ** 2)
-                  for c in range(3))
+    r = [q[c] + da[c] * w + dkd[c] * wd + ks[c] * s for c in range(3)]
+    # ‖r‖² and Dᵀr = Σ ∂spec·Σ_c ks_c·r_c in one pass. (Dᵀr from the sums above
+    # would cancel where the lobe is broad and the projected curvature small.)
+    zero = jnp.zeros((), s.dtype)
+    squares, d_r = jax.lax.reduce(
+        (r[0] ** 2 + r[1] ** 2 + r[2] ** 2, ds * (ks[0] * r[0] + ks[1] * r[1]
+                                                 + ks[2] * r[2])),
+        (zero, zero), lambda x, y: (x[0] + y[0], x[1] + y[1]), (0,))
     if problem.dark is not None:
         squares = squares + problem.dark.squares(a, kd)
-    # Dᵀr = Σ_c ks_c·Σ ∂spec·r_c, from the same sums.
-    d_r = (ks @ (on_ds[2:] + da * on_ds[0] + dkd * on_ds[1] + ks * s_ds))[None]
+    d_r = d_r[None]
     d_x = jnp.stack([on_ds[0], on_ds[1], s_ds])  # ∂spec against the bases 1, d, spec
     d_d = (ks @ ks * ds_ds).reshape(1, 1)
     x_d = (d_x[:, None] * ks[None]).reshape(1, 9)

@@ -34,8 +34,11 @@ def both_solvers():
 def test_same_answers_as_optimistix_dogleg(both_solvers):
     for plain, tolerant in both_solvers:
         assert tolerant.result == optx.RESULTS.successful
-        np.testing.assert_allclose(float(tolerant.material.alpha),
-                                   float(plain.material.alpha), rtol=1e-4)
+        # Both stop within their tolerance of the optimum (rtol·|log α| + atol in
+        # log α), so they agree to twice that.
+        a = np.log(float(tolerant.material.alpha))
+        b = np.log(float(plain.material.alpha))
+        assert abs(a - b) <= 2 * (1e-4 * abs(b) + 1e-5)
         assert bool(tolerant.converged) == bool(plain.converged)
 
 

@@ -192,7 +192,8 @@ def methods_table(names) -> str:
 
 HEADLINE_COLUMNS = (
     "size", "first_call_s", "compile_s", "fitshade_s", "fitshade_repeats",
-    "fitshade_after_pause_s", "fitshade_alpha_err", "fitshade_specular_err", "fitshade_converged",
+    "fitshade_after_pause_s", "fitshade_alpha_err", "fitshade_specular_err",
+    "fitshade_converged",
     "scipy_lm_s", "scipy_lm_repeats", "scipy_lm_alpha_err", "scipy_lm_specular_err",
     "scipy_lm_converged", "ratio_lm", "scipy_trf_s", "scipy_trf_repeats",
     "scipy_trf_alpha_err", "scipy_trf_specular_err", "scipy_trf_converged",
