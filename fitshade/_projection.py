@@ -297,14 +297,6 @@ def _project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegat
     return (z + fixed).reshape(9)
 
 
-def _sums(rows: list[Array]) -> Array:
-    """The sums of several rows in one pass (a variadic reduction)."""
-    zero = jnp.zeros((), rows[0].dtype)
-    return jnp.stack(jax.lax.reduce(
-        tuple(rows), (zero,) * len(rows),
-        lambda x, y: tuple(a + b for a, b in zip(x, y)), (0,)))
-
-
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
     products into its reduction. (Stacking the rows first costs a copy of them all.
@@ -422,10 +414,11 @@ def _normal_equations(const: Array, spec_sums: Array, spec_target: Array):
 
 def _evaluate_fixed_light(problem: Problem, theta: Array, colours: Array | None
                           ) -> Evaluation:
-    """`evaluate` for a fixed light: only spec moves, so `D = ks ⊗ ∂spec`, and every
-    sum but `‖r‖²` is of `spec` or `∂spec` against the rows of `LitRows.basis` or
-    against each other. `‖r‖²` is summed from the residual itself: expanded, its
-    terms would cancel to float32's rounding (the solver compares it step to step).
+    """`evaluate` for a fixed light: only spec moves, so `D = ks ⊗ ∂spec`, and the
+    sums are of `spec` or `∂spec` against the rows of `LitRows.basis` or against
+    each other, except `‖r‖²` and `Dᵀr`, summed from the residual itself in one
+    pass: expanded, the terms of `‖r‖²` would cancel to float32's rounding (the
+    solver compares it step to step), and those of `Dᵀr` where the lobe is broad.
     """
     rows = problem.lit
     const = problem.constant_sums
@@ -444,8 +437,7 @@ def _evaluate_fixed_light(problem: Problem, theta: Array, colours: Array | None
     # The residual of channel c is q_c + Δa_c·w + Δkd_c·w·d + ks_c·s.
     w, wd, *q = rows.rows
     r = [q[c] + da[c] * w + dkd[c] * wd + ks[c] * s for c in range(3)]
-    # ‖r‖² and Dᵀr = Σ ∂spec·Σ_c ks_c·r_c in one pass. (Dᵀr from the sums above
-    # would cancel where the lobe is broad and the projected curvature small.)
+    # ‖r‖² and Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, in one pass.
     zero = jnp.zeros((), s.dtype)
     squares, d_r = jax.lax.reduce(
         (r[0] ** 2 + r[1] ** 2 + r[2] ** 2, ds * (ks[0] * r[0] + ks[1] * r[1]
@@ -660,7 +652,8 @@ def _vertex(log_grid: Array, losses: Array) -> Array:
 
 
 def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
-    """The solver's starting vector; `alpha` from a coarse grid unless given."""
+    """The solver's starting vector; unless given, `alpha` from a grid of exponents
+    (the vertex of the parabola through its best point and their neighbours)."""
     dtype = problem.pixels.target.dtype
     base = jnp.zeros(nonlinear_count(problem.free), dtype)
     if init_alpha is None:

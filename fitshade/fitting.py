@@ -287,8 +287,8 @@ def fit(
     - `free`: which parameters to fit (`Free()`: alpha, RGB specular, diffuse and
       ambient).
     - `init`: a starting `Material`; its colours are the values of colours held
-      `"fixed"`, its `alpha` the start. Without it, `alpha` starts from the best of
-      a coarse grid.
+      `"fixed"`, its `alpha` the start. Without it, `alpha` starts from a grid of
+      41 exponents from 0.5 to 8000, refined by a parabola through the best.
     - `exclude`: optional `(height, width)` boolean mask of pixels to leave out (for
       instance clipped pixels, which a file reader knows best). Pixels on the
       silhouette's edge and non-finite pixels are always left out, and so are
