@@ -297,6 +297,19 @@ def _project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegat
     return (z + fixed).reshape(9)
 
 
+def _blocked_sums(rows: list[Array], blocks: int = 128) -> Array:
+    """The sums of rows of the same length (a multiple of `blocks`) in one pass,
+    each summed in `blocks` pieces and the pieces then added: a single variadic
+    reduction adds along the whole row one term after another, and its rounding
+    grows with the row (the loss jittered by 1e-6 of itself, against 2e-8 so, as
+    with one reduction per row)."""
+    zero = jnp.zeros((), rows[0].dtype)
+    pieces = jax.lax.reduce(
+        tuple(row.reshape(blocks, -1) for row in rows), (zero,) * len(rows),
+        lambda x, y: tuple(a + b for a, b in zip(x, y)), (1,))
+    return jnp.stack([jnp.sum(piece) for piece in pieces])
+
+
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
     products into its reduction. (Stacking the rows first costs a copy of them all.
@@ -437,12 +450,10 @@ def _evaluate_fixed_light(problem: Problem, theta: Array, colours: Array | None
     # The residual of channel c is q_c + Δa_c·w + Δkd_c·w·d + ks_c·s.
     w, wd, *q = rows.rows
     r = [q[c] + da[c] * w + dkd[c] * wd + ks[c] * s for c in range(3)]
-    # ‖r‖² and Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, in one pass.
-    zero = jnp.zeros((), s.dtype)
-    squares, d_r = jax.lax.reduce(
-        (r[0] ** 2 + r[1] ** 2 + r[2] ** 2, ds * (ks[0] * r[0] + ks[1] * r[1]
-                                                 + ks[2] * r[2])),
-        (zero, zero), lambda x, y: (x[0] + y[0], x[1] + y[1]), (0,))
+    # ‖r‖² and Dᵀr = Σ ∂spec·Σ_c ks_c·r_c, in one pass (the lit rows are padded to
+    # a multiple of 256).
+    squares, d_r = _blocked_sums([r[0] ** 2 + r[1] ** 2 + r[2] ** 2,
+                                  ds * (ks[0] * r[0] + ks[1] * r[1] + ks[2] * r[2])])
     if problem.dark is not None:
         squares = squares + problem.dark.squares(a, kd)
     d_r = d_r[None]
