@@ -205,8 +205,12 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
-    first, count = (lit_size, dark_rows.size) if dark_rows.size >= 64 else (
-        0, lit_rows.size)
+    # The reference colours come from dark rows, which spec does not touch, where
+    # there are enough of them.
+    if dark_rows.size >= 64:
+        first, count = lit_size, dark_rows.size
+    else:
+        first, count = 0, lit_rows.size
     reference = first + np.unique(
         np.linspace(0, count - 1, min(count, _REFERENCE_PIXELS)).astype(int))
     return Geometry(

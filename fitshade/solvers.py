@@ -5,7 +5,8 @@ quadratic model predicts. Near a solution both changes shrink to the rounding of
 loss itself (in float32 ~1e-7 of it, from summing tens of thousands of squared
 residuals), and the test turns into a coin toss: the solver rejects steps that are as
 good as any, shrinks its region and tries again. Termination is tested on accepted
-steps only, so each rejection is a wasted evaluation (on a 256×256 fit, two of six).
+steps only, so each rejection is a wasted evaluation (two of the six steps of the
+bench's 256×256 fit, started from a grid point 22 % off).
 `RoundingTolerantTrustRegion` also accepts a step whose predicted and actual changes
 both lie within that rounding: neither can be told from zero, and a step that small
 is one the tolerances call converged.
@@ -28,8 +29,8 @@ class RoundingTolerantTrustRegion(optx.AbstractSearch):
     actual change of the loss are both below `rounding × eps × loss` (the step size
     is then kept).
 
-    `rounding = 8` covers the float32 summation noise of a fit's loss (its value
-    jitters by up to ~1.4 eps relative as `alpha` moves by 1e-6).
+    `rounding = 8` covers the float32 summation noise of a fit's loss (as `alpha`
+    moves by 1e-6 at a time, its value jitters by up to ~1.4 eps of itself).
     """
 
     classical: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
@@ -60,10 +61,10 @@ class TolerantDogleg(optx.AbstractGaussNewton):
 
     rtol: float
     atol: float
-    norm: Callable = optx.max_norm
-    descent: optx.DoglegDescent = optx.DoglegDescent()
-    search: RoundingTolerantTrustRegion = RoundingTolerantTrustRegion()
-    verbose: Callable[..., None] = _quiet
+    norm: Callable
+    descent: optx.DoglegDescent
+    search: RoundingTolerantTrustRegion
+    verbose: Callable[..., None]
 
     def __init__(self, rtol: float, atol: float, norm: Callable = optx.max_norm,
                  linear_solver: lx.AbstractLinearSolver = lx.AutoLinearSolver(
