@@ -13,28 +13,22 @@ import sys
 
 import numpy as np
 
-import data_synth
-import fitshade as fs
-from fitshade.models import model_named
-
-# The cases and helpers are the tests' own.
+# The cases and fits are the tests' own.
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "tests"))
 from test_fit import (  # noqa: E402
+    NOISELESS_ALPHAS,
     SPECULAR,
     _noisy_cases,
-    eight_bit_srgb,
-    reference,
-    scene,
+    fit_noiseless,
+    fit_noisy,
 )
 
 
 def main():
     alpha_errors, specular_errors = [], []
     for model in ("phong", "blinn"):
-        for alpha in (1, 3, 10, 30, 100, 300, 1000, 3000, 5000):
-            codes = data_synth.quantise(reference(model, alpha), 16)
-            result = fs.fit((codes / 65535).astype(np.float32), scene(),
-                            model_named(model))
+        for alpha in NOISELESS_ALPHAS:
+            result = fit_noiseless(model, alpha)
             alpha_errors.append(abs(float(result.material.alpha) / alpha - 1))
             specular_errors.append(
                 np.abs(np.asarray(result.material.specular) - SPECULAR).max())
@@ -42,11 +36,7 @@ def main():
           f"{max(alpha_errors):.1e}, worst specular error {max(specular_errors):.1e}")
     errors = []
     for case in _noisy_cases():
-        linear = reference(case["model"], case["alpha"], light=case["light"],
-                           specular=case["specular"], supersample=2)
-        image, clipped = eight_bit_srgb(linear, 0.01, case["seed"])
-        result = fs.fit(image, scene(case["light"]), model_named(case["model"]),
-                        exclude=clipped, supersample=2)
+        result = fit_noisy(case)
         errors.append(abs(float(result.material.alpha) / case["alpha"] - 1))
     print(f"noisy 8-bit sRGB, {len(errors)} fits: median alpha error "
           f"{100 * np.median(errors):.2f} %, worst {100 * max(errors):.2f} %")

@@ -16,10 +16,10 @@ import statistics, sys, time
 import jax, jax.numpy as jnp
 import fitshade as fs
 import fitshade.fitting as fitting
-from fitshade.bench import cases
+from fitshade.bench import cases, headline
 if sys.argv[1] == "default":
     fitting._CPU_OPTIONS = {}
-case = cases.Case("phong", 256, 30.0, 30.0, noise=0.01, seed=1, supersample=2)
+case = headline.HEADLINE
 image, exclude = cases.target(case)
 image = jax.device_put(jnp.asarray(image, jnp.float32))
 exclude = jax.device_put(jnp.asarray(exclude))

@@ -18,14 +18,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import fitshade as fs
-from fitshade.bench import cases
+from fitshade.bench import cases, headline
 
 ROUNDS, PER_ROUND = 15, 10
 STEPS = (1, 2, 3, 256)
 
 
 def main():
-    case = cases.Case("phong", 256, 30.0, 30.0, noise=0.01, seed=1, supersample=2)
+    case = headline.HEADLINE
     image, exclude = cases.target(case)
     image = jax.device_put(jnp.asarray(image, jnp.float32))
     exclude = jax.device_put(jnp.asarray(exclude))

@@ -565,25 +565,12 @@ def _compact_and_jacobian(theta: Array, problem: Problem):
 
 
 @jax.custom_jvp
-def compact_residual(theta: Array, problem: Problem) -> Array:
-    """The compact residual `r̃(θ)` (see the module's docstring); its derivative is
-    taken with respect to `theta` only."""
-    return _compact_and_jacobian(theta, problem)[0]
-
-
-@compact_residual.defjvp
-def _compact_residual_jvp(primals, tangents):
-    theta, problem = primals
-    theta_dot, _ = tangents
-    value, jacobian, _ = _compact_and_jacobian(theta, problem)
-    return value, jacobian @ theta_dot
-
-
-@jax.custom_jvp
 def compact_residual_and_sums(theta: Array, problem: Problem):
-    """`(r̃(θ), the evaluation's sums)`: the sums (an `Evaluation` without its
-    per-pixel features) are the solver's `aux`, so that the assessment at the
-    solution need not evaluate it again."""
+    """`(r̃(θ), the evaluation's sums)`: the compact residual (see the module's
+    docstring), its derivative taken with respect to `theta` only, and the sums (an
+    `Evaluation` without its per-pixel features), which the Gauss-Newton solvers
+    carry as `aux` so that the assessment at the solution need not evaluate it
+    again."""
     value, _, e = _compact_and_jacobian(theta, problem)
     return value, eqx.tree_at(lambda e: e.features, e, None)
 
@@ -596,6 +583,11 @@ def _compact_residual_and_sums_jvp(primals, tangents):
     sums = eqx.tree_at(lambda e: e.features, e, None)
     return (value, sums), (jacobian @ theta_dot,
                            jax.tree_util.tree_map(jnp.zeros_like, sums))
+
+
+def compact_residual(theta: Array, problem: Problem) -> Array:
+    """The compact residual `r̃(θ)` alone."""
+    return compact_residual_and_sums(theta, problem)[0]
 
 
 def compact_loss(theta: Array, problem: Problem) -> Array:

@@ -115,12 +115,14 @@ class FitResult(eqx.Module):
 def default_solver() -> optx.AbstractLeastSquaresSolver:
     """Dogleg (a trust-region Gauss-Newton) with tolerances that terminate in float32.
 
-    On the benchmark it is as robust as Levenberg-Marquardt (the same stability map)
-    and needs fewer steps from a far start (a median of 4 against 6 on a batch of
-    noisy 64×64 images), which makes `fit_batch` ~25 % faster. With `rtol = atol <=
-    1e-5` these solvers may never stop in float32: at the rounding floor of the
-    residuals every step is rejected, and termination is only tested on accepted
-    steps. A normal-equations Cholesky solve suits the few nonlinear parameters.
+    On the benchmark Dogleg is as robust as Levenberg-Marquardt (the same stability
+    map) and needs fewer steps from a far start. Its trust region here
+    (`fitshade.solvers.TolerantDogleg`) also accepts steps within float32's rounding
+    of the loss, which optimistix's own rejects at random near the answer. With
+    `rtol = atol <= 1e-5` these solvers may never stop in float32: at the rounding
+    floor of the residuals every step is rejected, and termination is only tested on
+    accepted steps. A normal-equations Cholesky solve suits the few nonlinear
+    parameters.
     """
     return TolerantDogleg(rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky()))
 
@@ -187,8 +189,8 @@ def _solve_stack(groups, excludes, *args):
     return jax.lax.map(solve_group, (groups, excludes))
 
 
-# On XLA:CPU the default fusion emitters make compiling a fit ~40 % slower (3.4 s
-# against 2.1 s for one 256×256 fit here) and run no faster.
+# On XLA:CPU the default fusion emitters make the first 256×256 fit take 4.9 s
+# instead of 3.6 s here, and run no faster (`benchmarks/compile_options.py`).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _STATIC = (7, 8, 9, 10, 11)  # model, free, separable, solver_rest, max_steps
 _COMPILED: dict = {}

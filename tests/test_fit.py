@@ -42,11 +42,19 @@ def eight_bit_srgb(linear, sigma, seed):
     return srgb_decode(codes / 255.0).astype(np.float32), (codes == 255).any(-1)
 
 
-@pytest.mark.parametrize("model", ["phong", "blinn"])
-@pytest.mark.parametrize("alpha", [1, 3, 10, 30, 100, 300, 1000, 3000, 5000])
-def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
+NOISELESS_ALPHAS = (1, 3, 10, 30, 100, 300, 1000, 3000, 5000)
+
+
+def fit_noiseless(model, alpha):
+    """The fit of a noiseless 16-bit linear image (also `benchmarks/accuracy.py`)."""
     codes = data_synth.quantise(reference(model, alpha), 16)
-    result = fs.fit((codes / 65535).astype(np.float32), scene(), model_named(model))
+    return fs.fit((codes / 65535).astype(np.float32), scene(), model_named(model))
+
+
+@pytest.mark.parametrize("model", ["phong", "blinn"])
+@pytest.mark.parametrize("alpha", NOISELESS_ALPHAS)
+def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
+    result = fit_noiseless(model, alpha)
     assert abs(float(result.material.alpha) / alpha - 1) <= 1e-3
     assert np.abs(np.asarray(result.material.specular) - SPECULAR).max() <= 5e-3
     assert np.abs(np.asarray(result.material.diffuse) - DIFFUSE).max() <= 5e-3
@@ -68,17 +76,19 @@ def _noisy_cases(count=24, seed=1):
                    light=light, specular=tuple(rng.uniform(0.2, 0.7, 3)), seed=k)
 
 
+def fit_noisy(case):
+    """The fit of a noisy 8-bit sRGB, 2×2-supersampled image of one of
+    `_noisy_cases` (also `benchmarks/accuracy.py`)."""
+    linear = reference(case["model"], case["alpha"], light=case["light"],
+                       specular=case["specular"], supersample=2)
+    image, clipped = eight_bit_srgb(linear, 0.01, case["seed"])
+    return fs.fit(image, scene(case["light"]), model_named(case["model"]),
+                  exclude=clipped, supersample=2)
+
+
 @pytest.fixture(scope="module")
 def noisy_fits():
-    fits = []
-    for case in _noisy_cases():
-        linear = reference(case["model"], case["alpha"], light=case["light"],
-                           specular=case["specular"], supersample=2)
-        image, clipped = eight_bit_srgb(linear, 0.01, case["seed"])
-        result = fs.fit(image, scene(case["light"]), model_named(case["model"]),
-                        exclude=clipped, supersample=2)
-        fits.append((case, result))
-    return fits
+    return [(case, fit_noisy(case)) for case in _noisy_cases()]
 
 
 def test_noisy_8_bit_srgb_accuracy(noisy_fits):

@@ -10,6 +10,11 @@ from . import cases, peer
 from .methods import DEFAULT, method_named
 from .timing import once
 
+# The README's headline fit: 256×256 Phong, α = 30, light 30° from the viewer,
+# σ = 0.01, 8-bit sRGB, rendered 2×2 (also `benchmarks/fit_steps.py` and
+# `benchmarks/compile_options.py`).
+HEADLINE = cases.Case("phong", 256, 30.0, 30.0, noise=0.01, seed=1, supersample=2)
+
 
 def default_against_peer(size=256, rounds=7, per_round=10):
     """Time the default fit and the SciPy peer (lm, trf) in alternation, after a
@@ -23,7 +28,7 @@ def default_against_peer(size=256, rounds=7, per_round=10):
 
     import fitshade as fs
 
-    case = cases.Case("phong", size, 30.0, 30.0, noise=0.01, seed=1, supersample=2)
+    case = dataclasses.replace(HEADLINE, size=size)
     image, exclude = cases.target(case)
     scene = cases.scene(case)
     model = cases.model(case.model)
