@@ -1,13 +1,31 @@
-"""Standard errors and the `identifiable` and `converged` flags at a solution.
+"""Standard errors, the noise level and the `identifiable`, `converged` and
+`adequate` flags at a solution. Their thresholds are defined here and nowhere else.
 
 The solver's own success flag is not enough: optimistix reports success on an image
 without a highlight, with `alpha` left where it started. Everything here comes from
-one evaluation at the solution and one pass with another pixel sampling.
+one evaluation at the solution, one pass over the residual and one pass with another
+pixel sampling.
+
+**Noise.** The image's noise is measured on the residual, not on the image: second
+differences of horizontally neighbouring residuals cancel whatever smooth misfit the
+model leaves, and the smooth shading and highlight with it, so they see only what
+varies from pixel to pixel (sensor noise, film grain, quantisation). `misfit` is the
+residual's rms over that noise: near 1 when the model explains the image.
+
+**Uncertainty under misfit.** The classical standard error assumes white residuals.
+A misfit (another reflectance model, a wrong sphere or light) is correlated over the
+sphere, and then different parts of the sphere support different exponents. The
+robust error is the cluster sandwich `H⁻¹ (Σ_g g_g g_gᵀ) H⁻¹` over square tiles of the
+image (`g_g` the tile's share of the profiled gradient `Jᵀr`, `H` the profiled
+Gauss-Newton matrix): equivalently the delete-one-tile jackknife of `log alpha`. With
+white noise it agrees with the classical one; `alpha_stderr` is the larger of the two.
 """
 
+import jax
 import jax.numpy as jnp
 import optimistix as optx
 
+from ._pixels import CLUSTERS
 from ._projection import (
     Problem,
     active_colours,
@@ -17,22 +35,36 @@ from ._projection import (
     light,
     nonlinear_count,
     pixel_sums,
+    reduced,
     split,
 )
 from ._vectors import tiny
 from .rendering import Material
 
 # The largest change of log alpha with another pixel sampling. The estimate is one
-# Gauss-Newton step, which falls short of the change on narrow highlights: at 4 %
-# a few noisy 64×64 fits at alpha ~130 passed off by 5-7 %; at 2.5 % none do.
+# Gauss-Newton step, which falls short of the change on narrow highlights, hence a
+# tolerance well below the precision asked of a converged fit.
 SAMPLING_TOLERANCE = 0.025
+STATIONARY = 1e-3  # the largest change of log alpha one more step may make
+PRECISION = 0.05  # three standard errors of alpha within this fraction of it
+IDENTIFIABLE_STDERR = 0.1  # alpha's standard error below this fraction of it
+SHOULDER = 0.25  # the lobe must reach this on a used pixel
+SIGNAL_OVER_NOISE = 5.0  # the highlight's peak over the residual's σ
+SIGNAL_OVER_LEVEL = 1e-3  # the highlight's peak over the image's level
+ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the image
+_TRIM = 0.96  # the share of squared second differences kept (outliers trimmed)
+_TRIMMED_GAUSSIAN = 0.7930  # E[x² | x² below its 96th percentile] for unit Gaussian x
 
 
-def assess(problem: Problem, params, solver_result, at_solution=None):
-    """`(material, stderr, light, rms, pixels, identifiable, converged)`.
+def assess(problem: Problem, params, solver_result, at_solution=None,
+           sampling_known=False):
+    """`(material, stderr, light, rms, pixels, identifiable, converged, noise,
+    misfit, adequate)`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
-    `aux`), or None to evaluate it here.
+    `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
+    sampling is the fit's (given, or found from the image), so `alpha` cannot hang
+    on it.
 
     The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
     the light offsets, the free colours), whatever the solver saw: its colour block is
@@ -86,7 +118,10 @@ def assess(problem: Problem, params, solver_result, at_solution=None):
     inverse = inverse * scale[:, None] * scale
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
     alpha = jnp.exp(log_alpha)
-    alpha_se = alpha * free_se[0]
+    residual = _residual_rows(problem, colours, f)
+    robust_var = _robust_variance(problem, e, f, colours, residual)[0, 0]
+    alpha_se = alpha * jnp.sqrt(jnp.maximum(free_se[0] ** 2, robust_var))
+    noise = _noise(problem, residual)
     colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
     colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
     colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
@@ -97,10 +132,10 @@ def assess(problem: Problem, params, solver_result, at_solution=None):
     signal = jnp.max(colours[6:9]) * spec_peak
     level = problem.pixels.level
     identifiable = (
-        (spec_peak >= 0.25)
-        & (signal > 5 * jnp.sqrt(sigma2))
-        & (signal > 1e-3 * level)
-        & (alpha_se < 0.1 * alpha)
+        (spec_peak >= SHOULDER)
+        & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
+        & (signal > SIGNAL_OVER_LEVEL * level)
+        & (alpha_se < IDENTIFIABLE_STDERR * alpha)
     )
     # Two Gauss-Newton steps, from one solve. Colours held at their bound (zero)
     # stay there, so they are left out of both.
@@ -126,14 +161,97 @@ def assess(problem: Problem, params, solver_result, at_solution=None):
     steps = scale[:, None] * jnp.linalg.solve(
         bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
     )
-    stationary = jnp.abs(steps[0, 0]) < 1e-3
-    resolved = jnp.abs(steps[0, 1]) < SAMPLING_TOLERANCE
-    precise = 3 * alpha_se <= 0.05 * alpha
+    stationary = jnp.abs(steps[0, 0]) < STATIONARY
+    resolved = sampling_known | (jnp.abs(steps[0, 1]) < SAMPLING_TOLERANCE)
+    precise = 3 * alpha_se <= PRECISION * alpha
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
     converged = converged & identifiable & precise & resolved
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
     stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
     rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
+    noise = jnp.maximum(noise, 1e-7 * level + tiny(dtype))
+    misfit = rms / noise
+    adequate = misfit <= ADEQUATE_MISFIT
     return (material, stderr, light(problem, offset), rms, pixels, identifiable,
-            converged)
+            converged, noise, misfit, adequate)
+
+
+def _residual_rows(problem: Problem, colours, f) -> list:
+    """The weighted residual `(a + kd·d + ks·s − y)·w` of every row, per channel
+    (the rows past the lit ones have no lobe)."""
+    data = problem.pixels
+    rows = data.weight.size
+    spec = jnp.pad(f.spec, (0, rows - f.spec.size))
+    d = problem.lobe.cos_light if f.diffuse.size < rows else f.diffuse
+    return [(colours[c] + colours[3 + c] * d + colours[6 + c] * spec
+             - data.target[c]) * data.weight for c in range(3)]
+
+
+def _robust_variance(problem: Problem, e, f, colours, residual):
+    """The cluster sandwich covariance of the nonlinear parameters `(n, n)`.
+
+    Per row, `u = Σ_c r_c·(D_c − X β_c)`: the residual against Kaufman's Jacobian,
+    the derivative `D` with its projection on the colour bases `X` (per channel,
+    on the bases in use) taken out. Summed per tile, centred, outer products summed.
+    """
+    dtype = colours.dtype
+    data = problem.pixels
+    rows = data.weight.size
+    n = e.d_r.size
+    pad = rows - f.spec.size
+    spec = jnp.pad(f.spec, (0, pad))
+    d_spec = jnp.pad(f.d_spec, ((0, 0), (0, pad)))
+    d = problem.lobe.cos_light if pad else f.diffuse
+    kinds = (problem.free.ambient, problem.free.diffuse, problem.free.specular)
+    free_bases = jnp.array([k in ("rgb", "grey") for k in kinds])
+    active = (colours.reshape(3, 3) > 0) & free_bases[:, None]  # (basis, channel)
+    right = e.x_d.reshape(n, 3, 3).transpose(2, 1, 0)  # (channel, basis, n)
+    active = active.T  # (channel, basis)
+    eye = jnp.eye(3, dtype=dtype)
+    gram = jnp.where(active[:, :, None] & active[:, None, :], e.gram, eye)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diagonal(gram, axis1=1, axis2=2),
+                                     tiny(dtype)))  # (channel, basis)
+    scaled = gram * scale[:, :, None] * scale[:, None, :] + 1e-7 * eye
+    beta = scale[:, :, None] * jnp.linalg.solve(
+        scaled, jnp.where(active[:, :, None], right, 0) * scale[:, :, None])
+    u = []
+    for k in range(n):
+        total = 0
+        for c in range(3):
+            jac = colours[6 + c] * d_spec[k]
+            if f.d_diffuse is not None:
+                jac = jac + colours[3 + c] * f.d_diffuse[k]
+            jac = jac - beta[c, 0, k] - beta[c, 1, k] * d - beta[c, 2, k] * spec
+            total = total + residual[c] * jac
+        u.append(total)
+    u = jnp.stack(u, axis=1)  # (rows, n)
+    cluster = problem.cluster
+    g = jax.ops.segment_sum(u, cluster, CLUSTERS)  # (CLUSTERS, n)
+    used = jax.ops.segment_sum(data.weight, cluster, CLUSTERS) > 0
+    count = jnp.sum(used)
+    mean = jnp.sum(g, 0) / jnp.maximum(count, 1)
+    g = jnp.where(used[:, None], g - mean, 0)
+    meat = g.T @ g * count / jnp.maximum(count - 1, 1)
+    _, matrix = reduced(problem, e)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(matrix), tiny(dtype)))
+    inverse = jnp.linalg.solve(matrix * scale[:, None] * scale
+                               + 1e-7 * jnp.eye(n, dtype=dtype),
+                               jnp.eye(n, dtype=dtype)) * scale[:, None] * scale
+    return inverse @ meat @ inverse
+
+
+def _noise(problem: Problem, residual) -> jnp.ndarray:
+    """The residual's pixel-to-pixel σ: the trimmed mean square of its horizontal
+    second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise)."""
+    left, centre, right = problem.triples
+    w = problem.pixels.weight
+    valid = (w[left] * w[centre] * w[right]) > 0
+    squares = jnp.concatenate([
+        jnp.where(valid, (r[left] - 2 * r[centre] + r[right]) ** 2, jnp.inf)
+        for r in residual])
+    ordered = jnp.sort(squares)
+    kept = jnp.floor(_TRIM * 3 * jnp.sum(valid))
+    keep = jnp.arange(ordered.size) < kept
+    mean = jnp.sum(jnp.where(keep, ordered, 0)) / jnp.maximum(kept, 1)
+    return jnp.sqrt(mean / (6 * _TRIMMED_GAUSSIAN))

@@ -11,24 +11,25 @@ Library users are unaffected unless they call `enable`.
 import hashlib
 import os
 import pathlib
+import sys
 import tempfile
 
-import equinox as eqx
 import jax
-import optimistix as optx
 
 from ._pixels import on_device
-from .rendering import Material
 
 _FOLDER: str | None = None
 _LOADED: dict = {}
 _SOURCE_HASH: str | None = None
+_MAGIC = b"fitshade-trace-1\n"  # then the payload's SHA-256, then the payload
+_WARNED = False
 
 
 def enable(folder: str | None) -> None:
     """Keep traced fits in `folder` (None turns it off)."""
     global _FOLDER
     _FOLDER = folder
+    _LOADED.clear()
 
 
 def enabled() -> bool:
@@ -39,36 +40,19 @@ def _source_hash() -> str:
     global _SOURCE_HASH
     if _SOURCE_HASH is None:
         digest = hashlib.sha256()
-        for path in sorted(pathlib.Path(__file__).parent.glob("*.py")):
-            digest.update(path.name.encode())
+        root = pathlib.Path(__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
         _SOURCE_HASH = digest.hexdigest()
     return _SOURCE_HASH
 
 
-def _pack(result) -> tuple:
-    m, se = result.material, result.stderr
-    return (m.alpha, m.specular, m.diffuse, m.ambient, se.alpha, se.specular,
-            se.diffuse, se.ambient, result.light, result.rms, result.pixels,
-            result.steps, result.result._value, result.identifiable,
-            result.converged)
-
-
-def _unpack(leaves, result_type):
-    (alpha, specular, diffuse, ambient, se_alpha, se_specular, se_diffuse,
-     se_ambient, light, rms, pixels, steps, code, identifiable, converged) = leaves
-    code = eqx._enum.EnumerationItem(code, optx.RESULTS)
-    return result_type(
-        Material(alpha, specular, diffuse, ambient),
-        Material(se_alpha, se_specular, se_diffuse, se_ambient),
-        light, rms, pixels, steps, code, identifiable, converged,
-    )
-
-
-def solve(solve_function, result_type, arrays: tuple, static: tuple,
+def solve(solve_function, template, arrays: tuple, static: tuple,
           compiler_options: dict):
     """`solve_function(*arrays, *static)` through a saved (or newly saved) trace.
 
+    `template` has the structure of the result (the trace returns its leaves);
     `arrays` is a pytree of arrays (and Nones); `static` holds everything else and
     is part of the key, by its `repr`. `compiler_options` go to XLA.
     """
@@ -78,17 +62,22 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple,
     key_text = repr((treedef, signature, static, jax.__version__,
                      jax.default_backend(), _source_hash()))
     key = hashlib.sha256(key_text.encode()).hexdigest()[:32]
-    call = _LOADED.get(key)
-    if call is not None:
-        return _unpack(call(*leaves), result_type)
+    entry = _LOADED.get(key)
+    if entry is None:
+        entry = _LOADED[key] = _prepare(key, solve_function, treedef, leaves, static,
+                                        compiler_options)
+    out_tree = jax.tree_util.tree_structure(template)
+    return jax.tree_util.tree_unflatten(out_tree, entry(*leaves))
 
+
+def _prepare(key, solve_function, treedef, leaves, static, compiler_options):
     def flat(*leaves):
         unflat = jax.tree_util.tree_unflatten(treedef, leaves)
-        return _pack(solve_function(*unflat, *static))
+        return jax.tree_util.tree_leaves(solve_function(*unflat, *static))
 
-    exported = _load(key)
+    specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+    exported = _load(key, specs)
     if exported is None:
-        specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
         try:
             exported = jax.export.export(jax.jit(flat))(*specs)
         except ValueError:
@@ -98,28 +87,62 @@ def solve(solve_function, result_type, arrays: tuple, static: tuple,
         else:
             _save(key, exported)
     function = flat if exported is None else exported.call
-    _LOADED[key] = call = jax.jit(function, compiler_options=compiler_options)
-    return _unpack(call(*leaves), result_type)
+    return jax.jit(function, compiler_options=compiler_options)
 
 
 def _path(key: str) -> str:
     return os.path.join(_FOLDER, f"fit-{key}.jaxexport")
 
 
-def _load(key: str):
+def _load(key: str, specs):
+    """The saved trace for `key`, or None when there is none or it is damaged (a
+    damaged one is removed, said once, and made again)."""
     try:
         with open(_path(key), "rb") as file:
-            return jax.export.deserialize(bytearray(file.read()))
-    except (OSError, ValueError):
-        return None  # missing or unreadable: trace again
+            data = file.read()
+    except OSError:
+        return None
+    head = len(_MAGIC)
+    payload = data[head + 32:]
+    try:
+        if data[:head] != _MAGIC or hashlib.sha256(payload).digest() != data[
+                head:head + 32]:
+            raise ValueError("checksum")
+        exported = jax.export.deserialize(bytearray(payload))
+        if [(a.shape, a.dtype) for a in exported.in_avals] != [
+                (s.shape, s.dtype) for s in specs]:
+            raise ValueError("signature")
+    except Exception:  # noqa: BLE001 - any damage means: make it again
+        _drop(_path(key))
+        return None
+    return exported
+
+
+def _drop(path: str) -> None:
+    global _WARNED
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+    if not _WARNED:
+        _WARNED = True
+        print(f"fitshade: a damaged cache entry was removed and is being rebuilt "
+              f"({os.path.basename(path)})", file=sys.stderr)
 
 
 def _save(key: str, exported) -> None:
+    """Write atomically: a temporary file in the same folder, then a rename, so a
+    killed process never leaves half an entry under the final name."""
     try:
         os.makedirs(_FOLDER, exist_ok=True)
+        payload = bytes(exported.serialize())
         handle, temporary = tempfile.mkstemp(dir=_FOLDER, suffix=".tmp")
-        with os.fdopen(handle, "wb") as file:
-            file.write(exported.serialize())
-        os.replace(temporary, _path(key))
+        try:
+            with os.fdopen(handle, "wb") as file:
+                file.write(_MAGIC + hashlib.sha256(payload).digest() + payload)
+            os.replace(temporary, _path(key))
+        except BaseException:
+            os.remove(temporary)
+            raise
     except OSError:
         pass  # an unwritable cache only costs time

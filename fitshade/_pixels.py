@@ -20,6 +20,9 @@ _PAD = 1024  # the smallest padded pixel count
 _START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
 _REFERENCE_PIXELS = 256  # how many pixels the reference colours come from
 _NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
+_NOISE_TRIPLES = 1024  # rows whose horizontal neighbours measure the noise
+_TILES_ACROSS = 12  # tiles over the sphere's diameter, for the robust standard error
+CLUSTERS = 256  # tile ids are below this (at most 13 × 13 tiles over the bounding box)
 
 
 class Lobe(eqx.Module):
@@ -40,7 +43,9 @@ class Geometry(eqx.Module):
     on the rest (often half the sphere) spec is 0 for every `alpha`, and the fit
     sums them once. `start` picks the pixels the starting grid looks at, and
     `reference` those for the colours the fit's sums are centred on (dark rows,
-    which spec does not touch, where there are some).
+    which spec does not touch, where there are some). `cluster` groups the rows by
+    square tiles of the image (about 12 across the sphere), and `triples` names rows
+    whose pixels are horizontal neighbours, where the noise is measured.
     """
 
     take: Array  # (P,) flat pixel index of each row (0 for padding)
@@ -51,6 +56,8 @@ class Geometry(eqx.Module):
     other_lobe: Lobe
     start: Array  # (≤ _START_PIXELS,) rows for the starting grid
     reference: Array  # (≤ _REFERENCE_PIXELS,) rows for the reference colours
+    cluster: Array  # (P,) the image tile of each row, for the robust standard error
+    triples: Array  # (3, T) rows of horizontal neighbours (left, centre, right)
 
     @property
     def lit(self) -> int:
@@ -213,8 +220,9 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         first, count = 0, lit_rows.size
     reference = first + np.unique(
         np.linspace(0, count - 1, min(count, _REFERENCE_PIXELS)).astype(int))
+    flat = np.where(valid, index[source], 0)
     return Geometry(
-        take=on_device(np.where(valid, index[source], 0), np.int32),
+        take=on_device(flat, np.int32),
         valid=on_device(valid),
         normal=_arrange(normal, source, valid, dtype),
         other_normal=_arrange(other, source, valid, dtype),
@@ -222,7 +230,38 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         other_lobe=lobe_rows(other_lobe),
         start=on_device(start, np.int32),
         reference=on_device(reference, np.int32),
+        cluster=on_device(_clusters(flat, scene), np.int32),
+        triples=on_device(_triples(flat, valid, scene.width), np.int32),
     )
+
+
+def _clusters(flat: np.ndarray, scene: Scene) -> np.ndarray:
+    """Each row's tile: squares of about a twelfth of the sphere's diameter over its
+    bounding box, numbered below `CLUSTERS`."""
+    s = scene.sphere
+    cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
+    side = max(2 * r / _TILES_ACROSS, 1.0)
+    rows, columns = np.divmod(flat, scene.width)
+    tx = np.clip(((columns + 0.5 - (cx - r)) // side).astype(int), 0,
+                 _TILES_ACROSS)
+    ty = np.clip(((rows + 0.5 - (cy - r)) // side).astype(int), 0, _TILES_ACROSS)
+    return ty * (_TILES_ACROSS + 1) + tx
+
+
+def _triples(flat: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
+    """`(3, _NOISE_TRIPLES)` rows (left, centre, right) of pixels whose two
+    horizontal neighbours are rows too, spread evenly over the sphere (repeated
+    when there are fewer, so that the shape is the same for every scene)."""
+    position = np.full(int(flat.max()) + 2, -1)
+    position[flat[valid]] = np.flatnonzero(valid)
+    centre = np.flatnonzero(valid & (flat % width > 0) & (flat % width < width - 1))
+    left, right = position[flat[centre] - 1], position[flat[centre] + 1]
+    keep = (left >= 0) & (right >= 0)
+    found = np.stack([left[keep], centre[keep], right[keep]])
+    if found.shape[1] == 0:
+        return np.zeros((3, _NOISE_TRIPLES), np.int64)
+    pick = np.linspace(0, found.shape[1] - 1, _NOISE_TRIPLES).astype(int)
+    return found[:, pick]
 
 
 def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):

@@ -45,6 +45,8 @@ class Problem(eqx.Module):
     light0: Vector  # the light direction (the start, when it is free)
     tangents: Array  # (2, 3) directions in which a free light may move
     init_colours: Array  # (9,) colours held fixed come from here
+    cluster: Array  # (P,) each row's image tile (see `Geometry`)
+    triples: Array  # (3, T) rows of horizontal neighbours
     model: AbstractSpecular
     free: Any = eqx.field(static=True)  # a `fitshade.Free`
     separable: bool = eqx.field(static=True)
@@ -79,7 +81,8 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
             sums = sums + dark.sums
         const = _absolute_sums(sums, reference)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, const,
-                   dark, lit_rows, light0, tangents, colours, model, free, separable)
+                   dark, lit_rows, light0, tangents, colours, g.cluster, g.triples,
+                   model, free, separable)
 
 
 def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:

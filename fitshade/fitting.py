@@ -8,6 +8,7 @@ with the same norm, gradient and Gauss-Newton matrix as the per-pixel one. The
 surface geometry is computed once per scene and cached (`_pixels.py`).
 """
 
+import functools
 from typing import Literal
 
 import equinox as eqx
@@ -85,15 +86,24 @@ class FitResult(eqx.Module):
       from the Jacobian at the solution and the residual variance.
     - `light`: the unit light direction (fitted when `Free.light`).
     - `rms`: root-mean-square residual over the pixels used.
+    - `noise`: the image's noise σ (linear units), measured on the residual's
+      pixel-to-pixel variation, which no smooth misfit reaches.
+    - `misfit`: `rms / noise`; near 1 when the model explains the image.
+    - `adequate`: `misfit <= 1.5`, the model explains the image to within its noise.
+      Not part of `converged`: a Blinn lobe fitted to a Phong image is an
+      approximation on purpose.
+    - `supersample`: the `K` of the `K×K` pixel sampling the fit modelled.
     - `pixels`: how many pixels entered the fit.
     - `steps`, `result`: the solver's step count and its `optimistix.RESULTS`.
     - `identifiable`: whether the image determines `alpha` (a visible highlight with
       signal above the noise and a small standard error).
     - `converged`: the solver succeeded; the solution is a stationary point (a last
       Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
-      precise (three standard errors within 5 %); and it does not hang on the pixel
-      sampling (another sampling of each pixel would move it by < 2.5 %: a
-      highlight a few pixels wide fails this, see `supersample`). The solver's own
+      precise (three standard errors within 5 %, the standard error robust to a
+      misfit that is correlated over the sphere); and, unless the pixel sampling
+      was given or found from the image, it does not hang on it (another sampling of
+      each pixel would move it by < 2.5 %: a highlight a few pixels wide fails
+      this, see `supersample`). The solver's own
       success flag is not enough: optimistix reports success on an image without a
       highlight, with `alpha` left where it started.
     """
@@ -107,6 +117,10 @@ class FitResult(eqx.Module):
     result: optx.RESULTS
     identifiable: Array
     converged: Array
+    noise: Scalar
+    misfit: Scalar
+    adequate: Array
+    supersample: Array
 
 
 # ----------------------------------------------------------------------- the solve
@@ -128,7 +142,7 @@ def default_solver() -> optx.AbstractLeastSquaresSolver:
 
 
 def _solve(
-    image, exclude, geometry, light0, init_colours, init_alpha, model, free,
+    image, exclude, geometry, light0, init_colours, init_alpha, sampling, model, free,
     separable, solver, max_steps,
 ) -> FitResult:
     pixels = _pixels.gather(image, exclude, geometry)
@@ -159,18 +173,19 @@ def _solve(
         )
     params, result = solution.value, solution.result
     steps = solution.stats["num_steps"]
-    assessed = assess(problem, params, result, at_solution)
-    material, stderr, light, rms, pixels, identifiable, converged = assessed
-    return FitResult(
-        material, stderr, light, rms, pixels, steps, result, identifiable, converged
-    )
+    supersample, known = sampling[0], sampling[1] > 0
+    (material, stderr, light, rms, pixels, identifiable, converged, noise, misfit,
+     adequate) = assess(problem, params, result, at_solution, known)
+    return FitResult(material, stderr, light, rms, pixels, steps, result,
+                     identifiable, converged, noise, misfit, adequate, supersample)
 
 
 def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
-                 solver_arrays, model, free, separable, solver_rest, max_steps):
+                 sampling, solver_arrays, model, free, separable, solver_rest,
+                 max_steps):
     solver = eqx.combine(solver_arrays, solver_rest)
-    return _solve(image, exclude, geometry, light0, init_colours, init_alpha, model,
-                  free, separable, solver, max_steps)
+    return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
+                  sampling, model, free, separable, solver, max_steps)
 
 
 def _solve_stack(groups, excludes, *args):
@@ -192,7 +207,7 @@ def _solve_stack(groups, excludes, *args):
 # On XLA:CPU the default fusion emitters make the first 256×256 fit take 4.9 s
 # instead of 3.6 s here, and run no faster (`benchmarks/compile_options.py`).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_STATIC = (7, 8, 9, 10, 11)  # model, free, separable, solver_rest, max_steps
+_STATIC = (8, 9, 10, 11, 12)  # model, free, separable, solver_rest, max_steps
 _COMPILED: dict = {}
 
 
@@ -249,6 +264,45 @@ def _arguments(scene: Scene, init: Material | None, solver):
         solver = _DEFAULT_SOLVER
     light0 = np.asarray(scene.light.vector)
     return light0, colours, init_alpha, solver
+
+
+@functools.cache
+def _result_template() -> FitResult:
+    """A `FitResult` of placeholders: the structure a saved trace's leaves fill."""
+    m = Material(1.0, 0.0, 0.0, 0.0)
+    zero = np.zeros(())
+    return FitResult(m, m, np.zeros(3), zero, zero, zero, optx.RESULTS.successful,
+                     zero, zero, zero, zero, zero, zero)
+
+
+_SAMPLED_IMAGES = 8  # images of a stack whose edges decide its pixel sampling
+
+
+def _sampling(image, scene: Scene, supersample, exclude, batched: bool = False):
+    """`(K, [K, known])`: the `K×K` sampling to fit with and, as a small host array
+    for the compiled fit, whether it is known (given, or found from the image's
+    outline) rather than a guess."""
+    if isinstance(supersample, str):
+        if supersample != "auto":
+            raise ValueError(f"supersample must be a positive integer or 'auto', "
+                             f"got {supersample!r}")
+        from .detect import estimate_supersample
+
+        s = scene.sphere
+        sphere = (float(s.cx), float(s.cy), float(s.radius))
+        stack = np.asarray(image) if batched else np.asarray(image)[None]
+        picks = np.unique(np.linspace(0, stack.shape[0] - 1,
+                                      _SAMPLED_IMAGES).astype(int))
+        found = [estimate_supersample(stack[i], sphere) for i in picks]
+        ks = [k for k, _ in found]
+        k = max(set(ks), key=ks.count)
+        known = all(known for _, known in found) and len(set(ks)) == 1
+        return k, np.array([k, known], np.int32)
+    if isinstance(supersample, bool) or int(supersample) != supersample or (
+            supersample < 1):
+        raise ValueError(f"supersample must be a positive integer or 'auto', got "
+                         f"{supersample!r}")
+    return int(supersample), np.array([supersample, 1], np.int32)
 
 
 def _check_image(image, scene: Scene, batched: bool):
@@ -309,19 +363,19 @@ def fit(
     solver, model and `free` whose pixel counts (those the lobe can reach and the
     rest, each padded to steps 19 % apart) agree; the geometry is cached per scene.
     """
+    supersample, sampling = _sampling(image, scene, supersample, exclude)
     image = _pixels.on_device(image)
     _check_image(image, scene, batched=False)
     exclude = None if exclude is None else _pixels.on_device(exclude, bool)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
     if _exported.enabled():
-        return _exported.solve(
-            _solve, FitResult, (image, exclude, geometry, light0, colours, init_alpha),
-            (model, free, separable, solver, max_steps), compiler_options(),
-        )
+        return _exported.solve(_solve, _result_template(), arrays,
+                               (model, free, separable, solver, max_steps),
+                               compiler_options())
     solver_arrays, solver_rest = _split(solver)
-    return _compiled(_solve_split)(image, exclude, geometry, light0, colours,
-                                   init_alpha, solver_arrays, model, free, separable,
+    return _compiled(_solve_split)(*arrays, solver_arrays, model, free, separable,
                                    solver_rest, max_steps)
 
 
@@ -349,6 +403,8 @@ def fit_batch(
     `None` or a `(batch, height, width)` mask. Every field of the returned
     `FitResult` has a leading batch axis.
     """
+    supersample, sampling = _sampling(images, scene, supersample, exclude,
+                                      batched=True)
     images = _pixels.on_device(images)
     _check_image(images, scene, batched=True)
     batch = images.shape[0]
@@ -362,8 +418,8 @@ def fit_batch(
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     solver_arrays, solver_rest = _split(solver)
     result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
-                                     init_alpha, solver_arrays, model, free,
-                                     separable, solver_rest, max_steps)
+                                     init_alpha, sampling, solver_arrays, model,
+                                     free, separable, solver_rest, max_steps)
     return jax.tree_util.tree_map(
         lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
 

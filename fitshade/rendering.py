@@ -3,6 +3,7 @@
 import equinox as eqx
 import jax.numpy as jnp
 
+from . import _checks
 from ._custom_types import Array, Image, Scalar, Vector
 from .models import AbstractSpecular
 from .scene import Scene, Surface
@@ -28,6 +29,11 @@ class Material(eqx.Module):
     specular: Vector = eqx.field(converter=_vector, default=1.0)
     diffuse: Vector = eqx.field(converter=_vector, default=0.0)
     ambient: Vector = eqx.field(converter=_vector, default=0.0)
+
+    def __check_init__(self):
+        _checks.positive(self.alpha, "Material alpha")
+        for name in ("specular", "diffuse", "ambient"):
+            _checks.non_negative(getattr(self, name), f"Material {name}")
 
 
 def shade(

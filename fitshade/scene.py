@@ -8,7 +8,9 @@ import abc
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
+from . import _checks
 from ._custom_types import Array, Directions, Mask, Vector
 from ._vectors import dot, normalise
 from .models import halfway
@@ -31,6 +33,11 @@ class Sphere(eqx.Module):
     cx: Array = eqx.field(converter=_scalar)
     cy: Array = eqx.field(converter=_scalar)
     radius: Array = eqx.field(converter=_scalar)
+
+    def __check_init__(self):
+        _checks.finite(self.cx, "Sphere cx")
+        _checks.finite(self.cy, "Sphere cy")
+        _checks.positive(self.radius, "Sphere radius")
 
 
 class AbstractCamera(eqx.Module):
@@ -65,6 +72,12 @@ class Perspective(AbstractCamera):
 
     distance: Array = eqx.field(converter=_scalar, default=5.0)
 
+    def __check_init__(self):
+        d = _checks.concrete(self.distance)
+        if d is not None and not (np.isfinite(d) and d > 1):
+            raise ValueError(f"Perspective distance must be > 1 sphere radius, got "
+                             f"{d}")
+
     def intersect(self, dx, dy, radius):
         u, v = dx / radius, dy / radius
         d = self.distance
@@ -93,6 +106,9 @@ class Directional(AbstractLight):
 
     vector: Array = eqx.field(converter=_vector)
 
+    def __check_init__(self):
+        _checks.direction(self.vector, "Directional light")
+
     def direction(self, position):
         return normalise(self.vector)
 
@@ -104,6 +120,9 @@ class Point(AbstractLight):
     """
 
     position: Array = eqx.field(converter=_vector)
+
+    def __check_init__(self):
+        _checks.finite(self.position, "Point light position")
 
     def direction(self, position):
         return normalise(self.position - position)
@@ -156,6 +175,8 @@ class Scene(eqx.Module):
         if self.width < 1 or self.height < 1:
             raise ValueError(f"image size must be at least 1x1, got "
                              f"{self.width}x{self.height}")
+        _checks.non_negative(self.light_colour, "Scene light_colour")
+        _checks.finite(self.background, "Scene background")
 
     def sample_points(self, supersample: int = 1) -> tuple[Array, Array]:
         """Pixel coordinates `(x, y)` of the `K×K` sub-samples of every pixel.
