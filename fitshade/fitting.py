@@ -2,10 +2,10 @@
 
 The pixel model `ambient + diffuse*max(N·L, 0) + specular*spec_alpha` is linear in the
 nine colour parameters and nonlinear only in `alpha` (and the light direction, when it
-is free). By default the fit is *separable* (variable projection, `_projection.py`):
+is free). By default the fit is *separable* (variable projection, `fitshade/_fit/`):
 the solver sees only the nonlinear parameters, through a residual of a few numbers
 with the same norm, gradient and Gauss-Newton matrix as the per-pixel one. The
-surface geometry is computed once per scene and cached (`_pixels.py`).
+surface geometry is computed once per scene and cached (`_fit/pixels.py`).
 """
 
 import functools
@@ -18,9 +18,21 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from . import _exported, _pixels, _projection
-from ._assessment import assess
+from . import _checks
 from ._custom_types import Array, Scalar, Vector
+from ._fit import exported as _exported
+from ._fit import pixels as _pixels
+from ._fit.assessment import assess
+from ._fit.cache import BoundedCache, value_key
+from ._fit.problem import make_problem
+from ._fit.residual import (
+    compact_loss,
+    compact_residual,
+    compact_residual_and_sums,
+    joint_loss,
+    joint_residual,
+)
+from ._fit.start import start
 from .models import AbstractSpecular
 from .rendering import Material
 from .scene import Directional, Scene
@@ -146,13 +158,13 @@ def _solve(
     separable, solver, max_steps,
 ) -> FitResult:
     pixels = _pixels.gather(image, exclude, geometry)
-    problem = _projection.make_problem(pixels, geometry, light0, init_colours, model,
+    problem = make_problem(pixels, geometry, light0, init_colours, model,
                                        free, separable)
-    params0 = _projection.start(problem, geometry.start, init_alpha, _ALPHA_GRID)
+    params0 = start(problem, geometry.start, init_alpha, _ALPHA_GRID)
     if separable:
-        residual, loss = _projection.compact_residual, _projection.compact_loss
+        residual, loss = compact_residual, compact_loss
     else:
-        residual, loss = _projection.joint_residual, _projection.joint_loss
+        residual, loss = joint_residual, joint_loss
     at_solution = None
     if isinstance(solver, optx.AbstractMinimiser):
         solution = optx.minimise(
@@ -163,7 +175,7 @@ def _solve(
         # solution, in its state (`solution.aux` is the one before): the assessment
         # reuses those sums instead of evaluating the solution again.
         solution = optx.least_squares(
-            _projection.compact_residual_and_sums, solver, params0, args=problem,
+            compact_residual_and_sums, solver, params0, args=problem,
             has_aux=True, max_steps=max_steps, throw=False,
         )
         at_solution = solution.state.aux
@@ -204,11 +216,10 @@ def _solve_stack(groups, excludes, *args):
     return jax.lax.map(solve_group, (groups, excludes))
 
 
-# On XLA:CPU the default fusion emitters make the first 256×256 fit take 4.9 s
-# instead of 3.6 s here, and run no faster (`benchmarks/compile_options.py`).
+# On XLA:CPU the default fusion emitters make the first fit compile markedly slower
+# and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 _STATIC = (8, 9, 10, 11, 12)  # model, free, separable, solver_rest, max_steps
-_COMPILED: dict = {}
 
 
 def compiler_options() -> dict:
@@ -216,38 +227,33 @@ def compiler_options() -> dict:
     return dict(_CPU_OPTIONS) if jax.default_backend() == "cpu" else {}
 
 
+@functools.cache
+def _jitted(function, backend):
+    return jax.jit(function, static_argnums=_STATIC,
+                   compiler_options=compiler_options())
+
+
 def _compiled(function):
-    """`function` jitted with its static arguments (a plain `jax.jit`: its dispatch
-    costs ~0.07 ms against ~0.4 ms for `eqx.filter_jit`)."""
-    backend = jax.default_backend()
-    key = (function, backend)
-    if key not in _COMPILED:
-        _COMPILED[key] = jax.jit(function, static_argnums=_STATIC,
-                                 compiler_options=compiler_options())
-    return _COMPILED[key]
+    """`function` jitted with its static arguments, once per backend (a plain
+    `jax.jit`: its dispatch is far cheaper than `eqx.filter_jit`'s)."""
+    return _jitted(function, jax.default_backend())
 
 
-_SPLIT: dict = {}
+_SPLIT = BoundedCache(16)
 
 
 def _split(solver):
-    """`solver`'s arrays (traced) and the rest (static), once per solver object."""
-    entry = _SPLIT.get(id(solver))
-    if entry is None or entry[0] is not solver:
-        if len(_SPLIT) >= 16:
-            _SPLIT.pop(next(iter(_SPLIT)))
-        # The entry keeps `solver` alive, so its id is not reused while cached.
-        entry = (solver, *eqx.partition(solver, eqx.is_array))
-        _SPLIT[id(solver)] = entry
-    return entry[1], entry[2]
+    """`solver`'s arrays (traced) and the rest (static), keyed by its values."""
+    return _SPLIT.get(value_key(solver), lambda: eqx.partition(solver, eqx.is_array))
 
 
-_DEFAULT_SOLVER = None
+@functools.cache
+def _default() -> optx.AbstractLeastSquaresSolver:
+    return default_solver()
 
 
 def _arguments(scene: Scene, init: Material | None, solver):
     """The scene- and start-dependent arguments of a solve, as cheap host arrays."""
-    global _DEFAULT_SOLVER
     if not isinstance(scene.light, Directional):
         raise ValueError("fit supports a directional light")
     if init is None:
@@ -259,9 +265,7 @@ def _arguments(scene: Scene, init: Material | None, solver):
         )
         init_alpha = np.asarray(init.alpha)
     if solver is None:
-        if _DEFAULT_SOLVER is None:
-            _DEFAULT_SOLVER = default_solver()
-        solver = _DEFAULT_SOLVER
+        solver = _default()
     light0 = np.asarray(scene.light.vector)
     return light0, colours, init_alpha, solver
 
@@ -278,7 +282,7 @@ def _result_template() -> FitResult:
 _SAMPLED_IMAGES = 8  # images of a stack whose edges decide its pixel sampling
 
 
-def _sampling(image, scene: Scene, supersample, exclude, batched: bool = False):
+def _sampling(image, scene: Scene, supersample, batched: bool = False):
     """`(K, [K, known])`: the `K×K` sampling to fit with and, as a small host array
     for the compiled fit, whether it is known (given, or found from the image's
     outline) rather than a guess."""
@@ -303,6 +307,17 @@ def _sampling(image, scene: Scene, supersample, exclude, batched: bool = False):
         raise ValueError(f"supersample must be a positive integer or 'auto', got "
                          f"{supersample!r}")
     return int(supersample), np.array([supersample, 1], np.int32)
+
+
+def _check_exclude(exclude, shape):
+    """`exclude` on the device as a boolean mask of `shape`, or None."""
+    if exclude is None:
+        return None
+    mask = exclude if isinstance(exclude, jax.Array) else np.asarray(exclude)
+    if tuple(mask.shape) != tuple(shape):
+        raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
+                         f"{tuple(shape)} (one flag per pixel)")
+    return _pixels.on_device(mask, bool)
 
 
 def _check_image(image, scene: Scene, batched: bool):
@@ -363,10 +378,11 @@ def fit(
     solver, model and `free` whose pixel counts (those the lobe can reach and the
     rest, each padded to steps 19 % apart) agree; the geometry is cached per scene.
     """
-    supersample, sampling = _sampling(image, scene, supersample, exclude)
-    image = _pixels.on_device(image)
+    image = _checks.image_array(image)
     _check_image(image, scene, batched=False)
-    exclude = None if exclude is None else _pixels.on_device(exclude, bool)
+    exclude = _check_exclude(exclude, image.shape[:-1])
+    supersample, sampling = _sampling(image, scene, supersample)
+    image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
@@ -403,12 +419,13 @@ def fit_batch(
     `None` or a `(batch, height, width)` mask. Every field of the returned
     `FitResult` has a leading batch axis.
     """
-    supersample, sampling = _sampling(images, scene, supersample, exclude,
+    images = _checks.image_array(images, "images")
+    _check_image(images, scene, batched=True)
+    excludes = _check_exclude(exclude, images.shape[:-1])
+    supersample, sampling = _sampling(images, scene, supersample,
                                       batched=True)
     images = _pixels.on_device(images)
-    _check_image(images, scene, batched=True)
     batch = images.shape[0]
-    excludes = None if exclude is None else _pixels.on_device(exclude, bool)
     devices = jax.local_devices()
     groups, size = _grouping(batch, len(devices))
     images, excludes = (_in_groups(x, groups, size) for x in (images, excludes))
@@ -424,15 +441,16 @@ def fit_batch(
         lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
 
 
-# Images per vmapped solve in `fit_batch`: on noisy 64×64 stacks (2 cores) 128 gave
-# ~3,000 fits/s, 32 ~2,850, 64 ~2,870 and one vmap over all 512 ~2,450.
-_GROUP = 128
+# Images per vmapped solve in `fit_batch`: a vmapped solver loop runs to its group's
+# slowest fit, so smaller groups waste fewer steps, larger ones fewer dispatches
+# (the README's bench section measures the choice).
+GROUP_SIZE = 128
 
 
 def _grouping(batch: int, devices: int) -> tuple[int, int]:
-    """`(groups, size)`: at most `_GROUP` images per group, the size a multiple of
+    """`(groups, size)`: at most `GROUP_SIZE` images per group, the size a multiple of
     the device count, and as little padding as that allows."""
-    groups = -(-batch // _GROUP)
+    groups = -(-batch // GROUP_SIZE)
     size = -(-batch // groups)
     return groups, -(-size // devices) * devices
 

@@ -53,3 +53,39 @@ def reference_kwargs(case: dict, model: str) -> dict:
         kwargs["camera"] = "perspective"
         kwargs["camera_distance"] = case["camera_distance"]
     return kwargs
+
+
+class CompileCounter:
+    """Counts XLA compilations while active (`with CompileCounter() as c: ...;
+    c.count`), through JAX's public monitoring events."""
+
+    _EVENT = "/jax/core/compile/backend_compile_duration"
+
+    def __init__(self):
+        self.count = 0
+        self._active = False
+
+    def _listen(self, event, duration, **kwargs):
+        if self._active and event == self._EVENT:
+            self.count += 1
+
+    def __enter__(self):
+        import jax.monitoring
+
+        if not getattr(CompileCounter, "_registered", False):
+            jax.monitoring.register_event_duration_secs_listener(
+                CompileCounter._dispatch)
+            CompileCounter._registered = True
+            CompileCounter._listeners = []
+        CompileCounter._listeners.append(self)
+        self._active = True
+        return self
+
+    def __exit__(self, *exc):
+        self._active = False
+        CompileCounter._listeners.remove(self)
+
+    @staticmethod
+    def _dispatch(event, duration, **kwargs):
+        for listener in CompileCounter._listeners:
+            listener._listen(event, duration)

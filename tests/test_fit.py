@@ -9,6 +9,7 @@ import textwrap
 import numpy as np
 import optimistix as optx
 import pytest
+from helpers import CompileCounter
 
 import data_synth
 import fitshade as fs
@@ -269,13 +270,17 @@ def test_standard_errors_describe_the_scatter():
 
 def test_repeated_fits_reuse_compiled_code():
     images = [reference("phong", a).astype(np.float32) for a in (20.0, 40.0)]
-    fs.fit(images[0], scene(), fs.Phong())
-    compiled = fitting._compiled(fitting._solve_split)
-    before = compiled._cache_size()
+    fs.fit(images[0], scene(), fs.Phong(), supersample=1)
     other_light = scene((0.1, -0.2, 1.0))
-    fs.fit(images[1], scene(), fs.Phong())
-    fs.fit(images[1], other_light, fs.Phong())
-    assert compiled._cache_size() == before
+    with CompileCounter() as compiled:
+        fs.fit(images[1], scene(), fs.Phong(), supersample=1)
+        fs.fit(images[1], other_light, fs.Phong(), supersample=1)
+    assert compiled.count == 0
+    # The counter sees compilations: a new solver's fit compiles.
+    with CompileCounter() as compiled:
+        fs.fit(images[1], scene(), fs.Phong(), supersample=1,
+               solver=fs.default_solver(), max_steps=100)
+    assert compiled.count > 0
 
 
 def _batch_images():
@@ -297,7 +302,7 @@ def test_batch_matches_single_fits():
 def test_batch_of_several_groups_comes_back_in_order():
     # One group and a bit: two groups (the last image repeated as padding).
     small, sphere = 40, (20.0, 20.0, 17.0)
-    count = fitting._GROUP + 5
+    count = fitting.GROUP_SIZE + 5
     alphas = np.geomspace(2.0, 40.0, count)
     images = np.stack([reference("phong", a, sphere=sphere, size=small)
                        for a in alphas]).astype(np.float32)

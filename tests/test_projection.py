@@ -14,7 +14,15 @@ import pytest
 
 import data_synth
 import fitshade as fs
-from fitshade import _pixels, _projection
+from fitshade._fit.evaluation import evaluate
+from fitshade._fit.pixels import gather
+from fitshade._fit.pixels import geometry as scene_geometry
+from fitshade._fit.problem import make_problem
+from fitshade._fit.residual import (
+    compact_loss,
+    compact_residual,
+    compact_residual_and_sums,
+)
 from fitshade.models import model_named
 
 SIZE = 64
@@ -29,10 +37,10 @@ def _problem(model, alpha):
         specular=(0.6, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), ambient=(0.02, 0.02, 0.03),
         light=LIGHT)
     image = data_synth.add_noise(linear, 0.01, seed=3).astype(np.float32)
-    geometry = _pixels.geometry(scene, model_named(model), 1, np.float32)
-    pixels = _pixels.gather(jnp.asarray(image), None, geometry)
-    problem = _projection.make_problem(pixels, geometry, np.asarray(LIGHT),
-                                       np.zeros(9), model_named(model), fs.Free(), True)
+    geometry = scene_geometry(scene, model_named(model), 1, np.float32)
+    pixels = gather(jnp.asarray(image), None, geometry)
+    problem = make_problem(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
+                           model_named(model), fs.Free(), True)
     return problem, geometry
 
 
@@ -75,16 +83,15 @@ def test_compact_residual_matches_the_full_one(model, alpha, at):
     if model == "phong":
         assert geometry.lit < problem.pixels.weight.size  # the split is exercised
     theta = jnp.array([np.log(at)], jnp.float32)
-    value = np.asarray(_projection.compact_residual(theta, problem), float)
-    jacobian = np.asarray(jax.jacfwd(_projection.compact_residual)(theta, problem),
-                          float)
+    value = np.asarray(compact_residual(theta, problem), float)
+    jacobian = np.asarray(jax.jacfwd(compact_residual)(theta, problem), float)
     squares, gradient, matrix = _reference(problem, geometry, np.log(at))
     assert value @ value == pytest.approx(squares, rel=1e-4)
     floor = 1e-4 * np.sqrt(squares * matrix[0, 0])  # float32 rounding near zero
     assert jacobian.T @ value == pytest.approx(gradient, rel=2e-3, abs=floor)
     assert jacobian.T @ jacobian == pytest.approx(matrix, rel=1e-3)
     # Minimisers see the squared norm; its gradient is 2 Jᵀr.
-    grad = jax.grad(_projection.compact_loss)(theta, problem)
+    grad = jax.grad(compact_loss)(theta, problem)
     assert float(grad[0]) == pytest.approx(2 * (jacobian.T @ value)[0], rel=1e-5,
                                            abs=1e-6)
 
@@ -97,10 +104,10 @@ def test_solver_state_keeps_the_sums_of_its_solution():
     start = jnp.array([np.log(25.0)], jnp.float32)
     # Stopped after a long step, so that the point before it is far from it.
     solution = optx.least_squares(
-        _projection.compact_residual_and_sums, fs.default_solver(), start,
+        compact_residual_and_sums, fs.default_solver(), start,
         args=problem, has_aux=True, max_steps=2, throw=False)
     kept = solution.state.aux
-    fresh = _projection.evaluate(problem, solution.value)
+    fresh = evaluate(problem, solution.value)
     assert abs(float(solution.value[0] - start[0])) > 0.1
     for name in ("colours", "squares", "gram", "d_r", "d_d", "x_d", "x_r"):
         # Xᵀr is ~0 at the projection, a difference of sums ~1e4: their rounding.

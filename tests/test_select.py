@@ -265,3 +265,25 @@ def test_bad_arguments():
         select(image, point)
     with pytest.raises(ValueError, match="pixels"):
         select(image, scene, exclude=np.ones((SIZE, SIZE), bool))
+
+
+def test_every_candidate_is_the_fit_of_its_model_and_free():
+    # One engine: each candidate's alpha and flags are what `fit` with its model
+    # and `Free` returns, on an image with a highlight and on one without.
+    shiny = dict(model="phong", alpha=25.0, light=_light(40, -1.0), specular=0.45,
+                 diffuse=(0.2, 0.3, 0.25), ambient=0.03)
+    dull = dict(shiny, specular=0.0)
+    for case, seed in ((shiny, 8100), (dull, 8200)):
+        image, exclude = _image(case, 0.01, seed)
+        scene = _scene(case["light"])
+        s = select(image, scene, exclude=exclude, supersample=K)
+        for c in s.candidates:
+            alone = fs.fit(image, scene, c.model, free=c.free, exclude=exclude,
+                           supersample=K)
+            assert c.alpha == pytest.approx(float(alone.material.alpha), rel=1e-3)
+            assert c.converged == bool(alone.converged)
+            assert c.identifiable == bool(alone.identifiable)
+        assert s.fit is s.best.fit
+        if case is dull:
+            assert not any(c.identifiable for c in s.candidates)
+            assert not s.distinguishable

@@ -10,8 +10,10 @@ import pytest
 from test_projection import _problem
 
 import fitshade as fs
-from fitshade import _projection
-from fitshade._small_linalg import spd_solve
+from fitshade._fit import projection
+from fitshade._fit.evaluation import evaluate
+from fitshade._fit.small_linalg import spd_solve
+from fitshade._fit.start import vertex
 
 
 def test_spd_solve_matches_numpy_over_a_batch():
@@ -47,10 +49,10 @@ def test_per_channel_projection_matches_the_9x9_one(free, nonnegative):
     problem = types.SimpleNamespace(
         free=free, init_colours=jnp.asarray([0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0, 0, 0],
                                             jnp.float32))
-    blocks = _projection._channel_blocks(free)
-    per_channel = _projection._project_per_channel(problem, gram, cross, *blocks,
+    blocks = projection.channel_blocks(free)
+    per_channel = projection.project_per_channel(problem, gram, cross, *blocks,
                                                    nonnegative)
-    tied = _projection._project_tied(problem, gram, cross, nonnegative)
+    tied = projection.project_tied(problem, gram, cross, nonnegative)
     np.testing.assert_allclose(np.asarray(per_channel), np.asarray(tied),
                                rtol=2e-3, atol=2e-5)
     if nonnegative:
@@ -60,10 +62,10 @@ def test_per_channel_projection_matches_the_9x9_one(free, nonnegative):
 @pytest.mark.parametrize("alpha", [5.0, 80.0])
 def test_per_channel_reduced_system_matches_the_9x9_one(alpha):
     problem, _ = _problem("phong", alpha)
-    e = _projection.evaluate(problem, jnp.log(jnp.full((1,), alpha, jnp.float32)))
-    blocks = _projection._channel_blocks(problem.free)
-    gradient, matrix = _projection._reduced_per_channel(e, blocks[0])
-    gradient_tied, matrix_tied = _projection._reduced_tied(problem, e)
+    e = evaluate(problem, jnp.log(jnp.full((1,), alpha, jnp.float32)))
+    blocks = projection.channel_blocks(problem.free)
+    gradient, matrix = projection.reduced_per_channel(e, blocks[0])
+    gradient_tied, matrix_tied = projection.reduced_tied(problem, e)
     np.testing.assert_allclose(np.asarray(gradient), np.asarray(gradient_tied),
                                rtol=2e-3, atol=1e-5)
     np.testing.assert_allclose(np.asarray(matrix), np.asarray(matrix_tied),
@@ -71,12 +73,12 @@ def test_per_channel_reduced_system_matches_the_9x9_one(alpha):
 
 
 def test_grey_colours_take_the_9x9_path():
-    assert _projection._channel_blocks(fs.Free(specular="grey")) is None
+    assert projection.channel_blocks(fs.Free(specular="grey")) is None
 
 
 def test_starting_exponent_is_the_vertex_of_the_parabola():
     log_grid = jnp.log(jnp.geomspace(0.5, 8000.0, 41).astype(np.float32))
     for true in (1.3, 47.0, 2500.0):
         losses = (log_grid - np.log(true)) ** 2 + 3.0
-        got = float(jnp.exp(_projection._vertex(log_grid, losses)))
+        got = float(jnp.exp(vertex(log_grid, losses)))
         np.testing.assert_allclose(got, true, rtol=1e-3)

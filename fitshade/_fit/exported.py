@@ -16,10 +16,11 @@ import tempfile
 
 import jax
 
-from ._pixels import on_device
+from .cache import BoundedCache
+from .pixels import on_device
 
 _FOLDER: str | None = None
-_LOADED: dict = {}
+_LOADED = BoundedCache(32)  # the traces this process has loaded or made
 _SOURCE_HASH: str | None = None
 _MAGIC = b"fitshade-trace-1\n"  # then the payload's SHA-256, then the payload
 _WARNED = False
@@ -40,7 +41,7 @@ def _source_hash() -> str:
     global _SOURCE_HASH
     if _SOURCE_HASH is None:
         digest = hashlib.sha256()
-        root = pathlib.Path(__file__).parent
+        root = pathlib.Path(__file__).parents[1]  # the whole package
         for path in sorted(root.rglob("*.py")):
             digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
@@ -62,10 +63,8 @@ def solve(solve_function, template, arrays: tuple, static: tuple,
     key_text = repr((treedef, signature, static, jax.__version__,
                      jax.default_backend(), _source_hash()))
     key = hashlib.sha256(key_text.encode()).hexdigest()[:32]
-    entry = _LOADED.get(key)
-    if entry is None:
-        entry = _LOADED[key] = _prepare(key, solve_function, treedef, leaves, static,
-                                        compiler_options)
+    entry = _LOADED.get(key, lambda: _prepare(key, solve_function, treedef, leaves,
+                                              static, compiler_options))
     out_tree = jax.tree_util.tree_structure(template)
     return jax.tree_util.tree_unflatten(out_tree, entry(*leaves))
 

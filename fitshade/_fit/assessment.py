@@ -25,21 +25,13 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from ._pixels import CLUSTERS
-from ._projection import (
-    Problem,
-    active_colours,
-    colour_map,
-    evaluate,
-    features,
-    light,
-    nonlinear_count,
-    pixel_sums,
-    reduced,
-    split,
-)
-from ._vectors import tiny
-from .rendering import Material
+from .._vectors import tiny
+from ..rendering import Material
+from .evaluation import evaluate, features
+from .pixels import CLUSTERS
+from .problem import Problem, colour_map, light, nonlinear_count, split
+from .projection import active_colours, reduced
+from .sums import pixel_sums
 
 # The largest change of log alpha with another pixel sampling. The estimate is one
 # Gauss-Newton step, which falls short of the change on narrow highlights, hence a

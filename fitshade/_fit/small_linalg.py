@@ -9,7 +9,7 @@ unrolled elimination there adds seconds of compile time.)
 
 import jax.numpy as jnp
 
-from ._custom_types import Array
+from .._custom_types import Array
 
 
 def cholesky(a: Array) -> Array:

@@ -11,15 +11,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._custom_types import Array
-from ._vectors import dot, mean_samples, tiny
-from .models import AbstractSpecular
-from .scene import Directional, Orthographic, Scene
+from .._custom_types import Array
+from .._vectors import dot, mean_samples, tiny
+from ..models import AbstractSpecular
+from ..scene import Directional, Orthographic, Scene
+from .cache import BoundedCache, value_key
 
 _PAD = 1024  # the smallest padded pixel count
 _START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
 _REFERENCE_PIXELS = 256  # how many pixels the reference colours come from
-_NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
+NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
 _NOISE_TRIPLES = 1024  # rows whose horizontal neighbours measure the noise
 _TILES_ACROSS = 12  # tiles over the sphere's diameter, for the robust standard error
 CLUSTERS = 256  # tile ids are below this (at most 13 × 13 tiles over the bounding box)
@@ -116,7 +117,7 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular) -> Lobe:
     cos_light = dot(normal, light)
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
-    log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), _NO_LOBE)
+    log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), NO_LOBE)
     return Lobe(mean_samples(jnp.maximum(cos_light, 0)), log_cosine)
 
 
@@ -138,26 +139,7 @@ def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
     return np.sort(np.concatenate([near, spread]))
 
 
-_KEYS: dict = {}
-
-
-def _scene_key(scene: Scene):
-    """The scene's values as a hashable key; remembered per scene object when its
-    leaves cannot change (reading JAX arrays back costs ~30 µs a fit)."""
-    entry = _KEYS.get(id(scene))
-    if entry is not None and entry[0] is scene:
-        return entry[1]
-    leaves, treedef = jax.tree_util.tree_flatten(scene)
-    key = treedef, tuple(tuple(np.asarray(leaf).ravel().tolist()) for leaf in leaves)
-    if all(isinstance(leaf, (jax.Array, int, float)) for leaf in leaves):
-        if len(_KEYS) >= 32:
-            _KEYS.pop(next(iter(_KEYS)))
-        # The entry keeps `scene` alive, so its id is not reused while cached.
-        _KEYS[id(scene)] = (scene, key)
-    return key
-
-
-_CACHE: dict = {}
+_GEOMETRY = BoundedCache(32)
 
 
 def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
@@ -167,18 +149,21 @@ def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
         scene.light, Directional
     ):
         raise ValueError("fit supports a directional light and the orthographic camera")
-    key = (_scene_key(scene), type(model), supersample, np.dtype(dtype), free_light)
-    if key not in _CACHE:
-        if len(_CACHE) >= 32:
-            _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = _build(scene, model, supersample, dtype, free_light)
-    return _CACHE[key]
+    key = (value_key(scene), type(model), supersample, np.dtype(dtype), free_light)
+    return _GEOMETRY.get(
+        key, lambda: _build(scene, model, supersample, dtype, free_light))
 
 
 def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     index, normal = orthographic_normals(scene, supersample)
     _, other = orthographic_normals(scene, 2 if supersample == 1 else supersample // 2)
     count = index.size
+    if count == 0:
+        s = scene.sphere
+        raise ValueError(
+            f"no pixel lies wholly inside the sphere ({float(s.cx):g}, "
+            f"{float(s.cy):g}, radius {float(s.radius):g}) within the "
+            f"{scene.width}x{scene.height} image")
     light = np.asarray(scene.light.vector, float)
     light = on_device(light / np.linalg.norm(light), dtype)
     # The lobes in pixel order, padded so that the compiled code is shared.
@@ -193,8 +178,8 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     if free_light:
         lit = np.ones(count, bool)
     else:
-        lit = np.any(lobe.log_cosine > _NO_LOBE / 2, axis=0)
-        lit |= np.any(other_lobe.log_cosine > _NO_LOBE / 2, axis=0)
+        lit = np.any(lobe.log_cosine > NO_LOBE / 2, axis=0)
+        lit |= np.any(other_lobe.log_cosine > NO_LOBE / 2, axis=0)
     lit_rows, dark_rows = np.flatnonzero(lit), np.flatnonzero(~lit)
     lit_size = padded_size(lit_rows.size)
     dark_size = padded_size(dark_rows.size, least=256) if dark_rows.size else 0
@@ -209,7 +194,7 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         return on_device(x, dtype)
 
     def lobe_rows(v):
-        return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, _NO_LOBE, lit_size))
+        return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, NO_LOBE, lit_size))
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
     # The reference colours come from dark rows, which spec does not touch, where

@@ -1,0 +1,37 @@
+"""Sums over the pixels, the one place where their rounding is decided."""
+
+
+import jax
+import jax.numpy as jnp
+
+from .._custom_types import Array
+
+
+def blocked_sums(rows: list[Array], blocks: int = 128) -> Array:
+    """The sums of rows of the same length (a multiple of `blocks`) in one pass,
+    each summed in `blocks` pieces and the pieces then added: a single variadic
+    reduction adds along the whole row one term after another, and its rounding
+    grows with the row (the loss jittered by 1e-6 of itself, against 2e-8 so, as
+    with one reduction per row)."""
+    zero = jnp.zeros((), rows[0].dtype)
+    pieces = jax.lax.reduce(
+        tuple(row.reshape(blocks, -1) for row in rows), (zero,) * len(rows),
+        lambda x, y: tuple(a + b for a, b in zip(x, y)), (1,))
+    return jnp.stack([jnp.sum(piece) for piece in pieces])
+
+
+def pixel_sums(rows: list[Array]) -> Array:
+    """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
+    products into its reduction. (Stacking the rows first costs a copy of them all.
+    A matrix-vector product against rows that stay fixed is ~5x faster, but it
+    accumulates its rounding along the row: see `_centred_sums`.)"""
+    return jnp.stack([jnp.sum(row) for row in rows])
+
+
+def constant_sums(w: Array, y: Array, d: Array) -> Array:
+    """The sums of the normal equations that do not involve `spec`: `Σw`, `Σwd`,
+    `Σwd²`, `Σw·y_c` (3) and `Σwd·y_c` (3), for weights `w`, targets `y` (3, P) and
+    diffuse basis `d`."""
+    wd = w * d
+    return pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
+                       *(wd * y[c] for c in range(3))])
