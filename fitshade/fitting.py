@@ -9,6 +9,7 @@ surface geometry is computed once per scene and cached (`_fit/pixels.py`).
 """
 
 import functools
+import os
 from typing import Literal
 
 import equinox as eqx
@@ -223,7 +224,11 @@ _STATIC = (8, 9, 10, 11, 12)  # model, free, separable, solver_rest, max_steps
 
 
 def compiler_options() -> dict:
-    """The XLA options fits compile with on the default backend."""
+    """The XLA options fits compile with on the default backend. With the
+    environment variable `FITSHADE_XLA_DEFAULTS=1` none, so that XLA's defaults can
+    be measured against them (`benchmarks/compile_options.py`)."""
+    if os.environ.get("FITSHADE_XLA_DEFAULTS") == "1":
+        return {}
     return dict(_CPU_OPTIONS) if jax.default_backend() == "cpu" else {}
 
 
