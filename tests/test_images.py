@@ -12,9 +12,9 @@ import OpenEXR
 import pytest
 from PIL import Image
 
-from fitshade import images
 from fitshade.images import (
     ImageError,
+    atomic,
     read_image,
     srgb_decode,
     srgb_encode,
@@ -440,7 +440,7 @@ def test_every_bad_input_raises_one_line_naming_the_file(tmp_path, capfd):
         "no_plte.png": "corrupt PNG",
         "zero.png": "zero width or height",
         "cut_magic.exr": "truncated OpenEXR",
-        "cut_header.exr": "truncated or corrupt OpenEXR",
+        "cut_header.exr": "truncated OpenEXR",
         "cut_pixels.exr": "truncated or corrupt OpenEXR",
         "nan.exr": "contains NaN or inf",
         "inf.exr": "contains NaN or inf",
@@ -502,7 +502,7 @@ def test_failed_write_leaves_no_temp_file_and_keeps_old_file(tmp_path, monkeypat
 
     for target in (path, tmp_path / "new.exr"):
         with monkeypatch.context() as patch:
-            patch.setattr(images.os, "replace", broken_replace)
+            patch.setattr(atomic.os, "replace", broken_replace)
             with pytest.raises(ImageError, match="No space left on device"):
                 write_image(target, np.ones((2, 2, 3)))
         assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]
@@ -562,13 +562,9 @@ def test_srgb_clipping_shape_and_dtype():
 # --- import cost ---
 
 
-def test_module_imports_no_jax_or_format_packages():
-    # Load the file on its own: the package's __init__ may import JAX, this must not.
+def test_package_imports_no_jax_or_format_packages():
     code = (
-        "import importlib.util, sys\n"
-        f"spec = importlib.util.spec_from_file_location('probe', {images.__file__!r})\n"
-        "module = importlib.util.module_from_spec(spec)\n"
-        "spec.loader.exec_module(module)\n"
+        "import sys, fitshade.images\n"
         "print(sorted(m for m in ('jax', 'OpenEXR', 'imageio', 'png', 'PIL')"
         " if m in sys.modules))\n"
     )

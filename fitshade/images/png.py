@@ -1,0 +1,151 @@
+"""PNG: reading at the file's full precision (pypng), writing 8/16-bit RGB.
+
+Reading takes 1/2/4/8/16-bit greyscale, 8/16-bit RGB, with or without alpha, and
+palette images. (imageio/Pillow would quietly turn 16-bit RGB into 8 bits.) The
+colour space comes from the `sRGB`, `iCCP` and `gAMA` chunks.
+"""
+
+import io
+import struct
+import warnings
+import zlib
+
+import numpy as np
+
+from .errors import image_error
+from .limits import check_pixels, decoding, read_at_most
+from .loaded import LoadedImage, from_codes
+from .srgb import srgb_encode
+
+SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# gAMA stores gamma x 100000; PNG writers round 1.0 differently, so allow a little.
+_GAMMA_ONE = 100000
+_GAMMA_TOLERANCE = 100
+_IHDR_END = len(SIGNATURE) + 8 + 13
+
+
+def read_png(name, file, size, colorspace, max_pixels) -> LoadedImage:
+    """Read the PNG open as `file` (`size` bytes); see `read_image`."""
+    file.seek(0)
+    width, height = _header_size(name, file.read(_IHDR_END))
+    if width == 0 or height == 0:
+        raise image_error(name, f"image has zero width or height ({width}x{height})")
+    check_pixels(name, width, height, max_pixels)
+    file.seek(0)
+    data = read_at_most(name, file, size)
+    chunks = _chunks(name, data)
+    if colorspace == "auto":
+        colorspace = _colorspace(chunks)
+    with decoding(name):
+        samples, bits = _decode(name, data, width, height)
+        return from_codes(name, samples, bits, colorspace)
+
+
+def _header_size(name, head) -> tuple[int, int]:
+    """`(width, height)` from the IHDR chunk at the start of `head`."""
+    if len(head) < _IHDR_END:
+        raise image_error(name, "truncated PNG (unexpected end of data)")
+    length, ctype = struct.unpack(">I4s", head[8:16])
+    if ctype != b"IHDR" or length != 13:
+        raise image_error(name, "corrupt PNG (no IHDR chunk first)")
+    return struct.unpack(">II", head[16:24])
+
+
+def _chunks(name, data) -> list[tuple[bytes, bytes]]:
+    """The `(type, body)` chunks of a PNG up to IEND, checking only their framing."""
+    chunks = []
+    pos = len(SIGNATURE)
+    while True:
+        if pos + 8 > len(data):
+            raise image_error(name, "truncated PNG (unexpected end of data)")
+        length, ctype = struct.unpack(">I4s", data[pos : pos + 8])
+        if length > 2**31 - 1:
+            raise image_error(name, f"corrupt PNG (chunk length {length} too large)")
+        end = pos + 8 + length + 4
+        if end > len(data):
+            raise image_error(name, "truncated PNG (unexpected end of data)")
+        chunks.append((ctype, data[pos + 8 : pos + 8 + length]))
+        pos = end
+        if ctype == b"IEND":
+            return chunks
+
+
+def _colorspace(chunks) -> str:
+    types = {ctype for ctype, _ in chunks}
+    # sRGB and iCCP take precedence over gAMA (PNG spec, 11.3.3).
+    if b"sRGB" in types or b"iCCP" in types:
+        return "srgb"
+    for ctype, body in chunks:
+        if ctype == b"gAMA" and len(body) == 4:
+            (gamma,) = struct.unpack(">I", body)
+            if abs(gamma - _GAMMA_ONE) <= _GAMMA_TOLERANCE:
+                return "linear"
+            return "srgb"
+    return "srgb"
+
+
+def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
+    """Integer samples `(H, W, C)` and their bit depth, palettes and tRNS applied."""
+    import png
+
+    # `read`, not `asDirect`: asDirect shifts samples down to an sBIT depth, which
+    # would change the top code value; palettes and tRNS are handled below instead.
+    reader = png.Reader(bytes=data)
+    try:
+        # pypng warns (e.g. of a missing PLTE) before it fails; the failure is what
+        # gets reported.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _, _, rows, info = reader.read()
+            rows = [np.asarray(row, dtype=np.uint16) for row in rows]
+    except (png.Error, zlib.error, struct.error, ValueError, IndexError) as exc:
+        raise image_error(name, f"corrupt PNG ({exc})") from None
+    planes = info["planes"]
+    if len(rows) != height or any(row.size != width * planes for row in rows):
+        raise image_error(name, "truncated PNG (image data ends early)")
+    samples = np.stack(rows).reshape(height, width, planes)
+    bits = info["bitdepth"]
+
+    if reader.colormap:
+        if "palette" not in info:
+            raise image_error(name, "corrupt PNG (palette image without a PLTE chunk)")
+        palette = np.asarray(info["palette"], dtype=np.uint16)
+        if samples.max() >= len(palette):
+            raise image_error(name, "corrupt PNG (palette index out of range)")
+        samples = palette[samples[..., 0]]
+        bits = 8
+    elif "transparent" in info and not info["alpha"]:
+        key = np.asarray(info["transparent"], dtype=np.uint16)
+        opaque = np.any(samples != key, axis=-1, keepdims=True)
+        samples = np.concatenate([samples, opaque * np.uint16(2**bits - 1)], axis=-1)
+    return samples, bits
+
+
+def _chunk(ctype, body) -> bytes:
+    crc = zlib.crc32(body, zlib.crc32(ctype))
+    return struct.pack(">I", len(body)) + ctype + body + struct.pack(">I", crc)
+
+
+def encode_png(image, bits, colorspace) -> bytes:
+    """PNG bytes for finite linear `(H, W, 3)` values; see `write_image`."""
+    import png
+
+    top = 2**bits - 1
+    values = np.clip(image, 0, 1)
+    if colorspace == "srgb":
+        values = srgb_encode(values)
+    codes = np.rint(values * top).astype(np.uint8 if bits == 8 else np.uint16)
+    height, width, _ = codes.shape
+    buffer = io.BytesIO()
+    writer = png.Writer(width, height, greyscale=False, bitdepth=bits)
+    writer.write(buffer, codes.reshape(height, width * 3))
+    # pypng can write gAMA but not sRGB, so both colour chunks are spliced in here,
+    # right after IHDR (they must come before IDAT).
+    data = buffer.getvalue()
+    pos = _IHDR_END + 4
+    gamma = 45455 if colorspace == "srgb" else _GAMMA_ONE
+    extra = _chunk(b"gAMA", struct.pack(">I", gamma))
+    if colorspace == "srgb":
+        # Rendering intent 0, perceptual.
+        extra = _chunk(b"sRGB", b"\x00") + extra
+    return data[:pos] + extra + data[pos:]
