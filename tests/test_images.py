@@ -5,6 +5,8 @@ import pathlib
 import struct
 import subprocess
 import sys
+import time
+import tracemalloc
 import zlib
 
 import numpy as np
@@ -15,6 +17,11 @@ from PIL import Image
 from fitshade.images import (
     ImageError,
     atomic,
+    exr,
+    limits,
+    loaded,
+    other,
+    png,
     read_image,
     srgb_decode,
     srgb_encode,
@@ -572,3 +579,170 @@ def test_package_imports_no_jax_or_format_packages():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "[]"
+
+
+# --- size limits, checked before decoding ---
+
+
+def _forge_exr_window(data: bytes, width: int, height: int) -> bytes:
+    """OpenEXR bytes whose (first) dataWindow says `width` x `height`."""
+    key = b"dataWindow\0box2i\0" + struct.pack("<i", 16)
+    pos = data.index(key) + len(key)
+    window = struct.pack("<4i", 0, 0, width - 1, height - 1)
+    return data[:pos] + window + data[pos + 16 :]
+
+
+def _bmp_header(width: int, height: int) -> bytes:
+    """A 24-bit BMP header claiming `width` x `height`, with no pixels after it."""
+    info = struct.pack("<IiiHHIIiiII", 40, width, height, 1, 24, 0, 0, 0, 0, 0, 0)
+    return b"BM" + struct.pack("<IHHI", 14 + len(info), 0, 0, 14 + len(info)) + info
+
+
+def test_huge_png_header_is_rejected_at_once_without_allocating(tmp_path):
+    path = tmp_path / "big.png"
+    path.write_bytes(
+        _png_bytes(np.zeros((1, 1, 3), np.uint8), 8, 2, size=(20000, 20000))
+    )
+    tracemalloc.start()
+    started = time.perf_counter()
+    with pytest.raises(ImageError) as info:
+        read_image(path)
+    seconds = time.perf_counter() - started
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert str(info.value) == (
+        f"{path}: 20000x20000 = 400,000,000 pixels is more than --max-pixels 50,000,000"
+    )
+    assert seconds < 0.05 and peak < 2**20
+
+
+@pytest.mark.parametrize("kind", ["png", "exr", "tif", "jpg", "webp"])
+def test_max_pixels_is_a_sharp_limit_for_every_format(tmp_path, kind):
+    path = tmp_path / f"image.{kind}"
+    codes = np.random.default_rng(9).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    if kind in ("png", "exr"):
+        write_image(path, codes / 255.0)
+    else:
+        Image.fromarray(codes).save(path)
+    assert read_image(path, max_pixels=1200).shape == (30, 40)
+    assert read_image(path, max_pixels=None).shape == (30, 40)
+    message = f"{path}: 40x30 = 1,200 pixels is more than --max-pixels 1,199"
+    with pytest.raises(ImageError) as info:
+        read_image(path, max_pixels=1199)
+    assert str(info.value) == message
+
+
+def test_huge_exr_header_is_rejected_before_the_library_reads_it(tmp_path):
+    source = tmp_path / "source.exr"
+    write_image(source, np.ones((4, 5, 3)))
+    path = tmp_path / "big.exr"
+    path.write_bytes(_forge_exr_window(source.read_bytes(), 100_000, 100_000))
+    started = time.perf_counter()
+    with pytest.raises(ImageError, match=r"100000x100000 = 10,000,000,000 pixels"):
+        read_image(path)
+    assert time.perf_counter() - started < 0.05
+
+
+def test_multipart_exr_counts_all_parts(tmp_path):
+    plane = np.ones((10, 10), dtype=np.float32)
+    parts = [
+        OpenEXR.Part(
+            {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+            {"Y": plane},
+            name,
+        )
+        for name in ("left", "right")
+    ]
+    path = tmp_path / "parts.exr"
+    OpenEXR.File(parts).write(str(path))
+    assert read_image(path, max_pixels=200).shape == (10, 10)
+    with pytest.raises(ImageError, match=r"2 parts = 200 pixels is more than"):
+        read_image(path, max_pixels=199)
+
+
+def test_huge_header_of_other_formats_is_rejected(tmp_path):
+    path = tmp_path / "big.bmp"
+    path.write_bytes(_bmp_header(20000, 20000))
+    with pytest.raises(ImageError, match=r"big\.bmp: 400,000,000 pixels is more than"):
+        read_image(path)
+    # Without a limit of ours, Pillow's own refusal is an ImageError too.
+    with pytest.raises(ImageError, match=r"big\.bmp: too large for Pillow to decode"):
+        read_image(path, max_pixels=None)
+
+
+def test_special_files_are_rejected_without_reading(tmp_path):
+    with pytest.raises(ImageError, match=r"^/dev/zero: is a device, not a regular"):
+        read_image("/dev/zero")
+    fifo = tmp_path / "pipe.png"
+    os.mkfifo(fifo)
+    # No writer: reading would block forever; the check must not.
+    with pytest.raises(ImageError, match=r"pipe\.png: is a pipe, not a regular file"):
+        read_image(fifo)
+    with pytest.raises(ImageError, match=r"is a folder, not an image"):
+        read_image(tmp_path)
+
+
+def test_file_larger_than_any_image_within_the_limit(tmp_path):
+    path = tmp_path / "huge.png"
+    with open(path, "wb") as f:  # sparse: no disk space used
+        f.truncate(limits.max_bytes(1000) + 1)
+    with pytest.raises(ImageError, match=r"huge\.png: file is 64 MiB, more than"):
+        read_image(path, max_pixels=1000)
+
+
+@pytest.mark.parametrize("max_pixels", [0, -5, 2.5, True, "100"])
+def test_bad_max_pixels(tmp_path, max_pixels):
+    path = tmp_path / "x.png"
+    write_image(path, np.zeros((2, 2, 3)))
+    with pytest.raises(ImageError, match="max_pixels must be a positive whole number"):
+        read_image(path, max_pixels=max_pixels)
+
+
+@pytest.mark.parametrize(
+    "name, module, function",
+    [
+        ("x.png", png, "_decode"),
+        ("x.exr", exr, "_read_channels"),
+        ("x.tif", other, "from_array"),
+    ],
+)
+def test_running_out_of_memory_is_an_image_error(
+    tmp_path, monkeypatch, name, module, function
+):
+    path = tmp_path / name
+    if name.endswith(".tif"):
+        Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(path)
+    else:
+        write_image(path, np.zeros((4, 4, 3)))
+
+    def exhausted(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(module, function, exhausted)
+    with pytest.raises(ImageError) as info:
+        read_image(path)
+    assert str(info.value) == f"{path}: runs out of memory while decoding"
+
+
+@pytest.mark.parametrize(
+    "array, problem",
+    [
+        (np.ones((2, 3, 3), np.complex64), "complex64 (complex values)"),
+        (np.full((2, 3), "a", dtype=object), "object (not numbers)"),
+        (np.full((2, 3), "ab"), "<U2 (not numbers)"),
+        (np.ones((2, 3), np.int32), "int32"),
+    ],
+)
+def test_samples_that_are_not_codes_or_reals_are_rejected(array, problem):
+    with pytest.raises(ImageError) as info:
+        loaded.from_array("x.tif", array, "auto", None)
+    assert str(info.value) == f"x.tif: unsupported sample type {problem}"
+
+
+def test_half_and_double_samples_become_float32():
+    half = np.linspace(0, 1, 12, dtype=np.float16).reshape(2, 2, 3)
+    image = loaded.from_array("x.tif", half, "auto", None)
+    assert image.linear.dtype == np.float32 and image.colorspace == "linear"
+    np.testing.assert_array_equal(image.linear, half.astype(np.float32))
+    with pytest.raises(ImageError, match="x.tif: has values too large for float32"):
+        loaded.from_array("x.tif", np.full((2, 2), 1e300), "auto", None)

@@ -30,11 +30,12 @@ def check_pixels(name, width, height, max_pixels) -> None:
 
 
 def check_pixel_count(name, described, pixels, max_pixels) -> None:
-    """As `check_pixels`, for `pixels` in all; `described` says what they are."""
+    """As `check_pixels`, for `pixels` in all; `described` (may be empty) says what
+    they are, e.g. `"3 parts"`."""
     if max_pixels is not None and pixels > max_pixels:
+        count = f"{described} = {pixels:,}" if described else f"{pixels:,}"
         raise image_error(
-            name,
-            f"{described} = {pixels:,} pixels is more than --max-pixels {max_pixels:,}",
+            name, f"{count} pixels is more than --max-pixels {max_pixels:,}"
         )
 
 
