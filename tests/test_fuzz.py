@@ -20,7 +20,8 @@ from PIL import Image
 
 import data_synth as ds
 from fitshade import cli
-from fitshade.images import ImageError, read_image, write_image
+from fitshade.images import ImageError, opencv_png, png, read_image, write_image
+from fitshade.images.limits import check_pixels
 
 SIZE = 24  # every fitted image has this size, so the fit compiles once
 # Given, not detected: damage elsewhere in the file should not move the sphere (nor
@@ -192,4 +193,33 @@ def test_fit_survives_damaged_files(originals, sphere, fuzz_folder, capsys):
         path = _write(fuzz_folder, kind, originals[kind])
         assert cli.main(["fit", str(path), "--sphere", SPHERE, "--json"]) in (0, 3)
         capsys.readouterr()
+    check()
+
+
+@pytest.mark.skipif(not opencv_png.available(), reason="needs OpenCV")
+def test_opencv_and_pypng_decode_damaged_files_alike(originals):
+    kinds = ["sphere8.png", "sphere16.png"]
+
+    @settings(max_examples=200, **FUZZ)
+    @given(damaged(originals, kinds))
+    def check(damage):
+        _, data = damage
+        try:
+            width, height = png._header_size("x.png", data[: png._IHDR_END])
+            check_pixels("x.png", width, height, 10**6)
+            chunks = png._chunks("x.png", data)
+        except ImageError:
+            return  # refused before either decoder runs
+        if width == 0 or height == 0:
+            return
+        fast = png._decode_fast(data, chunks)
+        try:
+            reference = png._decode("x.png", data, width, height)
+        except ImageError:
+            # Only damage past the last row, which libpng never reads, may differ.
+            return
+        if fast is not None:
+            np.testing.assert_array_equal(fast[0], reference[0])
+            assert fast[1] == reference[1]
+
     check()

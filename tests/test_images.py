@@ -1,5 +1,6 @@
 """Tests for fitshade.images: file formats at full precision, colour spaces, errors."""
 
+import io
 import os
 import pathlib
 import struct
@@ -11,6 +12,7 @@ import zlib
 
 import numpy as np
 import OpenEXR
+import png as pypng
 import pytest
 from PIL import Image
 
@@ -20,6 +22,7 @@ from fitshade.images import (
     exr,
     limits,
     loaded,
+    opencv_png,
     other,
     png,
     read_image,
@@ -581,6 +584,83 @@ def test_package_imports_no_jax_or_format_packages():
     assert result.stdout.strip() == "[]"
 
 
+# --- the OpenCV decoding path and its pypng fallback ---
+
+LAYOUTS = [(bits, planes) for bits in (8, 16) for planes in (1, 2, 3, 4)]
+COLOUR_TYPES = {1: 0, 2: 4, 3: 2, 4: 6}
+
+
+def _pypng_bytes(samples, bits, interlace) -> bytes:
+    height, width, planes = samples.shape
+    buffer = io.BytesIO()
+    writer = pypng.Writer(
+        width,
+        height,
+        greyscale=planes < 3,
+        alpha=planes in (2, 4),
+        bitdepth=bits,
+        interlace=interlace,
+    )
+    writer.write(buffer, samples.reshape(height, width * planes))
+    return buffer.getvalue()
+
+
+@pytest.mark.skipif(not opencv_png.available(), reason="needs OpenCV")
+@pytest.mark.parametrize("bits, planes", LAYOUTS)
+@pytest.mark.parametrize("writer", ["filters", "interlaced"])
+def test_opencv_decodes_bit_for_bit_as_pypng(bits, planes, writer):
+    rng = np.random.default_rng(bits * planes)
+    samples = rng.integers(0, 2**bits, (13, 17, planes)).astype(np.uint16)
+    if writer == "filters":
+        data = _png_bytes(samples, bits, COLOUR_TYPES[planes])
+    else:
+        data = _pypng_bytes(samples, bits, interlace=True)
+    fast = opencv_png.decode(data, 17, 13, bits, COLOUR_TYPES[planes])
+    reference, reference_bits = png._decode("x.png", data, 17, 13)
+    assert fast is not None and reference_bits == bits
+    assert fast.dtype == (np.uint8 if bits == 8 else np.uint16)
+    np.testing.assert_array_equal(fast, reference)
+    np.testing.assert_array_equal(reference, samples)
+
+
+@pytest.mark.parametrize("bits, planes", LAYOUTS)
+def test_pypng_fallback_reads_alike(tmp_path, monkeypatch, bits, planes):
+    rng = np.random.default_rng(bits + planes)
+    samples = rng.integers(0, 2**bits, (9, 11, planes)).astype(np.uint16)
+    path = tmp_path / "x.png"
+    path.write_bytes(_png_bytes(samples, bits, COLOUR_TYPES[planes], extra=[SRGB]))
+    default = read_image(path)
+    monkeypatch.setattr(opencv_png, "_opencv", lambda: None)
+    fallback = read_image(path)
+    for field in ("linear", "clipped", "coverage"):
+        np.testing.assert_array_equal(getattr(default, field), getattr(fallback, field))
+    assert (default.bits, default.colorspace) == (fallback.bits, fallback.colorspace)
+
+
+def test_bad_ancillary_crc_is_refused(tmp_path):
+    # libpng would only warn and drop the chunk; the colour space is read from it.
+    data = bytearray(_png_bytes(np.zeros((2, 2, 3), np.uint8), 8, 2, [GAMMA_ONE]))
+    data[8 + 25 + 8 + 4] ^= 1  # the gAMA chunk's CRC
+    path = tmp_path / "x.png"
+    path.write_bytes(bytes(data))
+    with pytest.raises(ImageError, match="CRC error in the 'gAMA' chunk"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("opencv", [True, False])
+def test_extra_rows_are_ignored_and_missing_rows_refused(tmp_path, monkeypatch, opencv):
+    if not opencv:
+        monkeypatch.setattr(opencv_png, "_opencv", lambda: None)
+    samples = np.arange(4 * 3 * 3).reshape(4, 3, 3).astype(np.uint8)
+    path = tmp_path / "x.png"
+    path.write_bytes(_png_bytes(samples, 8, 2, size=(3, 2)))
+    codes = _codes(read_image(path, "linear").linear, 8, "linear")
+    np.testing.assert_array_equal(codes, samples[:2])
+    path.write_bytes(_png_bytes(samples[:2], 8, 2, size=(3, 4)))
+    with pytest.raises(ImageError, match="truncated PNG"):
+        read_image(path)
+
+
 # --- size limits, checked before decoding ---
 
 
@@ -701,7 +781,7 @@ def test_bad_max_pixels(tmp_path, max_pixels):
 @pytest.mark.parametrize(
     "name, module, function",
     [
-        ("x.png", png, "_decode"),
+        ("x.png", png, "from_codes"),
         ("x.exr", exr, "_read_channels"),
         ("x.tif", other, "from_array"),
     ],

@@ -1,6 +1,7 @@
 """`LoadedImage`, and how decoded samples become one (linear, clipped, coverage)."""
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -59,19 +60,41 @@ def from_codes(name, samples, bits, colorspace) -> LoadedImage:
     """
     top = 2**bits - 1
     colour, alpha = _split(samples)
-    # One table entry per code value: exact, and fast for large images.
-    levels = np.arange(top + 1, dtype=np.float64) / top
-    table = srgb_decode(levels) if colorspace == "srgb" else levels
-    linear = table.astype(np.float32)[colour]
+    linear = _code_table(bits, colorspace)[colour]
     coverage = None if alpha is None else (alpha / top).astype(np.float32)
     return LoadedImage(
         linear=linear,
-        clipped=np.any(colour == top, axis=-1),
+        clipped=_any_channel(colour, lambda channel: channel == top),
         coverage=coverage,
         bits=bits,
         colorspace=colorspace,
         path=name,
     )
+
+
+def _any_channel(colour, test) -> np.ndarray:
+    """`(H, W)` bool: `test` holds for any of the three channels of `colour`.
+
+    Channel by channel: NumPy reduces a last axis of length 3 slowly.
+    """
+    found = test(colour[..., 0])
+    found |= test(colour[..., 1])
+    found |= test(colour[..., 2])
+    return found
+
+
+@functools.cache
+def _code_table(bits, colorspace) -> np.ndarray:
+    """float32 linear value of each code value: exact, and fast for large images.
+
+    Kept (read-only) between calls: 16-bit sRGB's 65,536 powers would otherwise cost
+    more than decoding a small file.
+    """
+    levels = np.arange(2**bits, dtype=np.float64) / (2**bits - 1)
+    table = srgb_decode(levels) if colorspace == "srgb" else levels
+    table = table.astype(np.float32)
+    table.flags.writeable = False
+    return table
 
 
 def from_floats(name, values, colorspace, saturation) -> LoadedImage:
@@ -97,7 +120,7 @@ def from_floats(name, values, colorspace, saturation) -> LoadedImage:
     if saturation is None:
         clipped = np.zeros(colour.shape[:2], dtype=bool)
     else:
-        clipped = np.any(colour >= saturation, axis=-1)
+        clipped = _any_channel(colour, lambda channel: channel >= saturation)
     coverage = None if alpha is None else np.clip(alpha, 0, 1)
     return LoadedImage(
         linear=np.ascontiguousarray(colour, dtype=np.float32),

@@ -5,21 +5,45 @@ would break the CLI's one-line messages and its JSON Lines output.
 """
 
 import contextlib
+import functools
 import io
 import os
 import sys
+
+
+@functools.cache
+def _c_library():
+    """The process's C library (for `fflush`), or `None` where it cannot be loaded."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None)
+    except (OSError, AttributeError, TypeError):
+        return None
 
 
 def _flush_output() -> None:
     for stream in (sys.stdout, sys.stderr):
         if stream is not None:
             stream.flush()
-    try:
-        import ctypes
+    library = _c_library()
+    if library is not None:
+        try:
+            library.fflush(None)
+        except (AttributeError, TypeError):
+            pass
 
-        ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError, TypeError):
-        pass
+
+def _sink():
+    """An anonymous file to collect the output in: in memory where Linux allows."""
+    if hasattr(os, "memfd_create"):
+        try:
+            return os.fdopen(os.memfd_create("fitshade-output"), "w+b")
+        except OSError:
+            pass
+    import tempfile
+
+    return tempfile.TemporaryFile()
 
 
 @contextlib.contextmanager
@@ -28,15 +52,13 @@ def captured_output():
 
     Yields a list that holds the collected text once the block has ended.
     """
-    import tempfile
-
     collected = []
     try:
         saved = [os.dup(1), os.dup(2)]
     except OSError:  # no such descriptors (a detached process): nothing to guard
         yield collected
         return
-    sink = tempfile.TemporaryFile()
+    sink = _sink()
     python_level = io.StringIO()
     _flush_output()
     try:

@@ -6,12 +6,14 @@ colour space comes from the `sRGB`, `iCCP` and `gAMA` chunks.
 """
 
 import io
+import itertools
 import struct
 import warnings
 import zlib
 
 import numpy as np
 
+from . import opencv_png
 from .errors import image_error
 from .limits import check_pixels, decoding, read_at_most
 from .loaded import LoadedImage, from_codes
@@ -37,7 +39,7 @@ def read_png(name, file, size, colorspace, max_pixels) -> LoadedImage:
     if colorspace == "auto":
         colorspace = _colorspace(chunks)
     with decoding(name):
-        samples, bits = _decode(name, data, width, height)
+        samples, bits = _decode_fast(data, chunks) or _decode(name, data, width, height)
         return from_codes(name, samples, bits, colorspace)
 
 
@@ -52,7 +54,12 @@ def _header_size(name, head) -> tuple[int, int]:
 
 
 def _chunks(name, data) -> list[tuple[bytes, bytes]]:
-    """The `(type, body)` chunks of a PNG up to IEND, checking only their framing."""
+    """The `(type, body)` chunks of a PNG up to IEND, checking framing and CRCs.
+
+    Both decoders check CRCs too, but libpng only warns of a bad one in an ancillary
+    chunk (and the colour space is read from those): checked here, every file is
+    accepted or refused alike by both.
+    """
     chunks = []
     pos = len(SIGNATURE)
     while True:
@@ -64,7 +71,12 @@ def _chunks(name, data) -> list[tuple[bytes, bytes]]:
         end = pos + 8 + length + 4
         if end > len(data):
             raise image_error(name, "truncated PNG (unexpected end of data)")
-        chunks.append((ctype, data[pos + 8 : pos + 8 + length]))
+        body = data[pos + 8 : pos + 8 + length]
+        (crc,) = struct.unpack(">I", data[end - 4 : end])
+        if crc != zlib.crc32(body, zlib.crc32(ctype)):
+            kind = ctype.decode("latin-1")
+            raise image_error(name, f"corrupt PNG (CRC error in the {kind!r} chunk)")
+        chunks.append((ctype, body))
         pos = end
         if ctype == b"IEND":
             return chunks
@@ -84,6 +96,15 @@ def _colorspace(chunks) -> str:
     return "srgb"
 
 
+def _decode_fast(data, chunks) -> tuple[np.ndarray, int] | None:
+    """As `_decode`, through OpenCV where it applies; `None` where it does not."""
+    if any(ctype == b"tRNS" for ctype, _ in chunks):
+        return None
+    width, height, bits, colour_type = struct.unpack(">IIBB", chunks[0][1][:10])
+    samples = opencv_png.decode(data, width, height, bits, colour_type)
+    return None if samples is None else (samples, bits)
+
+
 def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
     """Integer samples `(H, W, C)` and their bit depth, palettes and tRNS applied."""
     import png
@@ -97,11 +118,14 @@ def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             _, _, rows, info = reader.read()
+            # Rows past the height are not decoded: libpng (and so OpenCV) ignores
+            # them too, and a small header must not let a long stream inflate.
+            rows = itertools.islice(rows, height)
             rows = [np.asarray(row, dtype=np.uint16) for row in rows]
     except (png.Error, zlib.error, struct.error, ValueError, IndexError) as exc:
         raise image_error(name, f"corrupt PNG ({exc})") from None
     planes = info["planes"]
-    if len(rows) != height or any(row.size != width * planes for row in rows):
+    if len(rows) < height or any(row.size != width * planes for row in rows):
         raise image_error(name, "truncated PNG (image data ends early)")
     samples = np.stack(rows).reshape(height, width, planes)
     bits = info["bitdepth"]
