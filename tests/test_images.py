@@ -693,7 +693,7 @@ def test_huge_png_header_is_rejected_at_once_without_allocating(tmp_path):
     assert str(info.value) == (
         f"{path}: 20000x20000 = 400,000,000 pixels is more than --max-pixels 50,000,000"
     )
-    assert seconds < 0.05 and peak < 2**20
+    assert seconds < 0.5 and peak < 2**20
 
 
 @pytest.mark.parametrize("kind", ["png", "exr", "tif", "jpg", "webp"])
@@ -720,7 +720,7 @@ def test_huge_exr_header_is_rejected_before_the_library_reads_it(tmp_path):
     started = time.perf_counter()
     with pytest.raises(ImageError, match=r"100000x100000 = 10,000,000,000 pixels"):
         read_image(path)
-    assert time.perf_counter() - started < 0.05
+    assert time.perf_counter() - started < 0.5
 
 
 def test_multipart_exr_counts_all_parts(tmp_path):

@@ -15,8 +15,9 @@ from .errors import image_error
 DEFAULT_MAX_PIXELS = 50_000_000
 """`read_image`'s default limit on width x height (the CLI's `--max-pixels`)."""
 
-# The widest layout read here is four float64 channels; a file holding no more
-# pixels than the limit, plus room for metadata, is never larger than this.
+# A sane bound rather than an exact one: four float64 channels a pixel is the widest
+# layout that reaches the fit, with room for metadata besides. (An OpenEXR file with
+# many more channels than those it uses needs a higher pixel limit.)
 _BYTES_PER_PIXEL = 32
 _METADATA_BYTES = 64 * 2**20
 
@@ -40,7 +41,7 @@ def check_pixel_count(name, described, pixels, max_pixels) -> None:
 
 
 def max_bytes(max_pixels) -> int | None:
-    """The largest file accepted under `max_pixels` (`None`: no limit)."""
+    """The largest file, in bytes, accepted under `max_pixels` (`None`: no limit)."""
     if max_pixels is None:
         return None
     return _BYTES_PER_PIXEL * max_pixels + _METADATA_BYTES
@@ -72,9 +73,8 @@ def open_regular_file(name, max_pixels):
         if limit is not None and info.st_size > limit:
             raise image_error(
                 name,
-                f"file is {_megabytes(info.st_size)}, more than the "
-                f"{_megabytes(limit)} an image within --max-pixels {max_pixels:,} "
-                "can need",
+                f"file is {_mebibytes(info.st_size)}, more than the "
+                f"{_mebibytes(limit)} allowed with --max-pixels {max_pixels:,}",
             )
         if info.st_size == 0:
             raise image_error(name, "empty file")
@@ -101,7 +101,7 @@ def _check_kind(name, mode) -> None:
     raise image_error(name, f"is {kind}, not a regular file")
 
 
-def _megabytes(size) -> str:
+def _mebibytes(size) -> str:
     return f"{size / 2**20:,.0f} MiB"
 
 
