@@ -1,20 +1,30 @@
 """Tests for fitshade.images: file formats at full precision, colour spaces, errors."""
 
+import io
 import os
 import pathlib
 import struct
 import subprocess
 import sys
+import time
+import tracemalloc
 import zlib
 
 import numpy as np
 import OpenEXR
+import png as pypng
 import pytest
 from PIL import Image
 
-from fitshade import images
 from fitshade.images import (
     ImageError,
+    atomic,
+    exr,
+    limits,
+    loaded,
+    opencv_png,
+    other,
+    png,
     read_image,
     srgb_decode,
     srgb_encode,
@@ -440,7 +450,7 @@ def test_every_bad_input_raises_one_line_naming_the_file(tmp_path, capfd):
         "no_plte.png": "corrupt PNG",
         "zero.png": "zero width or height",
         "cut_magic.exr": "truncated OpenEXR",
-        "cut_header.exr": "truncated or corrupt OpenEXR",
+        "cut_header.exr": "truncated OpenEXR",
         "cut_pixels.exr": "truncated or corrupt OpenEXR",
         "nan.exr": "contains NaN or inf",
         "inf.exr": "contains NaN or inf",
@@ -502,7 +512,7 @@ def test_failed_write_leaves_no_temp_file_and_keeps_old_file(tmp_path, monkeypat
 
     for target in (path, tmp_path / "new.exr"):
         with monkeypatch.context() as patch:
-            patch.setattr(images.os, "replace", broken_replace)
+            patch.setattr(atomic.os, "replace", broken_replace)
             with pytest.raises(ImageError, match="No space left on device"):
                 write_image(target, np.ones((2, 2, 3)))
         assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]
@@ -562,13 +572,9 @@ def test_srgb_clipping_shape_and_dtype():
 # --- import cost ---
 
 
-def test_module_imports_no_jax_or_format_packages():
-    # Load the file on its own: the package's __init__ may import JAX, this must not.
+def test_package_imports_no_jax_or_format_packages():
     code = (
-        "import importlib.util, sys\n"
-        f"spec = importlib.util.spec_from_file_location('probe', {images.__file__!r})\n"
-        "module = importlib.util.module_from_spec(spec)\n"
-        "spec.loader.exec_module(module)\n"
+        "import sys, fitshade.images\n"
         "print(sorted(m for m in ('jax', 'OpenEXR', 'imageio', 'png', 'PIL')"
         " if m in sys.modules))\n"
     )
@@ -576,3 +582,247 @@ def test_module_imports_no_jax_or_format_packages():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "[]"
+
+
+# --- the OpenCV decoding path and its pypng fallback ---
+
+LAYOUTS = [(bits, planes) for bits in (8, 16) for planes in (1, 2, 3, 4)]
+COLOUR_TYPES = {1: 0, 2: 4, 3: 2, 4: 6}
+
+
+def _pypng_bytes(samples, bits, interlace) -> bytes:
+    height, width, planes = samples.shape
+    buffer = io.BytesIO()
+    writer = pypng.Writer(
+        width,
+        height,
+        greyscale=planes < 3,
+        alpha=planes in (2, 4),
+        bitdepth=bits,
+        interlace=interlace,
+    )
+    writer.write(buffer, samples.reshape(height, width * planes))
+    return buffer.getvalue()
+
+
+@pytest.mark.skipif(not opencv_png.available(), reason="needs OpenCV")
+@pytest.mark.parametrize("bits, planes", LAYOUTS)
+@pytest.mark.parametrize("writer", ["filters", "interlaced"])
+def test_opencv_decodes_bit_for_bit_as_pypng(bits, planes, writer):
+    rng = np.random.default_rng(bits * planes)
+    samples = rng.integers(0, 2**bits, (13, 17, planes)).astype(np.uint16)
+    if writer == "filters":
+        data = _png_bytes(samples, bits, COLOUR_TYPES[planes])
+    else:
+        data = _pypng_bytes(samples, bits, interlace=True)
+    fast = opencv_png.decode(data, 17, 13, bits, COLOUR_TYPES[planes])
+    reference, reference_bits = png._decode("x.png", data, 17, 13)
+    assert fast is not None and reference_bits == bits
+    assert fast.dtype == (np.uint8 if bits == 8 else np.uint16)
+    np.testing.assert_array_equal(fast, reference)
+    np.testing.assert_array_equal(reference, samples)
+
+
+@pytest.mark.parametrize("bits, planes", LAYOUTS)
+def test_pypng_fallback_reads_alike(tmp_path, monkeypatch, bits, planes):
+    rng = np.random.default_rng(bits + planes)
+    samples = rng.integers(0, 2**bits, (9, 11, planes)).astype(np.uint16)
+    path = tmp_path / "x.png"
+    path.write_bytes(_png_bytes(samples, bits, COLOUR_TYPES[planes], extra=[SRGB]))
+    default = read_image(path)
+    monkeypatch.setattr(opencv_png, "_opencv", lambda: None)
+    fallback = read_image(path)
+    for field in ("linear", "clipped", "coverage"):
+        np.testing.assert_array_equal(getattr(default, field), getattr(fallback, field))
+    assert (default.bits, default.colorspace) == (fallback.bits, fallback.colorspace)
+
+
+def test_bad_ancillary_crc_is_refused(tmp_path):
+    # libpng would only warn and drop the chunk; the colour space is read from it.
+    data = bytearray(_png_bytes(np.zeros((2, 2, 3), np.uint8), 8, 2, [GAMMA_ONE]))
+    data[8 + 25 + 8 + 4] ^= 1  # the gAMA chunk's CRC
+    path = tmp_path / "x.png"
+    path.write_bytes(bytes(data))
+    with pytest.raises(ImageError, match="CRC error in the 'gAMA' chunk"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("opencv", [True, False])
+def test_extra_rows_are_ignored_and_missing_rows_refused(tmp_path, monkeypatch, opencv):
+    if not opencv:
+        monkeypatch.setattr(opencv_png, "_opencv", lambda: None)
+    samples = np.arange(4 * 3 * 3).reshape(4, 3, 3).astype(np.uint8)
+    path = tmp_path / "x.png"
+    path.write_bytes(_png_bytes(samples, 8, 2, size=(3, 2)))
+    codes = _codes(read_image(path, "linear").linear, 8, "linear")
+    np.testing.assert_array_equal(codes, samples[:2])
+    path.write_bytes(_png_bytes(samples[:2], 8, 2, size=(3, 4)))
+    with pytest.raises(ImageError, match="truncated PNG"):
+        read_image(path)
+
+
+# --- size limits, checked before decoding ---
+
+
+def _forge_exr_window(data: bytes, width: int, height: int) -> bytes:
+    """OpenEXR bytes whose (first) dataWindow says `width` x `height`."""
+    key = b"dataWindow\0box2i\0" + struct.pack("<i", 16)
+    pos = data.index(key) + len(key)
+    window = struct.pack("<4i", 0, 0, width - 1, height - 1)
+    return data[:pos] + window + data[pos + 16 :]
+
+
+def _bmp_header(width: int, height: int) -> bytes:
+    """A 24-bit BMP header claiming `width` x `height`, with no pixels after it."""
+    info = struct.pack("<IiiHHIIiiII", 40, width, height, 1, 24, 0, 0, 0, 0, 0, 0)
+    return b"BM" + struct.pack("<IHHI", 14 + len(info), 0, 0, 14 + len(info)) + info
+
+
+def test_huge_png_header_is_rejected_at_once_without_allocating(tmp_path):
+    path = tmp_path / "big.png"
+    path.write_bytes(
+        _png_bytes(np.zeros((1, 1, 3), np.uint8), 8, 2, size=(20000, 20000))
+    )
+    tracemalloc.start()
+    started = time.perf_counter()
+    with pytest.raises(ImageError) as info:
+        read_image(path)
+    seconds = time.perf_counter() - started
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert str(info.value) == (
+        f"{path}: 20000x20000 = 400,000,000 pixels is more than --max-pixels 50,000,000"
+    )
+    assert seconds < 0.5 and peak < 2**20
+
+
+@pytest.mark.parametrize("kind", ["png", "exr", "tif", "jpg", "webp"])
+def test_max_pixels_is_a_sharp_limit_for_every_format(tmp_path, kind):
+    path = tmp_path / f"image.{kind}"
+    codes = np.random.default_rng(9).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    if kind in ("png", "exr"):
+        write_image(path, codes / 255.0)
+    else:
+        Image.fromarray(codes).save(path)
+    assert read_image(path, max_pixels=1200).shape == (30, 40)
+    assert read_image(path, max_pixels=None).shape == (30, 40)
+    message = f"{path}: 40x30 = 1,200 pixels is more than --max-pixels 1,199"
+    with pytest.raises(ImageError) as info:
+        read_image(path, max_pixels=1199)
+    assert str(info.value) == message
+
+
+def test_huge_exr_header_is_rejected_before_the_library_reads_it(tmp_path):
+    source = tmp_path / "source.exr"
+    write_image(source, np.ones((4, 5, 3)))
+    path = tmp_path / "big.exr"
+    path.write_bytes(_forge_exr_window(source.read_bytes(), 100_000, 100_000))
+    started = time.perf_counter()
+    with pytest.raises(ImageError, match=r"100000x100000 = 10,000,000,000 pixels"):
+        read_image(path)
+    assert time.perf_counter() - started < 0.5
+
+
+def test_multipart_exr_counts_all_parts(tmp_path):
+    plane = np.ones((10, 10), dtype=np.float32)
+    parts = [
+        OpenEXR.Part(
+            {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
+            {"Y": plane},
+            name,
+        )
+        for name in ("left", "right")
+    ]
+    path = tmp_path / "parts.exr"
+    OpenEXR.File(parts).write(str(path))
+    assert read_image(path, max_pixels=200).shape == (10, 10)
+    with pytest.raises(ImageError, match=r"2 parts = 200 pixels is more than"):
+        read_image(path, max_pixels=199)
+
+
+def test_huge_header_of_other_formats_is_rejected(tmp_path):
+    path = tmp_path / "big.bmp"
+    path.write_bytes(_bmp_header(20000, 20000))
+    with pytest.raises(ImageError, match=r"big\.bmp: 400,000,000 pixels is more than"):
+        read_image(path)
+    # Without a limit of ours, Pillow's own refusal is an ImageError too.
+    with pytest.raises(ImageError, match=r"big\.bmp: too large for Pillow to decode"):
+        read_image(path, max_pixels=None)
+
+
+def test_special_files_are_rejected_without_reading(tmp_path):
+    with pytest.raises(ImageError, match=r"^/dev/zero: is a device, not a regular"):
+        read_image("/dev/zero")
+    fifo = tmp_path / "pipe.png"
+    os.mkfifo(fifo)
+    # No writer: reading would block forever; the check must not.
+    with pytest.raises(ImageError, match=r"pipe\.png: is a pipe, not a regular file"):
+        read_image(fifo)
+    with pytest.raises(ImageError, match=r"is a folder, not an image"):
+        read_image(tmp_path)
+
+
+def test_file_larger_than_any_image_within_the_limit(tmp_path):
+    path = tmp_path / "huge.png"
+    with open(path, "wb") as f:  # sparse: no disk space used
+        f.truncate(limits.max_bytes(1000) + 1)
+    with pytest.raises(ImageError, match=r"huge\.png: file is 64 MiB, more than"):
+        read_image(path, max_pixels=1000)
+
+
+@pytest.mark.parametrize("max_pixels", [0, -5, 2.5, True, "100"])
+def test_bad_max_pixels(tmp_path, max_pixels):
+    path = tmp_path / "x.png"
+    write_image(path, np.zeros((2, 2, 3)))
+    with pytest.raises(ImageError, match="max_pixels must be a positive whole number"):
+        read_image(path, max_pixels=max_pixels)
+
+
+@pytest.mark.parametrize(
+    "name, module, function",
+    [
+        ("x.png", png, "from_codes"),
+        ("x.exr", exr, "_read_channels"),
+        ("x.tif", other, "from_array"),
+    ],
+)
+def test_running_out_of_memory_is_an_image_error(
+    tmp_path, monkeypatch, name, module, function
+):
+    path = tmp_path / name
+    if name.endswith(".tif"):
+        Image.fromarray(np.zeros((4, 4, 3), np.uint8)).save(path)
+    else:
+        write_image(path, np.zeros((4, 4, 3)))
+
+    def exhausted(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(module, function, exhausted)
+    with pytest.raises(ImageError) as info:
+        read_image(path)
+    assert str(info.value) == f"{path}: runs out of memory while decoding"
+
+
+@pytest.mark.parametrize(
+    "array, problem",
+    [
+        (np.ones((2, 3, 3), np.complex64), "complex64 (complex values)"),
+        (np.full((2, 3), "a", dtype=object), "object (not numbers)"),
+        (np.full((2, 3), "ab"), "<U2 (not numbers)"),
+        (np.ones((2, 3), np.int32), "int32"),
+    ],
+)
+def test_samples_that_are_not_codes_or_reals_are_rejected(array, problem):
+    with pytest.raises(ImageError) as info:
+        loaded.from_array("x.tif", array, "auto", None)
+    assert str(info.value) == f"x.tif: unsupported sample type {problem}"
+
+
+def test_half_and_double_samples_become_float32():
+    half = np.linspace(0, 1, 12, dtype=np.float16).reshape(2, 2, 3)
+    image = loaded.from_array("x.tif", half, "auto", None)
+    assert image.linear.dtype == np.float32 and image.colorspace == "linear"
+    np.testing.assert_array_equal(image.linear, half.astype(np.float32))
+    with pytest.raises(ImageError, match="x.tif: has values too large for float32"):
+        loaded.from_array("x.tif", np.full((2, 2), 1e300), "auto", None)
