@@ -5,7 +5,7 @@ import pytest
 
 import data_synth
 import fitshade as fs
-from fitshade import _exported
+from fitshade._fit import exported as _exported
 
 SIZE = 64
 SPHERE = (32.0, 32.0, 28.0)

@@ -6,6 +6,7 @@ derivatives."""
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jaxtyping import Float
 
 from .._custom_types import Array
 from .._vectors import mean_samples
@@ -18,10 +19,10 @@ class Features(eqx.Module):
     """The per-pixel bases that depend on the nonlinear parameters `θ` (`n` of them)
     and their derivatives."""
 
-    spec: Array  # (L,) the specular basis on the lit rows
-    d_spec: Array  # (n, L) ∂spec/∂θ
-    diffuse: Array  # (L,) max(N·L, 0)
-    d_diffuse: Array | None  # (n, L) ∂diffuse/∂θ; None for a fixed light
+    spec: Float[Array, " L"]  # the specular basis on the lit rows
+    d_spec: Float[Array, "n L"]  # ∂spec/∂θ
+    diffuse: Float[Array, " L"]  # max(N·L, 0)
+    d_diffuse: Float[Array, "n L"] | None  # ∂diffuse/∂θ; None for a fixed light
 
 
 def features(problem: Problem, theta: Array, other: bool = False) -> Features:
@@ -60,14 +61,14 @@ class Evaluation(eqx.Module):
     (`D`, the derivative of the prediction along each parameter). `X` is the design
     matrix of the nine colours."""
 
-    colours: Array  # (9,)
+    colours: Float[Array, "9"]
     features: Features | None  # None in the solver's `aux`
     squares: Array  # ‖r‖², r = prediction − target over the pixels used
-    gram: Array  # (3, 3) the bases' Gram matrix
-    d_r: Array  # (n,) Dᵀr
-    d_d: Array  # (n, n) DᵀD
-    x_d: Array  # (n, 9) XᵀD
-    x_r: Array  # (9,) Xᵀr
+    gram: Float[Array, "3 3"]  # the bases' Gram matrix
+    d_r: Float[Array, " n"]  # Dᵀr
+    d_d: Float[Array, "n n"]  # DᵀD
+    x_d: Float[Array, "n 9"]  # XᵀD
+    x_r: Float[Array, "9"]  # Xᵀr
 
 
 def evaluate(problem: Problem, theta: Array, colours: Array | None = None

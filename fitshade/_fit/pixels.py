@@ -10,6 +10,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Bool, Float, Int
 
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
@@ -30,8 +31,8 @@ class Lobe(eqx.Module):
     """What the light sets per pixel: `max(N·L, 0)` and `log` of the lobe cosine (a
     large negative number where the lobe is 0), so that `spec = exp(alpha*log)`."""
 
-    cos_light: Array  # (P,) averaged over the pixel's sub-samples
-    log_cosine: Array  # (S, P) per sub-sample
+    cos_light: Float[Array, " P"]  # averaged over the pixel's sub-samples
+    log_cosine: Float[Array, "S P"]  # per sub-sample
 
 
 class Geometry(eqx.Module):
@@ -49,16 +50,16 @@ class Geometry(eqx.Module):
     whose pixels are horizontal neighbours, where the noise is measured.
     """
 
-    take: Array  # (P,) flat pixel index of each row (0 for padding)
-    valid: Array  # (P,) False for padding
-    normal: Array  # (S, P, 3)
-    other_normal: Array  # (S', P, 3)
+    take: Int[Array, " P"]  # flat pixel index of each row (0 for padding)
+    valid: Bool[Array, " P"]  # False for padding
+    normal: Float[Array, "S P 3"]
+    other_normal: Float[Array, "S2 P 3"]
     lobe: Lobe  # cos_light (P,), log_cosine (S, L) for the first L rows
     other_lobe: Lobe
-    start: Array  # (≤ _START_PIXELS,) rows for the starting grid
-    reference: Array  # (≤ _REFERENCE_PIXELS,) rows for the reference colours
-    cluster: Array  # (P,) the image tile of each row, for the robust standard error
-    triples: Array  # (3, T) rows of horizontal neighbours (left, centre, right)
+    start: Int[Array, " G"]  # ≤ _START_PIXELS rows for the starting grid
+    reference: Int[Array, " R"]  # ≤ _REFERENCE_PIXELS rows, reference colours
+    cluster: Int[Array, " P"]  # each row's image tile, for the robust error
+    triples: Int[Array, "3 T"]  # rows of horizontal neighbours (left, centre, right)
 
     @property
     def lit(self) -> int:
@@ -260,8 +261,8 @@ def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
 class Pixels(eqx.Module):
     """The target values of the pixels that enter a fit: one column per pixel."""
 
-    target: Array  # (3, P): channels first, so per-channel sums run along pixels
-    weight: Array  # (P,) 1 for used pixels, 0 for padding and excluded pixels
+    target: Float[Array, "3 P"]  # channels first: per-channel sums run along pixels
+    weight: Float[Array, " P"]  # 1 for used pixels, 0 for padding and excluded
     level: Array  # the largest |value| of the usable pixels (clipped ones included)
 
 

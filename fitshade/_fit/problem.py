@@ -9,6 +9,7 @@ from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
+from jaxtyping import Float, Int
 
 from .._custom_types import Array, Vector
 from .._vectors import normalise, tiny
@@ -23,16 +24,16 @@ class Problem(eqx.Module):
     pixels: Pixels
     lobe: Lobe  # at the starting light
     other_lobe: Lobe  # the same for another pixel sampling (see `Geometry`)
-    normal: Array  # (S, P, 3), for a free light
-    other_normal: Array  # (S', P, 3)
+    normal: Float[Array, "S P 3"]  # for a free light
+    other_normal: Float[Array, "S2 P 3"]
     constant_sums: Array | None  # see `constant_sums`; None for a free light
     dark: "Dark | None"  # the rows without a lobe, summed once
     lit: "LitRows | None"  # the lit rows as every evaluation uses them; fixed light
     light0: Vector  # the light direction (the start, when it is free)
-    tangents: Array  # (2, 3) directions in which a free light may move
-    init_colours: Array  # (9,) colours held fixed come from here
-    cluster: Array  # (P,) each row's image tile (see `Geometry`)
-    triples: Array  # (3, T) rows of horizontal neighbours
+    tangents: Float[Array, "2 3"]  # directions in which a free light may move
+    init_colours: Float[Array, "9"]  # colours held fixed come from here
+    cluster: Int[Array, " P"]  # each row's image tile (see `Geometry`)
+    triples: Int[Array, "3 T"]  # rows of horizontal neighbours
     model: AbstractSpecular
     free: Any = eqx.field(static=True)  # a `fitshade.Free`
     separable: bool = eqx.field(static=True)
@@ -123,10 +124,10 @@ class LitRows(eqx.Module):
     solution instead of cancelling.
     """
 
-    rows: tuple[Array, ...]  # (L,) each: w, w·d, q_r, q_g, q_b
-    basis: Array  # (5, L): the same rows stacked (a slice of it would be a copy)
-    reference: Array  # (2, 3): ambient and diffuse colours (a0, kd0)
-    log_cosine: Array  # (S, L), unused rows masked (spec is 0 there)
+    rows: tuple[Float[Array, " L"], ...]  # w, w·d, q_r, q_g, q_b
+    basis: Float[Array, "5 L"]  # the same rows stacked (a slice would be a copy)
+    reference: Float[Array, "2 3"]  # ambient and diffuse colours (a0, kd0)
+    log_cosine: Float[Array, "S L"]  # unused rows masked (spec is 0 there)
 
     @staticmethod
     def make(w, y, d, reference, log_cosine) -> "LitRows":
@@ -145,11 +146,11 @@ class Dark(eqx.Module):
     """
 
     sums: Array  # their `_centred_sums`
-    hessian: Array  # (2, 2): Σw·[1, d]ᵀ[1, d]
-    at: Array  # (2, 3): the (a, kd) per channel the quadratic is kept at
+    hessian: Float[Array, "2 2"]  # Σw·[1, d]ᵀ[1, d]
+    at: Float[Array, "2 3"]  # the (a, kd) per channel the quadratic is kept at
     least: Array  # the squared residual at `at`
-    gradient: Array  # (2, 3): Σw·[1, d]·q_c at `at`
-    shift: Array  # (2,): Σw·[1, d]·(d' − d), d' from the other pixel sampling
+    gradient: Float[Array, "2 3"]  # Σw·[1, d]·q_c at `at`
+    shift: Float[Array, "2"]  # Σw·[1, d]·(d' − d), d' the other sampling's
 
     def squares(self, ambient: Array, diffuse: Array) -> Array:
         delta = jnp.stack([ambient, diffuse]) - self.at  # (2, 3)
