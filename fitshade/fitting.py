@@ -290,25 +290,32 @@ _SAMPLED_IMAGES = 8  # images of a stack whose edges decide its pixel sampling
 def _sampling(image, scene: Scene, supersample, batched: bool = False):
     """`(K, [K, known])`: the `K×K` sampling to fit with and, as a small host array
     for the compiled fit, whether it is known (given, or found from the image's
-    outline) rather than a guess."""
+    outline) rather than assumed (`None`: pixel centres)."""
     if isinstance(supersample, str):
         if supersample != "auto":
             raise ValueError(f"supersample must be a positive integer or 'auto', "
                              f"got {supersample!r}")
-        from .detect import estimate_supersample
+        from .detect import DetectionError, estimate_supersample
 
         s = scene.sphere
         sphere = (float(s.cx), float(s.cy), float(s.radius))
         stack = np.asarray(image) if batched else np.asarray(image)[None]
         picks = np.unique(np.linspace(0, stack.shape[0] - 1,
                                       _SAMPLED_IMAGES).astype(int))
-        found = [estimate_supersample(stack[i], sphere) for i in picks]
+        found = []
+        for i in picks:
+            try:
+                found.append(estimate_supersample(stack[i], sphere))
+            except DetectionError:
+                found.append((2, False))  # no outline to read: 2×2, not known
         ks = [k for k, _ in found]
         k = max(set(ks), key=ks.count)
         known = all(known for _, known in found) and len(set(ks)) == 1
         return k, np.array([k, known], np.int32)
-    if isinstance(supersample, bool) or int(supersample) != supersample or (
-            supersample < 1):
+    if supersample is None:  # pixel centres, assumed rather than known
+        return 1, np.array([1, 0], np.int32)
+    if isinstance(supersample, bool) or not isinstance(
+            supersample, (int, np.integer)) or supersample < 1:
         raise ValueError(f"supersample must be a positive integer or 'auto', got "
                          f"{supersample!r}")
     return int(supersample), np.array([supersample, 1], np.int32)
@@ -347,7 +354,7 @@ def fit(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
-    supersample: int = 1,
+    supersample: int | Literal["auto"] | None = None,
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
 
@@ -374,8 +381,14 @@ def fit(
     - `max_steps`: the solver's step limit.
     - `supersample`: model each pixel as the mean of `K×K` samples, as an
       anti-aliased renderer (or a camera's pixel area) does. `K = 1` samples pixel
-      centres; a narrow highlight (a few pixels across) on an anti-aliased image
-      needs `K ≥ 2` or `alpha` comes out low. The cost grows as `K²`.
+      centres, as a point-sampled render (no anti-aliasing) has them; a narrow
+      highlight (a few pixels across) on an anti-aliased image needs `K ≥ 2` or
+      `alpha` comes out low. The cost grows as `K²`. `"auto"` finds the sampling
+      from the silhouette's edge (`fitshade.detect.estimate_supersample`): a hard
+      outline is point-sampled, partial coverage along it tells `K`. A given or
+      found sampling is *known*: `converged` then does not ask whether `alpha`
+      hangs on it. `None` (default) fits pixel centres as an assumption, and a fit
+      whose `alpha` would move with another sampling is not `converged`.
 
     **Returns:**
 
@@ -411,7 +424,7 @@ def fit_batch(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
-    supersample: int = 1,
+    supersample: int | Literal["auto"] | None = None,
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
 

@@ -165,7 +165,7 @@ def select(
     solver=None,
     criterion: Criterion = "bic",
     evidence: float = 10.0,
-    supersample: int = 1,
+    supersample: int | str | None = None,
     max_steps: int = 256,
     refit: bool = True,
 ) -> Selection:
