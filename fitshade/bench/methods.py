@@ -1,14 +1,15 @@
 """The methods the benchmark compares, by name.
 
-Each optimistix solver object is built once per process and reused, so every fit
-with the same method, image shape and dtype shares one compilation (an optax
-transformation holds closures: a second `optax.adam(...)` would compile anew).
+The optimistix solvers come from `fitshade.solvers.solver_named`, the table the
+command line's `--solver` uses too, so the bench measures the solvers users get.
+Each is built once per process and reused, so every fit with the same method, image
+shape and dtype shares one compilation (an optax transformation holds closures: a
+second `optax.adam(...)` would compile anew).
 """
 
 import dataclasses
-import functools
 
-RTOL, ATOL = 1e-4, 1e-5  # fitshade's default tolerances, used by every solver
+from ..solvers import TIGHT_TOLERANCES, TOLERANCES, solver_named
 
 
 @dataclasses.dataclass(frozen=True)
@@ -16,12 +17,14 @@ class Method:
     """A way to fit: an optimistix solver through `fitshade.fit`, or the SciPy peer.
 
     - `family`: `"least squares"`, `"minimiser"` or `"scipy"`.
+    - `solver_name`: the solver's name in `fitshade.solvers` (None for the peer).
     - `separable`: fitshade's variable projection (colours solved in closed form) or
       the joint fit (the solver sees the colours too). The SciPy peer is joint.
     """
 
     name: str
     family: str
+    solver_name: str | None = None
     separable: bool = True
 
     @property
@@ -30,7 +33,9 @@ class Method:
 
     def solver(self):
         """The optimistix solver object (the same object on every call)."""
-        return _solver(self.name)
+        if self.solver_name is None:
+            raise ValueError(f"{self.name} is not an optimistix method")
+        return solver_named(self.solver_name)
 
     @property
     def scipy_method(self) -> str:
@@ -40,15 +45,15 @@ class Method:
 DEFAULT = "Dogleg"
 
 METHODS = (
-    Method("Dogleg", "least squares"),  # fitshade's default solver
-    Method("Dogleg-joint", "least squares", separable=False),
-    Method("LM", "least squares"),
-    Method("GaussNewton", "least squares"),
-    Method("IndirectLM", "least squares"),
-    Method("BFGS", "minimiser"),
-    Method("NonlinearCG", "minimiser"),
-    Method("Adam", "minimiser"),
-    Method("NelderMead", "minimiser"),
+    Method("Dogleg", "least squares", "dogleg"),  # fitshade's default solver
+    Method("Dogleg-joint", "least squares", "dogleg", separable=False),
+    Method("LM", "least squares", "lm"),
+    Method("GaussNewton", "least squares", "gauss-newton"),
+    Method("IndirectLM", "least squares", "indirect-lm"),
+    Method("BFGS", "minimiser", "bfgs"),
+    Method("NonlinearCG", "minimiser", "nonlinear-cg"),
+    Method("Adam", "minimiser", "adam"),
+    Method("NelderMead", "minimiser", "nelder-mead"),
     Method("scipy-lm", "scipy", separable=False),
     Method("scipy-trf", "scipy", separable=False),
 )
@@ -69,47 +74,23 @@ def describe(name: str) -> str:
     return _DESCRIPTIONS[name]
 
 
+def _tolerances(tolerances: dict) -> str:
+    return f"rtol={tolerances['rtol']}, atol={tolerances['atol']}"
+
+
+_LS = _tolerances(TOLERANCES)
+_TIGHT = _tolerances(TIGHT_TOLERANCES)
 _DESCRIPTIONS = {
     "Dogleg": "fitshade.default_solver() (Dogleg), variable projection",
     "Dogleg-joint": "fitshade.default_solver(), joint fit of alpha and the 9 colours",
-    "LM": f"optx.LevenbergMarquardt(rtol={RTOL}, atol={ATOL}, "
-    "linear_solver=lx.Normal(lx.Cholesky()))",
-    "GaussNewton": f"optx.GaussNewton(rtol={RTOL}, atol={ATOL})",
-    "IndirectLM": f"optx.IndirectLevenbergMarquardt(rtol={RTOL}, atol={ATOL})",
-    "BFGS": f"optx.BFGS(rtol={RTOL}, atol={ATOL})",
-    "NonlinearCG": f"optx.NonlinearCG(rtol={RTOL}, atol={ATOL})",
-    "Adam": f"optx.OptaxMinimiser(optax.adam(0.05), rtol={RTOL}, atol={ATOL})",
-    "NelderMead": f"optx.NelderMead(rtol={RTOL}, atol={ATOL})",
+    "LM": f"optx.LevenbergMarquardt({_LS}, linear_solver=lx.Normal(lx.Cholesky()))",
+    "GaussNewton": f"optx.GaussNewton({_LS}, linear_solver=lx.Normal(lx.Cholesky()))",
+    "IndirectLM": f"optx.IndirectLevenbergMarquardt({_LS})",
+    "BFGS": f"optx.BFGS({_TIGHT})",
+    "NonlinearCG": f"optx.NonlinearCG({_LS})",
+    "Adam": f"optx.OptaxMinimiser(optax.adam(0.05), {_LS})",
+    "NelderMead": f"optx.NelderMead({_TIGHT})",
     "scipy-lm": "scipy.optimize.least_squares(method='lm'), NumPy residual and "
     "analytic Jacobian, log alpha and 9 colours jointly",
     "scipy-trf": "scipy.optimize.least_squares(method='trf'), as scipy-lm",
 }
-
-
-@functools.cache
-def _solver(name: str):
-    import optimistix as optx
-
-    import fitshade as fs
-
-    if name in ("Dogleg", "Dogleg-joint"):
-        return fs.default_solver()
-    if name == "LM":
-        import lineax as lx
-
-        return optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL,
-                                       linear_solver=lx.Normal(lx.Cholesky()))
-    if name == "Adam":
-        import optax
-
-        return optx.OptaxMinimiser(optax.adam(0.05), rtol=RTOL, atol=ATOL)
-    classes = {
-        "GaussNewton": optx.GaussNewton,
-        "IndirectLM": optx.IndirectLevenbergMarquardt,
-        "BFGS": optx.BFGS,
-        "NonlinearCG": optx.NonlinearCG,
-        "NelderMead": optx.NelderMead,
-    }
-    if name not in classes:
-        raise ValueError(f"{name} is not an optimistix method")
-    return classes[name](rtol=RTOL, atol=ATOL)
