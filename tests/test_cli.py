@@ -17,6 +17,7 @@ import pytest
 
 import data_synth as ds
 from fitshade import cli
+from fitshade.cli import demo
 from fitshade.images import read_image
 
 SIZE = 96  # every fitted image has this shape: one compilation serves them all
@@ -313,10 +314,12 @@ def _one_line(err, *words):
 def test_bad_file_is_one_line_exit_2(bad_folder, name, capsys):
     path = bad_folder / name
     results = bad_folder / f"{name}.jsonl"
+    results.write_text("a stale result\n")
     status, out, err = run(capsys, "fit", path, "-o", results)
     assert status == 2 and out == ""
     _one_line(err, str(path), BAD_FILES[name])
-    assert not results.exists()
+    # Exactly this run's results: none, replacing whatever the file held.
+    assert results.read_text() == ""
 
 
 @pytest.mark.parametrize(
@@ -411,14 +414,14 @@ def test_convert_to_the_same_model_is_the_identity(capsys):
 
 
 def test_demo_writes_its_picture(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "_DEMO_SIZE", SIZE)  # the fits' shape: no new compile
+    monkeypatch.setattr(demo, "DEMO_SIZE", SIZE)  # the fits' shape: no new compile
     status, out, err = run(capsys, "demo", "--out", tmp_path)
     assert status == 0, err
     picture = read_image(tmp_path / "fitshade-demo.png")
     assert picture.shape == (SIZE, 4 * SIZE + 3 * 4)
     assert "true  phong" in out and "fit   blinn" in out and "equivalent" in out
     fitted = float(out.split("fit   phong")[1].split()[0])
-    assert abs(fitted / cli._DEMO_ALPHA - 1) < 0.03
+    assert abs(fitted / demo.DEMO_ALPHA - 1) < 0.03
 
 
 # ---------------------------------------------------------------- end to end

@@ -1,0 +1,205 @@
+"""Argument types: the strings of the command line as checked numbers and vectors.
+
+Every number is checked as the float32 JAX computes with: a value that overflows
+to inf or underflows to 0 (or to a subnormal, which XLA flushes to 0) there is
+refused here, naming its flag, rather than turning into inf or NaN later. The
+types raise `argparse.ArgumentTypeError`; the parser turns that into one line.
+"""
+
+import argparse
+import math
+import os
+import re
+import struct
+
+MIN_SIDE = 8  # pixels; smaller images cannot show a sphere worth fitting
+MAX_SIDE = 16384
+FLOAT32_MAX = struct.unpack("f", struct.pack("I", 0x7F7FFFFF))[0]
+FLOAT32_TINY = struct.unpack("f", struct.pack("I", 0x00800000))[0]  # smallest normal
+
+_NEGATIVE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def _float32(value: float, text) -> float:
+    """`value` as float32 rounds it; refuses what float32 cannot hold."""
+    if abs(value) > FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} overflows float32 (at most {FLOAT32_MAX:.3g} in magnitude)"
+        )
+    if value != 0 and abs(value) < FLOAT32_TINY:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} underflows to 0 in float32 (use 0 or at least "
+            f"{FLOAT32_TINY:.2g} in magnitude)"
+        )
+    return struct.unpack("f", struct.pack("f", value))[0]
+
+
+def numbers(text, count, what) -> tuple[float, ...]:
+    """`count` (a tuple of allowed lengths) comma-separated float32 numbers."""
+    parts = [part.strip() for part in str(text).split(",")]
+    if len(parts) not in count:
+        want = " or ".join(str(c) for c in count)
+        raise argparse.ArgumentTypeError(
+            f"expected {want} comma-separated numbers {what}, got {text!r}"
+        )
+    try:
+        values = tuple(float(part) for part in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected numbers {what}, got {text!r}"
+        ) from None
+    if not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"numbers must be finite, got {text!r}")
+    for value in values:
+        _float32(value, text)
+    return values
+
+
+def direction(text) -> tuple[float, float, float]:
+    """X,Y,Z of any length that float32 can normalise."""
+    vector = numbers(text, (3,), "X,Y,Z")
+    if not any(vector):
+        raise argparse.ArgumentTypeError("the zero vector has no direction")
+    # Normalising in float32 squares the components.
+    squared = sum(_float32(v, text) ** 2 for v in vector)
+    if squared < FLOAT32_TINY:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has zero length in float32 (scale it up)"
+        )
+    if squared > FLOAT32_MAX:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is too long to normalise in float32 (scale it down)"
+        )
+    return vector
+
+
+def light(text):
+    """`auto` or a direction."""
+    return "auto" if text == "auto" else direction(text)
+
+
+def sphere_values(text) -> tuple[float, float, float]:
+    """CX,CY,R in pixels, R > 0."""
+    sphere = numbers(text, (3,), "CX,CY,R")
+    if sphere[2] <= 0:
+        raise argparse.ArgumentTypeError(f"radius must be > 0, got {sphere[2]:g}")
+    return sphere
+
+
+def sphere(text):
+    """`auto` or CX,CY,R."""
+    return "auto" if text == "auto" else sphere_values(text)
+
+
+def colour(text) -> tuple[float, float, float]:
+    """S (grey) or R,G,B, each >= 0."""
+    values = numbers(text, (1, 3), "(S or R,G,B)")
+    if min(values) < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return values * 3 if len(values) == 1 else values
+
+
+def non_negative(text) -> float:
+    (value,) = numbers(text, (1,), "")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def exponent(text) -> float:
+    """A shininess exponent, > 0."""
+    (value,) = numbers(text, (1,), "")
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def angle(text) -> float:
+    """Degrees in [0, 90)."""
+    (value,) = numbers(text, (1,), "")
+    if not 0 <= value < 90:
+        raise argparse.ArgumentTypeError(
+            f"must be at least 0 and below 90 degrees, got {text!r}"
+        )
+    return value
+
+
+def size(text) -> tuple[int, int]:
+    """W or WxH in pixels."""
+    match = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+)\s*)?", str(text))
+    if not match:
+        raise argparse.ArgumentTypeError(f"expected W or WxH in pixels, got {text!r}")
+    width = int(match.group(1))
+    height = int(match.group(2) or width)
+    if not (MIN_SIDE <= width <= MAX_SIDE and MIN_SIDE <= height <= MAX_SIDE):
+        raise argparse.ArgumentTypeError(
+            f"sides must be {MIN_SIDE} to {MAX_SIDE} pixels, got {width}x{height}"
+        )
+    return width, height
+
+
+def count(low, high):
+    """A type for whole numbers from `low` to `high`."""
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a whole number, got {text!r}"
+            ) from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"must be {low:,} to {high:,}, got {value:,}"
+            )
+        return value
+
+    return parse
+
+
+def join_negative_values(argv, value_options) -> list[str]:
+    """`--light -0.3,0.4,1` as `--light=-0.3,0.4,1`: argparse would take the value
+    for an option."""
+    joined, i = [], 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            joined.extend(argv[i:])
+            break
+        if token in value_options and i + 1 < len(argv) and _NEGATIVE.match(
+            argv[i + 1]
+        ):
+            joined.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        joined.append(token)
+        i += 1
+    return joined
+
+
+_STAND_IN = "\0image-{}"
+
+
+def shield_dash_files(argv, options, value_options):
+    """Existing files whose names start with '-' (`-x.png`) as stand-ins that
+    argparse takes for positional arguments, and the map back to the names.
+
+    Returns `(argv, originals)`. A token that is one of the parser's `options`, or
+    follows one of its `value_options`, stays as it is; `--` ends the options as
+    usual (argparse then takes `-x.png` as it is).
+    """
+    shielded, originals = [], {}
+    after_option = False
+    for k, token in enumerate(argv):
+        if token == "--":
+            shielded.extend(argv[k:])
+            break
+        if (not after_option and token.startswith("-") and len(token) > 1
+                and token.split("=", 1)[0] not in options
+                and os.path.isfile(token)):
+            stand_in = _STAND_IN.format(len(originals))
+            originals[stand_in] = token
+            token = stand_in
+        after_option = token in value_options
+        shielded.append(token)
+    return shielded, originals

@@ -1,0 +1,92 @@
+"""JAX for the command line: its persistent compilation cache, set up quietly.
+
+The cache lives in `$XDG_CACHE_HOME/fitshade/jax` (default `~/.cache/...`); a second
+run then loads a fit's compiled code instead of compiling it again, and the traced
+fits in `.../fitshade/traced` let it skip tracing too. This is set here, never at
+library import. A cache is only a saving of time: a folder that cannot be used
+turns it off for the run with one line on stderr, and a damaged entry (which JAX
+reports with a warning per entry and per run) is recompiled without a word.
+"""
+
+import logging
+import os
+import tempfile
+import warnings
+
+from .errors import report
+
+_JAX_CACHE_LOGGERS = ("jax._src.compilation_cache", "jax._src.compiler",
+                      "jax._src.lru_cache")
+
+
+def cache_base() -> str:
+    """`$XDG_CACHE_HOME/fitshade`, or `~/.cache/fitshade`."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
+        os.path.expanduser("~"), ".cache"
+    )
+    return os.path.join(base, "fitshade")
+
+
+def cache_disabled(no_cache: bool) -> bool:
+    """`--no-cache` or `FITSHADE_NO_CACHE` set (to anything but 0)."""
+    return no_cache or os.environ.get("FITSHADE_NO_CACHE", "") not in ("", "0")
+
+
+def configure_jax(no_cache: bool):
+    """Import JAX, with its persistent compilation cache unless turned off."""
+    import jax
+
+    if cache_disabled(no_cache):
+        return jax
+    base = cache_base()
+    folder = os.path.join(base, "jax")
+    problem = unusable(folder)
+    if problem is not None:
+        report(f"cache {folder}: {problem}; running without it")
+        return jax
+    _silence_cache_warnings()
+    jax.config.update("jax_compilation_cache_dir", folder)
+    # Cache even quick compilations: every one of them repeats on each run.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    from .. import _exported
+
+    traced = os.path.join(base, "traced")
+    if unusable(traced) is None:
+        _exported.enable(traced)
+    return jax
+
+
+def unusable(folder: str) -> str | None:
+    """Why `folder` cannot hold a cache (made if missing), or None if it can: it
+    must be a folder we can list, and create and remove files in."""
+    try:
+        os.makedirs(folder, exist_ok=True)
+        os.listdir(folder)
+        handle, probe = tempfile.mkstemp(dir=folder, prefix=".probe-")
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    return None
+
+
+class _CacheWarnings(logging.Filter):
+    """Drops JAX's log records about its compilation cache below errors."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR
+
+
+def _silence_cache_warnings() -> None:
+    # JAX reports an unreadable or unwritable entry with warnings.warn and goes
+    # on to compile; the entry is then written again.
+    for verb in ("reading", "writing"):
+        warnings.filterwarnings(
+            "ignore", message=f"Error {verb} persistent compilation cache entry",
+        )
+    warnings.filterwarnings("ignore", message="Cache value for key .* exceeds")
+    for name in _JAX_CACHE_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _CacheWarnings) for f in logger.filters):
+            logger.addFilter(_CacheWarnings())

@@ -1,0 +1,351 @@
+"""The parser: every command's options and help texts.
+
+Options that take a value are remembered (`value_options`), so that a value
+starting with a minus sign (`--light -0.3,0.4,1`) can be joined to its option before
+argparse sees it. The parser raises `Failure` for a usage error instead of printing
+and exiting, so that `main` reports it in one line.
+"""
+
+import argparse
+import re
+import sys
+
+from .. import __version__
+from ..solvers import SOLVER_NAMES
+from . import arguments
+from .errors import ExitRequest, Failure
+from .render import BYTES_PER_SAMPLE, MAX_RENDER_SAMPLES
+
+# The models' names, without importing JAX; `fitshade.models.model_named` maps them
+# to the models (the tests check that the two agree).
+MODEL_NAMES = ("phong", "blinn")
+DEFAULT_MAX_PIXELS = 50_000_000
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    def __init__(self, prog):
+        super().__init__(prog, max_help_position=30)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors raised, not printed and exited; it remembers
+    its options (`options`) and those that take a value (`value_options`)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.options: set[str] = {"-h", "--help"}
+        self.value_options: set[str] = set()
+
+    def add(self, *names, **kwargs):
+        """`add_argument`, remembering the option names."""
+        action = self.add_argument(*names, **kwargs)
+        self.options.update(action.option_strings)
+        if action.option_strings and action.nargs is None and kwargs.get(
+            "action"
+        ) in (None, "store"):
+            self.value_options.update(action.option_strings)
+        return action
+
+    def add_command(self, commands, name, **kwargs) -> "Parser":
+        """A subcommand's parser (from `commands`, this parser's subparsers), which
+        records its options in this parser's sets."""
+        command = commands.add_parser(name, formatter_class=_Formatter,
+                                      allow_abbrev=False, **kwargs)
+        command.options = self.options
+        command.value_options = self.value_options
+        return command
+
+    def error(self, message):
+        raise Failure(*_where(message))
+
+    def exit(self, status=0, message=None):
+        if message:
+            sys.stderr.write(message)
+        raise ExitRequest(status)
+
+
+def _where(message):
+    """argparse's message as `(where, problem)`."""
+    match = re.fullmatch(r"argument ([^:]+): (.*)", message)
+    if match:
+        names, problem = match.groups()
+        where = next((n for n in names.split("/") if n.startswith("--")),
+                     names.split("/")[0])
+        if where == "COMMAND":
+            where = ""
+            problem = problem.replace("invalid choice", "unknown command")
+        choice = re.fullmatch(r"invalid choice: (.*) \(choose from (.*)\)", problem)
+        if choice:
+            options = choice.group(2).replace("'", "")
+            problem = f"unknown value {choice.group(1)} (choose from {options})"
+        if problem == "expected one argument":
+            problem = "needs a value"
+        return where, problem
+    match = re.fullmatch(r"the following arguments are required: (.*)", message)
+    if match:
+        first = match.group(1).split(", ")[0]
+        where = next((n for n in first.split("/") if n.startswith("--")), first)
+        return where, "is required"
+    match = re.fullmatch(r"unrecognized arguments: (.*)", message)
+    if match:
+        first = match.group(1).split()[0]
+        kind = "unknown option" if first.startswith("-") else "unexpected argument"
+        return first, f"{kind} (see --help)"
+    return "", message
+
+
+
+_DESCRIPTION = """\
+Phong and Blinn specular models: render shiny spheres, recover shininess (the
+exponent alpha) and specular colour from images of spheres, and convert exponents
+between the two models.
+
+Conventions: eye space as in OpenGL (+x right, +y up, +z towards the viewer); the
+camera is orthographic, so the view direction is (0, 0, 1). A light X,Y,Z is the
+direction from the surface towards a directional light (any length). Image
+coordinates are pixels, x right and y down, pixel centres at (column + 0.5,
+row + 0.5); a sphere CX,CY,R is its outline's centre and radius in those units.
+Colours are linear radiance.
+"""
+
+_EPILOG = """\
+commands:
+  demo      render a sphere, fit both models to it, write fitshade-demo.png
+  render    render a Phong or Blinn sphere to a PNG or OpenEXR file
+  fit       recover alpha and the colours from images of spheres
+  convert   the Blinn exponent that matches a Phong one, and back
+  bench     speed and accuracy of the solvers
+
+examples:
+  fitshade demo
+  fitshade render -o ball.png --alpha 40 --specular 0.6,0.5,0.3
+  fitshade fit ball.png
+  fitshade convert --alpha 20 --light-angle 30
+
+exit status: 0 success; 2 bad usage or bad input (one line on stderr naming the
+file or flag); 3 a fit ran but did not converge or alpha is not identifiable.
+Run 'fitshade COMMAND --help' for a command's options.
+"""
+
+_FIT_DESCRIPTION = """\
+Fit the specular exponent alpha, the specular, diffuse and ambient colours and
+(with --light auto) the light direction to each image of a sphere.
+
+The image model is, per linear pixel on the sphere,
+  ambient + diffuse*max(N.L, 0) + specular*lobe,
+with Phong's lobe max(R.V, 0)^alpha or Blinn's max(N.H, 0)^alpha, and no specular
+term where N.L <= 0. Reported colours are radiance: specular and diffuse are ks and
+kd times the light colour, ambient is the ambient radiance.
+
+Inputs: PNG (8 or 16 bit, read at full precision; greyscale as grey RGB) and
+OpenEXR (linear float). With --colorspace auto a PNG's sRGB or gAMA chunk decides
+(gAMA 1.0 means linear, no chunk means sRGB); OpenEXR is linear. An alpha channel
+is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped at
+the top code value (any channel) and pixels on the sphere's outline do not either.
+The sphere must lie wholly inside the image, on a uniform background.
+"""
+
+_FIT_EPILOG = """\
+output: a summary per image, or with --json one JSON object per line (JSON
+Lines) with the fields image, model, alpha, alpha_stderr, specular [r,g,b],
+diffuse [r,g,b], ambient [r,g,b], light [x,y,z] (unit), sphere [cx,cy,r],
+colorspace, rms, converged, identifiable, solver, steps, seconds, and also
+specular_stderr, diffuse_stderr, ambient_stderr, pixels, clipped, light_auto,
+sphere_auto. -o writes the same JSON Lines to a file (whatever --json says).
+
+exit status: 0 every fit converged; 3 a fit ran but did not converge or alpha is
+not identifiable (no highlight visible); 2 bad usage or a bad file (reported on
+stderr; the other files are still fitted).
+
+examples:
+  fitshade fit ball.png
+  fitshade fit shots/*.png --json > fits.jsonl
+  fitshade fit ball.png --model blinn --light -0.3,0.4,1 --sphere 128,128,115
+  fitshade fit render.exr --solver dogleg -o results.jsonl
+"""
+
+_RENDER_DESCRIPTION = """\
+Render one sphere under a directional light with the orthographic camera:
+  pixel = ambient*diffuse + light_colour*(diffuse*max(N.L, 0) + specular*lobe)
+on the sphere and the background colour elsewhere, averaged over K x K samples per
+pixel (anti-aliased edges). The file type follows OUT's extension: .png (8 or 16
+bit, sRGB or linear) or .exr (linear float; --bits and --colorspace do not apply).
+PNG values are clipped to [0, 1].
+"""
+
+_RENDER_EPILOG = """\
+examples:
+  fitshade render -o ball.png
+  fitshade render -o ball16.png --bits 16 --colorspace linear --alpha 200
+  fitshade render -o blinn.exr --model blinn --alpha 80 --light 0.5,0.5,1
+  fitshade render -o wide.png --size 320x200 --sphere 200,90,70 --background 0.2
+"""
+
+_CONVERT_DESCRIPTION = """\
+The exponent of one model whose lobe best matches the other's, for a light at
+--light-angle degrees from the viewer: a least-squares fit of the target lobe (with
+a free brightness) to the source lobe over a sphere. Shown beside the folklore rule
+(Blinn alpha = 4 x Phong alpha) and the large-alpha law 4*cos(theta/2), with the
+rms mismatch of the two lobes (for a lobe peak of 1).
+"""
+
+_CONVERT_EPILOG = """\
+examples:
+  fitshade convert --alpha 20
+  fitshade convert --alpha 20 --light-angle 45
+  fitshade convert --alpha 150 --from blinn --to phong --json
+"""
+
+_DEMO_DESCRIPTION = """\
+Render a built-in Phong sphere, save it as an 8-bit sRGB PNG and read it back, find
+the sphere and the light in it, fit Phong and Blinn, and print the true and fitted
+exponents and specular colours. Writes fitshade-demo.png: target | Phong fit |
+Blinn fit | the difference of the two fits x10.
+"""
+
+
+def _cache_option(parser):
+    parser.add(
+        "--no-cache", action="store_true",
+        help="do not keep compiled code and traced fits in $XDG_CACHE_HOME/fitshade "
+        "(also FITSHADE_NO_CACHE=1); with them a second run starts seconds sooner",
+    )
+
+
+def build_parser(bench=False):
+    parser = Parser(prog="fitshade", description=_DESCRIPTION, epilog=_EPILOG,
+                    formatter_class=_Formatter, allow_abbrev=False)
+    parser.add("--version", action="version", version=f"fitshade {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    demo = parser.add_command(
+        commands, "demo", help="render, fit and compare on a built-in sphere",
+        description=_DEMO_DESCRIPTION,
+    )
+    demo.add("--out", metavar="DIR", default=".",
+             help="folder for fitshade-demo.png (default: the current folder)")
+    _cache_option(demo)
+
+    render = parser.add_command(
+        commands, "render", help="render a sphere to an image file",
+        description=_RENDER_DESCRIPTION, epilog=_RENDER_EPILOG,
+    )
+    render.add("-o", "--out", metavar="OUT", required=True,
+               help="the image to write: .png or .exr")
+    render.add("--model", choices=MODEL_NAMES, default="phong",
+               help="specular lobe (default: phong)")
+    render.add("--alpha", type=arguments.exponent, default=30.0, metavar="A",
+               help="shininess exponent, > 0 (default: 30)")
+    render.add("--specular", type=arguments.colour, default=(0.5, 0.5, 0.5),
+               metavar="S|R,G,B", help="specular reflectance ks (default: 0.5)")
+    render.add("--diffuse", type=arguments.colour, default=(0.5, 0.3, 0.2),
+               metavar="D|R,G,B",
+               help="diffuse reflectance kd (default: 0.5,0.3,0.2)")
+    render.add("--ambient", type=arguments.non_negative, default=0.05, metavar="A",
+               help="ambient light level; the ambient radiance is A*kd "
+               "(default: 0.05)")
+    render.add("--light", type=arguments.direction, default=(-0.3, 0.4, 1.0),
+               metavar="X,Y,Z",
+               help="direction towards the light, eye space (default: -0.3,0.4,1: "
+               "upper left, in front)")
+    render.add("--light-colour", type=arguments.colour, default=(1.0, 1.0, 1.0),
+               metavar="R,G,B", help="multiplies diffuse and specular (default: 1,1,1)")
+    render.add("--size", type=arguments.size, default=(256, 256),
+               metavar="W[xH]",
+               help="image size in pixels (default: 256); W x H x K x K may be at "
+               f"most {MAX_RENDER_SAMPLES:,} samples (about "
+               f"{MAX_RENDER_SAMPLES * BYTES_PER_SAMPLE / 2**30:.1f} GiB of working "
+               "memory)")
+    render.add("--sphere", type=arguments.sphere_values, default=None,
+               metavar="CX,CY,R",
+               help="outline centre and radius in pixels (default: centred, radius "
+               "0.45 x the shorter side)")
+    render.add("--background", type=arguments.colour, default=(0.0, 0.0, 0.0),
+               metavar="R,G,B", help="linear colour around the sphere (default: 0,0,0)")
+    render.add("--colorspace", choices=("srgb", "linear"), default="srgb",
+               help="PNG encoding (default: srgb, the exact IEC 61966-2-1 curve)")
+    render.add("--bits", type=int, choices=(8, 16), default=8,
+               help="PNG bit depth (default: 8)")
+    render.add("--supersample", type=arguments.count(1, 16), default=4, metavar="K",
+               help="K x K samples per pixel (default: 4)")
+    _cache_option(render)
+
+    fit = parser.add_command(
+        commands, "fit", help="fit alpha and colours to images of spheres",
+        description=_FIT_DESCRIPTION, epilog=_FIT_EPILOG,
+    )
+    fit.add_argument("images", nargs="+", metavar="IMAGE",
+                     help="PNG or OpenEXR files")
+    fit.add("--model", choices=MODEL_NAMES + ("auto",), default="phong",
+            help="specular lobe to fit (default: phong), or auto: the one the image "
+            "supports, by BIC (see the selection field of --json)")
+    fit.add("--supersample", type=arguments.count(1, 8), default=2, metavar="K",
+            help="model each pixel as the mean of KxK samples, as anti-aliased "
+            "renders and camera pixels are (default: 2; 1 samples pixel centres, "
+            "faster, but reads a narrow highlight as too broad)")
+    fit.add("--free", choices=("rgb", "grey", "auto"), default="rgb",
+            help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
+            "grey (one specular value for all channels), or auto: grey or RGB "
+            "specular and ambient free or zero, as the image supports, by BIC")
+    fit.add("--light", type=arguments.light, default="auto", metavar="X,Y,Z|auto",
+            help="direction towards the light, held fixed; or auto (default): "
+            "estimated from the highlight or the shading, then fitted with the rest")
+    fit.add("--sphere", type=arguments.sphere, default="auto", metavar="CX,CY,R|auto",
+            help="outline centre and radius in pixels; or auto (default): found "
+            "from the silhouette")
+    fit.add("--colorspace", choices=("auto", "srgb", "linear"), default="auto",
+            help="how to decode integer pixels (default: auto, from the file)")
+    fit.add("--solver", choices=SOLVER_NAMES, default="dogleg",
+            help="optimistix solver: dogleg (default), lm (Levenberg-Marquardt), "
+            "gauss-newton, bfgs, nelder-mead")
+    fit.add("--max-steps", type=arguments.count(1, 100000), default=256,
+            metavar="N", help="solver step limit (default: 256)")
+    fit.add("--max-pixels", type=arguments.count(1, 2**62),
+            default=DEFAULT_MAX_PIXELS, metavar="N",
+            help="refuse images of more than N pixels, checked from the file's header "
+            f"before decoding (default: {DEFAULT_MAX_PIXELS:,})")
+    fit.add("--json", action="store_true",
+            help="print one JSON object per image per line")
+    fit.add("-o", "--output", metavar="RESULTS",
+            help="also write the results as JSON Lines to this file (atomically)")
+    _cache_option(fit)
+
+    convert = parser.add_command(
+        commands, "convert", help="convert an exponent between Phong and Blinn",
+        description=_CONVERT_DESCRIPTION, epilog=_CONVERT_EPILOG,
+    )
+    convert.add("--alpha", type=arguments.exponent, required=True, metavar="A",
+                help="the exponent to convert, > 0")
+    convert.add("--from", dest="source", choices=MODEL_NAMES, default="phong",
+                help="its model (default: phong)")
+    convert.add("--to", dest="target", choices=MODEL_NAMES, default="blinn",
+                help="the model to match (default: blinn)")
+    convert.add("--light-angle", type=arguments.angle, default=0.0, metavar="DEG",
+                help="angle between light and viewer in degrees, 0 to < 90 "
+                "(default: 0)")
+    convert.add("--json", action="store_true",
+                help="print the result as one JSON object")
+    _cache_option(convert)
+
+    bench_parser = parser.add_command(
+        commands, "bench", help="benchmark the solvers (speed and accuracy charts)",
+        description="Benchmark fitshade's solvers: a speed-versus-accuracy chart "
+        "and a stability map.",
+    )
+    if bench:
+        bench_module().add_arguments(bench_parser)
+    return parser
+
+
+def bench_module():
+    try:
+        import fitshade.bench as bench
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.startswith("fitshade.bench"):
+            raise Failure("bench", "not available in this installation "
+                          "(fitshade.bench is missing)") from None
+        raise
+    if not (hasattr(bench, "add_arguments") and hasattr(bench, "run")):
+        raise Failure("bench", "not available yet (fitshade.bench is incomplete)")
+    return bench
+

@@ -1,0 +1,185 @@
+"""One image made ready to fit: read, checked, its sphere, light and the pixels
+left out.
+
+NumPy only (JAX is not needed until the fit). Every problem is a `Failure` naming
+the file, so that `fit` reports it in one line and goes on with the other files.
+"""
+
+import dataclasses
+import inspect
+import math
+import time
+
+import numpy as np
+
+from ..detect import DetectionError, estimate_light, find_sphere
+from ..images import ImageError, LoadedImage, read_image
+from .arguments import MIN_SIDE
+from .errors import Failure, report
+from .records import fmt
+
+MIN_RADIUS = 3.0
+MIN_PIXELS = 20  # usable sphere pixels a fit needs
+AUTO_MARGIN = 1.5  # px left out inside a detected outline, for its uncertainty
+_OTHER_SPHERE_GAP = 2.0  # px beyond a found outline where another object starts
+_MAX_SPHERES = 16  # counted at most, for the note about them
+
+# `read_image` checks `max_pixels` from the file's header where it takes it.
+_READ_CHECKS_SIZE = "max_pixels" in inspect.signature(read_image).parameters
+
+
+@dataclasses.dataclass
+class PreparedImage:
+    """One image, read and checked, with its sphere, light and excluded pixels."""
+
+    path: str
+    loaded: LoadedImage
+    sphere: tuple  # (cx, cy, r) in pixels
+    light: tuple  # unit (x, y, z): given, or the estimate the fit starts from
+    exclude: np.ndarray  # (H, W) bool: clipped, partly covered, near a found outline
+    clipped: int  # clipped pixels on the sphere
+    seconds: float  # spent reading and preparing it
+
+
+def prepare_image(path, args) -> PreparedImage:
+    """Read `path` and make it ready to fit with the options in `args`.
+
+    **Raises:**
+
+    `Failure` naming the file for an unreadable or unsuitable image, one too
+    large for `--max-pixels`, or one that does not fit in memory.
+    """
+    started = time.perf_counter()
+    try:
+        prepared = _prepare(path, args)
+    except MemoryError:
+        raise Failure(path, "out of memory while reading it") from None
+    prepared.seconds = time.perf_counter() - started
+    return prepared
+
+
+def _read(path, args) -> LoadedImage:
+    try:
+        if _READ_CHECKS_SIZE:
+            return read_image(path, args.colorspace, max_pixels=args.max_pixels)
+        loaded = read_image(path, args.colorspace)
+    except ImageError as exc:
+        raise Failure("", str(exc)) from None
+    height, width = loaded.shape
+    if width * height > args.max_pixels:
+        raise Failure(path, f"{width}x{height} is {width * height:,} pixels, more "
+                      f"than --max-pixels {args.max_pixels:,}")
+    return loaded
+
+
+def _prepare(path, args) -> PreparedImage:
+    loaded = _read(path, args)
+    height, width = loaded.shape
+    if min(width, height) < MIN_SIDE:
+        raise Failure(path, f"image is too small to hold a sphere ({width}x{height})")
+    image = loaded.linear
+    if float(image.max()) <= 0:
+        raise Failure(path, "image is all black")
+    if np.all(loaded.clipped):
+        raise Failure(path, "image is all white (every pixel is saturated)")
+    exclude = loaded.clipped.copy()
+    if loaded.coverage is not None:
+        exclude |= loaded.coverage < 1
+    if args.sphere == "auto":
+        sphere = _find_sphere(path, image, loaded.coverage)
+    else:
+        sphere = args.sphere
+        _check_inside(path, sphere, width, height)
+    distance = _distance(sphere, width, height)
+    cx, cy, r = sphere
+    if args.sphere == "auto":
+        # The detected outline is good to a few tenths of a pixel; stay clear of it.
+        exclude |= distance > r - AUTO_MARGIN
+    on_sphere = distance < r - 1
+    usable = int(np.count_nonzero(on_sphere & ~exclude))
+    clipped = int(np.count_nonzero(on_sphere & loaded.clipped))
+    if usable < MIN_PIXELS:
+        why = f", {clipped} of them clipped" if clipped else ""
+        raise Failure(path, f"too few usable pixels on the sphere ({usable}{why})")
+    if args.light == "auto":
+        try:
+            light = estimate_light(image, sphere, clipped=loaded.clipped)
+        except DetectionError as exc:
+            raise Failure(path, str(exc)) from None
+    else:
+        norm = math.sqrt(sum(c * c for c in args.light))
+        light = tuple(c / norm for c in args.light)
+    return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0)
+
+
+def _distance(sphere, width, height) -> np.ndarray:
+    """Each pixel centre's distance from the sphere's centre, in pixels."""
+    cx, cy, _ = sphere
+    x = np.arange(width) + 0.5 - cx
+    y = np.arange(height) + 0.5 - cy
+    return np.hypot(x[None, :], y[:, None])
+
+
+def _find_sphere(path, image, coverage):
+    """The largest sphere in the image; a one-line note when there are others."""
+    try:
+        sphere = find_sphere(image, coverage=coverage)
+    except DetectionError as exc:
+        raise Failure(path, str(exc)) from None
+    others = count_other_spheres(image, coverage, sphere)
+    if others:
+        more = "+" if others + 1 >= _MAX_SPHERES else ""
+        report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
+               f"the largest, {fmt(sphere, 1)}")
+    return sphere
+
+
+def count_other_spheres(image, coverage, sphere) -> int:
+    """How many more spheres `find_sphere` finds once `sphere` is painted over
+    with the background (at most `_MAX_SPHERES - 1`).
+
+    Only where something outside `sphere` stands out from the background, by the
+    same measure as `find_sphere`'s (a level read off the image's border), is the
+    search repeated, so that an image of one sphere costs one pass over it.
+    """
+    height, width = image.shape[:2]
+    image = np.asarray(image, dtype=np.float64)
+    frame = np.concatenate([image[:2].reshape(-1, 3), image[-2:].reshape(-1, 3),
+                            image[:, :2].reshape(-1, 3), image[:, -2:].reshape(-1, 3)])
+    background = np.median(frame, axis=0)
+    sigma = float(np.median(np.linalg.norm(frame - background, axis=-1))) / 1.54
+    silhouette = coverage is not None and np.any(coverage < 0.5)
+    found = 0
+    while found < _MAX_SPHERES - 1:
+        outside = _distance(sphere, width, height) > sphere[2] + _OTHER_SPHERE_GAP
+        if silhouette:
+            stray = outside & (coverage >= 0.5)
+        else:
+            contrast = np.linalg.norm(image - background, axis=-1)
+            threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
+            stray = outside & (contrast > threshold)
+        if np.count_nonzero(stray) < MIN_PIXELS:
+            return found
+        image = np.where(outside[..., None], image, background)
+        if silhouette:
+            coverage = np.where(outside, coverage, 0)
+        try:
+            sphere = find_sphere(image, coverage=coverage if silhouette else None)
+        except DetectionError:
+            return found
+        found += 1
+    return found
+
+
+def _check_inside(path, sphere, width, height):
+    cx, cy, r = sphere
+    if r < MIN_RADIUS:
+        raise Failure(path, f"--sphere radius {r:g} is too small (at least "
+                      f"{MIN_RADIUS:g} px)")
+    if cx + r <= 0 or cy + r <= 0 or cx - r >= width or cy - r >= height:
+        raise Failure(path, f"--sphere {fmt(sphere, 1)} lies outside the "
+                      f"{width}x{height} image")
+    tol = 0.5
+    if cx - r < -tol or cy - r < -tol or cx + r > width + tol or cy + r > height + tol:
+        raise Failure(path, f"--sphere {fmt(sphere, 1)} reaches outside the "
+                      f"{width}x{height} image")
