@@ -28,8 +28,8 @@ def _float32(value: float, text) -> float:
         )
     if value != 0 and abs(value) < FLOAT32_TINY:
         raise argparse.ArgumentTypeError(
-            f"{text!r} underflows to 0 in float32 (use 0 or at least "
-            f"{FLOAT32_TINY:.2g} in magnitude)"
+            f"{text!r} underflows to 0 in float32 (the smallest magnitude is "
+            f"{FLOAT32_TINY:.2g})"
         )
     return struct.unpack("f", struct.pack("f", value))[0]
 

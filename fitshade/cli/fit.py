@@ -13,6 +13,7 @@ import json
 import sys
 import time
 
+from . import progress
 from .errors import (
     EXIT_BROKEN_PIPE,
     EXIT_OK,
@@ -39,10 +40,8 @@ class _Run:
     def __init__(self, args):
         self.args = args
         self.stdout = Stdout()
-        self.progress = Progress(
-            len(args.images),
-            sys.stderr.isatty() and not (args.json and not sys.stdout.isatty()),
-        )
+        self.progress = Progress(len(args.images), progress.wanted(
+            args.json, sys.stdout.isatty(), sys.stderr.isatty()))
         self.records: list[dict] = []
         self.bad = 0
         self.context = None  # the JAX objects, made when the first image is ready

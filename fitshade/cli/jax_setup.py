@@ -5,11 +5,14 @@ run then loads a fit's compiled code instead of compiling it again, and the trac
 fits in `.../fitshade/traced` let it skip tracing too. This is set here, never at
 library import. A cache is only a saving of time: a folder that cannot be used
 turns it off for the run with one line on stderr, and a damaged entry (which JAX
-reports with a warning per entry and per run) is recompiled without a word.
+reports with a warning per entry and per run, and never replaces) is removed and
+compiled again without a word.
 """
 
+import glob
 import logging
 import os
+import re
 import tempfile
 import warnings
 
@@ -44,7 +47,7 @@ def configure_jax(no_cache: bool):
     if problem is not None:
         report(f"cache {folder}: {problem}; running without it")
         return jax
-    _silence_cache_warnings()
+    _quieten_cache(folder)
     jax.config.update("jax_compilation_cache_dir", folder)
     # Cache even quick compilations: every one of them repeats on each run.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -78,15 +81,44 @@ class _CacheWarnings(logging.Filter):
         return record.levelno >= logging.ERROR
 
 
-def _silence_cache_warnings() -> None:
-    # JAX reports an unreadable or unwritable entry with warnings.warn and goes
-    # on to compile; the entry is then written again.
-    for verb in ("reading", "writing"):
-        warnings.filterwarnings(
-            "ignore", message=f"Error {verb} persistent compilation cache entry",
-        )
-    warnings.filterwarnings("ignore", message="Cache value for key .* exceeds")
+# JAX's words for an entry it could not use; it then compiles again, but never
+# replaces the entry (it writes only where no file is), so it is removed here.
+_DAMAGED = re.compile(r"Error reading persistent compilation cache entry for "
+                      r"'([^']+)'")
+_QUIET = re.compile(r"Error writing persistent compilation cache entry|"
+                    r"Cache value for key .* exceeds")
+
+
+def _quieten_cache(folder: str) -> None:
+    """No warnings from JAX's cache; a damaged entry is removed, so that this
+    run's compilation writes it anew."""
+    # Every one of them reaches `show` below, none is turned into an error.
+    warnings.filterwarnings(
+        "always", message="Error (reading|writing) persistent compilation cache")
+    warnings.filterwarnings("always", message="Cache value for key")
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        damaged = _DAMAGED.match(text)
+        if damaged:
+            _remove_entries(folder, damaged.group(1))
+        elif not _QUIET.match(text):
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
     for name in _JAX_CACHE_LOGGERS:
         logger = logging.getLogger(name)
         if not any(isinstance(f, _CacheWarnings) for f in logger.filters):
             logger.addFilter(_CacheWarnings())
+
+
+def _remove_entries(folder: str, name: str) -> None:
+    """Remove the cache's entries for the computation called `name` (the damaged
+    one among them; the others are compiled again when next needed)."""
+    for path in glob.glob(os.path.join(glob.escape(folder),
+                                       f"{glob.escape(name)}-*")):
+        try:
+            os.unlink(path)
+        except OSError:
+            pass

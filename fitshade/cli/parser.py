@@ -300,7 +300,7 @@ def build_parser(bench=False):
             "gauss-newton, bfgs, nelder-mead")
     fit.add("--max-steps", type=arguments.count(1, 100000), default=256,
             metavar="N", help="solver step limit (default: 256)")
-    fit.add("--max-pixels", type=arguments.count(1, 2**62),
+    fit.add("--max-pixels", type=arguments.count(1, 10**12),
             default=DEFAULT_MAX_PIXELS, metavar="N",
             help="refuse images of more than N pixels, checked from the file's header "
             f"before decoding (default: {DEFAULT_MAX_PIXELS:,})")

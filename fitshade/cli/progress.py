@@ -7,11 +7,17 @@ import time
 from .errors import escaped
 
 
+def wanted(json_output: bool, stdout_is_terminal: bool,
+           stderr_is_terminal: bool) -> bool:
+    """A bar goes to a terminal's stderr, and not while JSON goes to a pipe or a
+    file (a script is reading, and a person is not watching)."""
+    return stderr_is_terminal and not (json_output and not stdout_is_terminal)
+
+
 class Progress:
     """`[#####.....] 12/40  3.1 images/s  ETA 9 s  name.png` on stderr.
 
-    Shown only when `enabled` (the caller decides: stderr is a terminal, and
-    `--json` does not go to a pipe) and for more than one image. `clear` before
+    Shown only when `enabled` (see `wanted`) and for more than one image. `clear` before
     writing anything else to the terminal.
     """
 

@@ -1,0 +1,348 @@
+"""The command line when things go wrong: outputs that name inputs, closed pipes,
+numbers float32 cannot hold, renders too large for memory, odd file names, files
+too large or out of memory, damaged caches, two spheres in one image.
+
+Fits run in this process where they can (one image shape for the whole module, so
+JAX compiles the fit once); the broken pipe and the caches need a process of their
+own.
+"""
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import data_synth as ds
+import fitshade
+from fitshade import cli
+from fitshade.cli import parser, prepare, progress
+from fitshade.detect import find_sphere
+from fitshade.images import read_image
+from fitshade.models import MODELS
+from fitshade.solvers import BENCH_SOLVER_NAMES, SOLVER_NAMES, solver_named
+
+SIZE = 96  # the shape of every fitted image here
+SPHERE = (48.0, 48.0, 40.0)
+LIGHT = (-0.3, 0.4, 1.0)
+GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LIGHT))]
+
+
+@pytest.fixture(autouse=True)
+def _no_cache(monkeypatch):
+    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
+
+
+def run(capsys, *argv):
+    status = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def one_line(err, *words):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("fitshade: ") and "Traceback" not in err
+    for word in words:
+        assert word in lines[0], (word, lines[0])
+
+
+def _ball(folder, name, alpha=30.0, **params):
+    case = ds.make_case(name.removesuffix(".png"), size=SIZE, alpha=alpha,
+                        sphere=SPHERE, light=LIGHT, ambient=0.02, **params)
+    path = os.path.join(folder, name)
+    ds.write_png(path, case.codes)
+    return path
+
+
+@pytest.fixture(scope="module")
+def balls(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("balls")
+    return [_ball(folder, f"ball{k}.png", alpha=a)
+            for k, a in enumerate((20.0, 40.0, 80.0))]
+
+
+def _console(*argv, env=None, **kwargs):
+    return subprocess.run([sys.executable, "-m", "fitshade", *map(str, argv)],
+                          capture_output=True, text=True, timeout=300, env=env,
+                          **kwargs)
+
+
+# ------------------------------------------------------------ -o and the inputs
+
+
+def test_output_that_names_an_input_is_refused(balls, tmp_path, capsys, monkeypatch):
+    with open(balls[0], "rb") as f:
+        original = f.read()
+    link = tmp_path / "link.png"
+    link.symlink_to(balls[0])
+    monkeypatch.chdir(os.path.dirname(balls[0]))
+    for output in (balls[0], "./" + os.path.basename(balls[0]), link):
+        status, out, err = run(capsys, "fit", balls[1], balls[0], "-o", output)
+        assert status == 2 and out == ""
+        one_line(err, "-o", "input")
+    with open(balls[0], "rb") as f:
+        assert f.read() == original
+
+
+def test_fit_batch_gets_every_image_of_the_scene_at_once(balls, tmp_path, capsys,
+                                                        monkeypatch):
+    calls = []
+    real = fitshade.fit_batch
+
+    def counting(images, *args, **kwargs):
+        calls.append(len(images))
+        return real(images, *args, **kwargs)
+
+    monkeypatch.setattr(fitshade, "fit_batch", counting)
+    results = tmp_path / "r.jsonl"
+    status, out, err = run(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    assert status == 0, err
+    assert calls == [len(balls)]
+    records = [json.loads(line) for line in out.splitlines()]
+    assert [r["image"] for r in records] == balls
+    for record, alpha in zip(records, (20.0, 40.0, 80.0)):
+        assert abs(record["alpha"] / alpha - 1) < 0.03
+    assert [json.loads(line) for line in results.read_text().splitlines()] == records
+
+
+def test_out_of_memory_is_that_files_error(balls, tmp_path, capsys, monkeypatch):
+    """A MemoryError reading one file, and one fitting another (the batch then
+    fits image by image): those two are errors, the third is fitted and written."""
+    read = prepare.read_image
+
+    def reading(path, *args, **kwargs):
+        if path == balls[0]:
+            raise MemoryError
+        return read(path, *args, **kwargs)
+
+    def batch_out_of_memory(*args, **kwargs):
+        raise MemoryError
+
+    single = fitshade.fit
+    calls = []
+
+    def first_out_of_memory(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise MemoryError
+        return single(*args, **kwargs)
+
+    monkeypatch.setattr(prepare, "read_image", reading)
+    monkeypatch.setattr(fitshade, "fit_batch", batch_out_of_memory)
+    monkeypatch.setattr(fitshade, "fit", first_out_of_memory)
+    results = tmp_path / "r.jsonl"
+    status, out, err = run(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in err
+    assert balls[0] in lines[0] and "out of memory while reading" in lines[0]
+    assert balls[1] in lines[1] and "out of memory while fitting" in lines[1]
+    written = [json.loads(line) for line in results.read_text().splitlines()]
+    assert [r["image"] for r in written] == [balls[2]]
+    assert [json.loads(line) for line in out.splitlines()] == written
+
+
+def test_closed_stdout_still_writes_the_results(balls, tmp_path):
+    """`fitshade fit ... --json -o r.jsonl | head -1`: the reader leaves after one
+    line; -o still gets every record, and the exit is the quiet broken-pipe one."""
+    results = tmp_path / "r.jsonl"
+    with subprocess.Popen(
+        [sys.executable, "-m", "fitshade", "fit", *balls, "--json", "-o", results],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, FITSHADE_NO_CACHE="1"),
+    ) as process:
+        first = json.loads(process.stdout.readline())
+        process.stdout.close()
+        err = process.stderr.read()
+        assert process.wait(timeout=300) == 141, err
+    assert err == ""
+    written = [json.loads(line) for line in results.read_text().splitlines()]
+    assert [r["image"] for r in written] == balls and written[0] == first
+
+
+# ----------------------------------------------------------- numbers and sizes
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["render", "-o", "x.png", "--alpha", "1e308"], ["--alpha", "overflows"]),
+        (["render", "-o", "x.png", "--alpha", "1e-300"], ["--alpha", "underflows"]),
+        (["render", "-o", "x.png", "--alpha", "1e-40"], ["--alpha", "underflows"]),
+        (["render", "-o", "x.png", "--light", "1e-300,0,1e-300"], ["--light"]),
+        (["render", "-o", "x.png", "--light", "1e-30,0,1e-30"],
+         ["--light", "zero length"]),
+        (["render", "-o", "x.png", "--light", "1e30,0,1"], ["--light", "too long"]),
+        (["render", "-o", "x.png", "--specular", "1e39"], ["--specular", "overflows"]),
+        (["render", "-o", "x.png", "--diffuse", "1,1e39,1"], ["--diffuse"]),
+        (["render", "-o", "x.png", "--ambient", "1e-320"], ["--ambient"]),
+        (["render", "-o", "x.png", "--sphere", "1e39,5,5"], ["--sphere"]),
+        (["render", "-o", "x.png", "--background", "-1e-300"], ["--background"]),
+        (["render", "-o", "x.png", "--light-colour", "1e40"], ["--light-colour"]),
+        (["fit", "x.png", "--light", "1e-300,0,1e-300"], ["--light"]),
+        (["fit", "x.png", "--sphere", "5,5,1e-39"], ["--sphere"]),
+        (["convert", "--alpha", "1e39"], ["--alpha", "overflows"]),
+        (["convert", "--alpha", "1e-39"], ["--alpha", "underflows"]),
+        (["render", "-o", "x.png", "--size", "16384"], ["--size", "samples"]),
+        (["render", "-o", "x.png", "--size", "4096", "--supersample", "4"],
+         ["--size", "--supersample"]),
+        (["fit", "x.png", "--max-pixels", "0"], ["--max-pixels"]),
+        (["fit", "x.png", "--max-pixels", "many"], ["--max-pixels", "whole number"]),
+    ],
+)
+def test_what_float32_or_memory_cannot_hold_is_refused(tmp_path, capsys,
+                                                       monkeypatch, argv, words):
+    monkeypatch.chdir(tmp_path)
+    status, out, err = run(capsys, *argv)
+    assert status == 2 and out == ""
+    one_line(err, *words)
+    assert os.listdir(tmp_path) == []
+
+
+def test_render_limit_is_in_the_help(capsys):
+    status, out, _ = run(capsys, "render", "--help")
+    assert status == 0
+    assert f"{parser.MAX_RENDER_SAMPLES:,}" in " ".join(out.split())
+
+
+def test_max_pixels_is_parsed_documented_and_applied(balls, capsys):
+    status, out, _ = run(capsys, "fit", "--help")
+    assert status == 0 and "--max-pixels N" in out and "50,000,000" in out
+    status, out, err = run(capsys, "fit", balls[0], "--max-pixels", SIZE * SIZE - 1)
+    assert status == 2 and out == ""
+    one_line(err, balls[0])
+
+
+# ------------------------------------------------------------------ file names
+
+
+def test_image_names_starting_with_a_minus(balls, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with open(balls[0], "rb") as f:
+        (tmp_path / "-x.png").write_bytes(f.read())
+    status, out, err = run(capsys, "fit", "-x.png", "--json", *GIVEN)
+    assert status == 0, err
+    assert json.loads(out)["image"] == "-x.png"
+    status, out, err = run(capsys, "fit", "--json", *GIVEN, "--", "-x.png")
+    assert status == 0, err
+    assert json.loads(out)["image"] == "-x.png"
+    # A missing one is still taken for an option; after -- it is a missing file.
+    status, _, err = run(capsys, "fit", "-y.png")
+    assert status == 2
+    one_line(err)
+    status, _, err = run(capsys, "fit", "--", "-y.png")
+    assert status == 2
+    one_line(err, "-y.png", "no such file")
+
+
+def test_control_characters_in_a_name_stay_on_one_line(tmp_path, capsys):
+    name = tmp_path / "two\nlines\x1b[31m.png"
+    name.write_text("not an image")
+    status, out, err = run(capsys, "fit", name)
+    assert status == 2 and out == ""
+    one_line(err, "two\\nlines\\x1b[31m.png")
+
+
+# ---------------------------------------------------------------------- caches
+
+
+def test_damaged_caches_cost_at_most_one_line(balls, tmp_path):
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
+    env.pop("FITSHADE_NO_CACHE", None)
+    folder = tmp_path / "fitshade" / "jax"
+    folder.parent.mkdir()
+    # A cache folder that cannot be made: one line, and the work is done.
+    folder.write_text("in the way")
+    result = _console("render", "-o", tmp_path / "a.png", "--size", 16, env=env)
+    assert result.returncode == 0, result.stderr
+    one_line(result.stderr, "cache", "without it")
+    folder.unlink()
+    # A folder of garbage, then every entry in it damaged.
+    folder.mkdir()
+    for k in range(5):
+        (folder / f"garbage-{k}").write_bytes(os.urandom(100 * k))
+    damaged = b"\x00garbage" + os.urandom(64)
+    for run_number in range(2):
+        result = _console("fit", balls[0], "--json", env=env)
+        assert result.returncode == 0, result.stderr
+        assert len(result.stderr.splitlines()) <= 1, result.stderr
+        assert json.loads(result.stdout)["converged"]
+        entries = [e for e in folder.glob("jit_*") if e.is_file()]
+        assert entries
+        # The damaged entries this run needed were written anew (the rest are
+        # compiled again when next needed).
+        assert any(e.read_bytes() != damaged for e in entries)
+        for entry in entries:
+            entry.write_bytes(damaged)
+
+
+# --------------------------------------------------------------- two spheres
+
+
+def _two_spheres(folder):
+    big = ds.make_case("big", size=SIZE, sphere=(34, 48, 26), light=LIGHT,
+                       alpha=30, ambient=0.02)
+    small = ds.make_case("small", size=SIZE, sphere=(80, 48, 12), light=LIGHT,
+                         alpha=30, ambient=0.02)
+    path = os.path.join(folder, "two.png")
+    ds.write_png(path, np.maximum(big.codes, small.codes))
+    return path
+
+
+def test_two_spheres_fit_the_largest_and_say_so(tmp_path, capsys):
+    path = _two_spheres(tmp_path)
+    image = read_image(path).linear
+    sphere = find_sphere(image)
+    assert np.allclose(sphere, (34, 48, 26), atol=0.5)
+    assert prepare.count_other_spheres(image, None, sphere) == 1
+    status, out, err = run(capsys, "fit", path, "--json")
+    assert status == 0, err
+    one_line(err, "two.png", "2 separate spheres", "largest")
+    assert np.allclose(json.loads(out)["sphere"], (34, 48, 26), atol=0.5)
+
+
+def test_one_sphere_has_no_others(balls):
+    image = read_image(balls[0]).linear
+    sphere = find_sphere(image)
+    assert prepare.count_other_spheres(image, None, sphere) == 0
+
+
+# ------------------------------------------------------------ progress, names
+
+
+def test_progress_shows_rate_and_eta(monkeypatch):
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    bar = progress.Progress(10, enabled=True)
+    bar.advance(4)
+    bar.show("dir/a.png")
+    bar.clear()
+    text = err.getvalue()
+    assert "4/10" in text and "images/s" in text and "ETA" in text and "a.png" in text
+
+
+@pytest.mark.parametrize(
+    "json_output, stdout_tty, stderr_tty, shown",
+    [(False, True, True, True), (True, True, True, True), (True, False, True, False),
+     (False, False, True, True), (False, True, False, False)],
+)
+def test_progress_only_where_a_person_watches(json_output, stdout_tty, stderr_tty,
+                                              shown):
+    assert progress.wanted(json_output, stdout_tty, stderr_tty) is shown
+
+
+def test_one_table_of_names():
+    assert set(parser.MODEL_NAMES) == set(MODELS)
+    fit_parser = parser.build_parser()._subparsers._group_actions[0].choices["fit"]
+    solver = next(a for a in fit_parser._actions if "--solver" in a.option_strings)
+    assert tuple(solver.choices) == SOLVER_NAMES
+    from fitshade.bench.methods import METHODS
+
+    used = {m.solver_name for m in METHODS if not m.is_peer}
+    assert used <= set(BENCH_SOLVER_NAMES) and set(SOLVER_NAMES) <= used
+    assert solver_named("bfgs") is solver_named("bfgs")
+    assert (solver_named("bfgs").rtol, solver_named("bfgs").atol) == (1e-5, 1e-6)
