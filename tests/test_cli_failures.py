@@ -65,6 +65,18 @@ def balls(tmp_path_factory):
             for k, a in enumerate((20.0, 40.0, 80.0))]
 
 
+@pytest.fixture(scope="module")
+def cache_home(tmp_path_factory):
+    """`XDG_CACHE_HOME` for the module's own processes: they share compilations."""
+    return tmp_path_factory.mktemp("cache")
+
+
+def _cached(cache_home):
+    env = dict(os.environ, XDG_CACHE_HOME=str(cache_home))
+    env.pop("FITSHADE_NO_CACHE", None)
+    return env
+
+
 def _console(*argv, env=None, **kwargs):
     return subprocess.run([sys.executable, "-m", "fitshade", *map(str, argv)],
                           capture_output=True, text=True, timeout=300, env=env,
@@ -146,14 +158,14 @@ def test_out_of_memory_is_that_files_error(balls, tmp_path, capsys, monkeypatch)
     assert [json.loads(line) for line in out.splitlines()] == written
 
 
-def test_closed_stdout_still_writes_the_results(balls, tmp_path):
+def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
     """`fitshade fit ... --json -o r.jsonl | head -1`: the reader leaves after one
     line; -o still gets every record, and the exit is the quiet broken-pipe one."""
     results = tmp_path / "r.jsonl"
     with subprocess.Popen(
         [sys.executable, "-m", "fitshade", "fit", *balls, "--json", "-o", results],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(os.environ, FITSHADE_NO_CACHE="1"),
+        env=_cached(cache_home),
     ) as process:
         first = json.loads(process.stdout.readline())
         process.stdout.close()
@@ -250,34 +262,40 @@ def test_control_characters_in_a_name_stay_on_one_line(tmp_path, capsys):
 # ---------------------------------------------------------------------- caches
 
 
-def test_damaged_caches_cost_at_most_one_line(balls, tmp_path):
-    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
-    env.pop("FITSHADE_NO_CACHE", None)
-    folder = tmp_path / "fitshade" / "jax"
-    folder.parent.mkdir()
-    # A cache folder that cannot be made: one line, and the work is done.
-    folder.write_text("in the way")
-    result = _console("render", "-o", tmp_path / "a.png", "--size", 16, env=env)
-    assert result.returncode == 0, result.stderr
-    one_line(result.stderr, "cache", "without it")
-    folder.unlink()
-    # A folder of garbage, then every entry in it damaged.
-    folder.mkdir()
+def test_an_unusable_cache_folder_is_one_line(tmp_path, capsys, monkeypatch):
+    from fitshade.cli import jax_setup
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("FITSHADE_NO_CACHE")
+    (tmp_path / "fitshade").mkdir()
+    (tmp_path / "fitshade" / "jax").write_text("a file in the way")
+    # The folder cannot be made: the cache is off and JAX's settings untouched.
+    jax = jax_setup.configure_jax(no_cache=False)
+    assert jax.config.jax_compilation_cache_dir is None
+    _, err = capsys.readouterr()
+    one_line(err, "cache", "without it")
+
+
+def test_damaged_caches_cost_at_most_one_line(balls, cache_home):
+    """Garbage files in the compilation cache, then its every entry damaged: each
+    run exits 0 with at most one line on stderr."""
+    folder = cache_home / "fitshade" / "jax"
+    folder.mkdir(parents=True, exist_ok=True)
     for k in range(5):
         (folder / f"garbage-{k}").write_bytes(os.urandom(100 * k))
     damaged = b"\x00garbage" + os.urandom(64)
     for run_number in range(2):
-        result = _console("fit", balls[0], "--json", env=env)
+        if run_number:
+            for entry in folder.glob("jit_*"):
+                entry.write_bytes(damaged)
+        result = _console("fit", balls[0], "--json", env=_cached(cache_home))
         assert result.returncode == 0, result.stderr
         assert len(result.stderr.splitlines()) <= 1, result.stderr
         assert json.loads(result.stdout)["converged"]
-        entries = [e for e in folder.glob("jit_*") if e.is_file()]
-        assert entries
+        entries = list(folder.glob("jit_*"))
         # The damaged entries this run needed were written anew (the rest are
         # compiled again when next needed).
         assert any(e.read_bytes() != damaged for e in entries)
-        for entry in entries:
-            entry.write_bytes(damaged)
 
 
 # --------------------------------------------------------------- two spheres
