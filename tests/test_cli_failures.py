@@ -245,7 +245,7 @@ def test_image_names_starting_with_a_minus(balls, tmp_path, capsys, monkeypatch)
     # A missing one is still taken for an option; after -- it is a missing file.
     status, _, err = run(capsys, "fit", "-y.png")
     assert status == 2
-    one_line(err)
+    one_line(err, "-y.png", "unknown option", "after --")
     status, _, err = run(capsys, "fit", "--", "-y.png")
     assert status == 2
     one_line(err, "-y.png", "no such file")

@@ -72,7 +72,12 @@ def _main(argv) -> int:
     argv = arguments.join_negative_values(argv, parser.value_options)
     argv, originals = arguments.shield_dash_files(argv, parser.options,
                                                   parser.value_options)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except Failure as failure:
+        if str(failure) != "IMAGE: is required":
+            raise
+        raise _unknown_option(argv, parser) or failure from None
     if args.command == "bench":
         from .jax_setup import configure_jax
 
@@ -94,3 +99,18 @@ def _main(argv) -> int:
     from .demo import demo_command
 
     return demo_command(args)
+
+
+def _unknown_option(argv, parser) -> Failure | None:
+    """For `fit -y.png` argparse says that IMAGE is required; the first token that
+    looks like an option but is none (nor an existing file) is the better report."""
+    for token in argv:
+        if token == "--":
+            return None
+        name = token.split("=", 1)[0]
+        if token.startswith("-") and len(token) > 1 and name not in parser.options \
+                and not arguments.looks_negative(token):
+            return Failure(token, "unknown option (see --help; put a file whose "
+                           "name starts with '-' after --)")
+    return None
+

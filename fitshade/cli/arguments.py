@@ -157,6 +157,11 @@ def count(low, high):
     return parse
 
 
+def looks_negative(token) -> bool:
+    """A value such as `-0.3,0.4,1`, not an option."""
+    return bool(_NEGATIVE.match(token))
+
+
 def join_negative_values(argv, value_options) -> list[str]:
     """`--light -0.3,0.4,1` as `--light=-0.3,0.4,1`: argparse would take the value
     for an option."""

@@ -2,6 +2,7 @@
 
 import json
 
+from .errors import EXIT_OK, EXIT_UNCONVERGED
 from .jax_setup import configure_jax
 from .records import json_float
 
@@ -54,5 +55,5 @@ def convert_command(args) -> int:
             f"  {target} alpha {folklore * args.alpha:10.4g}   folklore rule {rule}\n"
             f"  {target} alpha {law * args.alpha:10.4g}   large-alpha law {law_name}"
         )
-    return 0 if converged else 3
+    return EXIT_OK if converged else EXIT_UNCONVERGED
 
