@@ -157,6 +157,16 @@ def count(low, high):
     return parse
 
 
+def count_or_auto(low, high):
+    """`count(low, high)`, or the word auto."""
+    whole = count(low, high)
+
+    def parse(text):
+        return "auto" if text == "auto" else whole(text)
+
+    return parse
+
+
 def looks_negative(token) -> bool:
     """A value such as `-0.3,0.4,1`, not an option."""
     return bool(_NEGATIVE.match(token))

@@ -52,7 +52,7 @@ def configure_jax(no_cache: bool):
     # Cache even quick compilations: every one of them repeats on each run.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    from .. import _exported
+    from .._fit import exported as _exported
 
     traced = os.path.join(base, "traced")
     if unusable(traced) is None:

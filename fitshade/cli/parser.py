@@ -279,10 +279,12 @@ def build_parser(bench=False):
     fit.add("--model", choices=MODEL_NAMES + ("auto",), default="phong",
             help="specular lobe to fit (default: phong), or auto: the one the image "
             "supports, by BIC (see the selection field of --json)")
-    fit.add("--supersample", type=arguments.count(1, 8), default=2, metavar="K",
-            help="model each pixel as the mean of KxK samples, as anti-aliased "
-            "renders and camera pixels are (default: 2; 1 samples pixel centres, "
-            "faster, but reads a narrow highlight as too broad)")
+    fit.add("--supersample", type=arguments.count_or_auto(1, 8), default="auto",
+            metavar="K|auto",
+            help="model each pixel as the mean of KxK samples; auto (default): "
+            "found from the outline, 1 for a point-sampled render (hard edge, no "
+            "anti-aliasing), 2-4 for anti-aliased ones (partial coverage along the "
+            "edge); JSON's supersample says which K was used")
     fit.add("--free", choices=("rgb", "grey", "auto"), default="rgb",
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "

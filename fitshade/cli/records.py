@@ -52,6 +52,10 @@ def fit_record(prepared, result, args, seconds) -> dict:
         "sphere": [json_float(v) for v in prepared.sphere],
         "colorspace": prepared.loaded.colorspace,
         "rms": json_float(result.rms),
+        "noise": json_float(result.noise),
+        "misfit": json_float(result.misfit),
+        "adequate": bool(result.adequate),
+        "supersample": int(result.supersample),
         "converged": bool(result.converged),
         "identifiable": bool(result.identifiable),
         "solver": args.solver,
@@ -99,5 +103,16 @@ def summary(record) -> str:
         f"{fmt(record['sphere'], 2)} ({sphere})  rms {num(record['rms'], '.3g')}  "
         f"{record['colorspace']}, {record['pixels']} pixels"
         + (f", {record['clipped']} clipped" if record["clipped"] else "")
+        + _inadequate(record)
         + chosen
     )
+
+
+def _inadequate(record) -> str:
+    """One line when the model does not explain the image to within its noise."""
+    if record["adequate"]:
+        return ""
+    return (f"\n  the model leaves {num(record['misfit'], '.3g')}x the image's noise "
+            f"(rms {num(record['rms'], '.3g')}, noise {num(record['noise'], '.3g')}): "
+            f"usually another reflectance model, a wrong sphere or light, or a "
+            f"background that is not uniform")
