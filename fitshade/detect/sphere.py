@@ -1,30 +1,29 @@
-"""Finding the sphere and the light in an image, for `--sphere auto` / `--light auto`.
+"""Finding the sphere's silhouette in an image, for `--sphere auto`.
 
-NumPy only (the CLI runs this before JAX is imported). The sphere comes from its
-silhouette: the background level is read off the image's border, the pixels that
-differ from it form the sphere's mask, a robust circle fit (RANSAC, then least squares)
-finds the outline among the mask's boundary points, and sub-pixel edge points along
-rays from the centre refine it. Only the part of the outline that stands out from the
-background enters the fit, so a sphere whose unlit side is as dark as the background
-is still found from its lit arc; when too little of the outline is visible the answer
-is an error, not a guess.
-
-The light comes from the highlight (the mirror direction of its normal) or, without
-a highlight, from the diffuse shading; `fit(..., free=Free(light=True))` refines it.
+NumPy only (the CLI runs this before JAX is imported). The background level is read
+off the image's border, the pixels that differ from it form the sphere's mask, a
+robust circle fit (RANSAC, then least squares) finds the outline among the mask's
+boundary points, and sub-pixel edge points along rays from the centre refine it. Only
+the part of the outline that stands out from the background enters the fit, so a
+sphere whose unlit side is as dark as the background is still found from its lit arc;
+when too little of the outline is visible the answer is an error, not a guess.
 """
 
 import numpy as np
 
-_RNG_SEED = 0  # RANSAC draws are seeded: the same image gives the same circle
-_RANSAC_DRAWS = 400
-_INLIER_PX = 1.0  # a boundary pixel within this of a circle lies on it
+from ._circle_fit import (
+    INLIER_PX,
+    MIN_RADIUS,
+    arc_degrees,
+    geometric_fit,
+    near_circle,
+    ransac_circle,
+    robust_fit,
+)
+from ._input import DetectionError, check_image
+
 _MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
-_MIN_RADIUS = 4.0
 _EDGE_TOLERANCE = 0.5  # how far (px) the circle may poke out of the image
-
-
-class DetectionError(ValueError):
-    """The image does not show a sphere (or its light) clearly; one-line message."""
 
 
 def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
@@ -48,7 +47,7 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     stands out from the background, when too little of it is visible to tell, or when
     the sphere is not wholly inside the image.
     """
-    image = _check_image(linear)
+    image = check_image(linear)
     height, width = image.shape[:2]
     signal, background, sigma = _signal(image, coverage)
     contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
@@ -60,13 +59,13 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     points = _boundary_points(mask)
     if len(points) < 8:
         raise DetectionError("no sphere found (the object is only a few pixels)")
-    circle = _ransac_circle(points, max(width, height))
+    circle = ransac_circle(points, max(width, height))
     if circle is None:
         raise DetectionError("no round outline found in the image")
     for _ in range(3):
-        inliers = _near_circle(points, circle, _INLIER_PX)
-        circle = _geometric_fit(points[inliers], circle)
-    if _arc_degrees(points[inliers], circle) < _MIN_ARC_DEGREES:
+        inliers = near_circle(points, circle, INLIER_PX)
+        circle = geometric_fit(points[inliers], circle)
+    if arc_degrees(points[inliers], circle) < _MIN_ARC_DEGREES:
         raise DetectionError(
             "cannot tell the sphere's outline from the background (too little of "
             "it is visible); give --sphere CX,CY,R"
@@ -83,71 +82,13 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
                 "cannot tell the sphere's outline from the background (only a "
                 "highlight stands out); give --sphere CX,CY,R"
             )
-        circle = _robust_fit(edges, circle, weights)
+        circle = robust_fit(edges, circle, weights)
     _check_circle(circle, mask, width, height)
     cx, cy, r = circle
     return float(cx), float(cy), float(r)
 
 
-def estimate_light(linear, sphere, *, clipped=None) -> tuple[float, float, float]:
-    """A unit light direction `(x, y, z)` (eye space: +y up, +z to the viewer).
-
-    From the highlight when there is a compact one: its normal `N_h` is the halfway
-    vector of light and view for both Phong and Blinn, so `L = 2(N_h·V)N_h − V` with
-    `V = (0, 0, 1)`. Otherwise from the diffuse shading, a least-squares fit of
-    `a + b N·L` over the lit pixels. The estimate is a start for the fit to refine.
-
-    **Arguments:**
-
-    - `linear`: `(H, W, 3)` linear image.
-    - `sphere`: `(cx, cy, r)` in pixels.
-    - `clipped`: optional `(H, W)` bool mask of saturated pixels: left out of the
-      shading fit, and counted as the brightest part of the highlight.
-
-    **Raises:**
-
-    `DetectionError` when the sphere shows neither shading nor a highlight.
-    """
-    image = _check_image(linear)
-    cx, cy, r = (float(value) for value in sphere)
-    height, width = image.shape[:2]
-    x = (np.arange(width) + 0.5 - cx) / r
-    y = (cy - (np.arange(height) + 0.5)) / r
-    u, v = np.meshgrid(x, y)
-    inside = u * u + v * v < (1 - 1.5 / r) ** 2
-    if np.count_nonzero(inside) < 16:
-        raise DetectionError("the sphere is too small to estimate the light from")
-    normal = np.stack([u, v, np.sqrt(np.maximum(1 - u * u - v * v, 0))], axis=-1)
-    level = image.mean(axis=-1)
-    saturated = inside & (False if clipped is None else np.asarray(clipped, bool))
-    usable = inside & ~saturated
-    highlight = _highlight_light(level, normal, inside, usable, saturated)
-    if highlight is not None:
-        return highlight
-    diffuse = _diffuse_light(level[usable], normal[usable])
-    if diffuse is None:
-        raise DetectionError(
-            "cannot estimate the light direction (no highlight or shading on the "
-            "sphere); give --light X,Y,Z"
-        )
-    return diffuse
-
-
 # ------------------------------------------------------------------------ helpers
-
-
-def _check_image(linear) -> np.ndarray:
-    image = np.asarray(linear, dtype=np.float64)
-    if image.ndim == 2:
-        image = np.repeat(image[..., None], 3, axis=-1)
-    if image.ndim != 3 or image.shape[-1] != 3:
-        raise DetectionError(f"expected an (H, W, 3) image, got shape {image.shape}")
-    height, width = image.shape[:2]
-    if min(height, width) < 8:
-        raise DetectionError(f"image is too small to hold a sphere ({width}x{height})")
-    if not np.all(np.isfinite(image)):
-        raise DetectionError("image contains NaN or inf")
-    return image
 
 
 def _signal(image, coverage):
@@ -222,84 +163,6 @@ def _boundary_points(mask) -> np.ndarray:
     edge[:, :-1] |= outside[:, 1:]
     rows, cols = np.nonzero(mask & edge)
     return np.stack([cols + 0.5, rows + 0.5], axis=-1)
-
-
-def _circles_through(a, b, c):
-    """Circles through point triples, arrays `(n, 2)`; radius inf when collinear."""
-    ax, ay = a[:, 0], a[:, 1]
-    bx, by = b[:, 0], b[:, 1]
-    qx, qy = c[:, 0], c[:, 1]
-    d = 2 * (ax * (by - qy) + bx * (qy - ay) + qx * (ay - by))
-    safe = np.where(np.abs(d) > 1e-9, d, 1.0)
-    a2, b2, c2 = ax**2 + ay**2, bx**2 + by**2, qx**2 + qy**2
-    ux = (a2 * (by - qy) + b2 * (qy - ay) + c2 * (ay - by)) / safe
-    uy = (a2 * (qx - bx) + b2 * (ax - qx) + c2 * (bx - ax)) / safe
-    r = np.where(np.abs(d) > 1e-9, np.hypot(ax - ux, ay - uy), np.inf)
-    return ux, uy, r
-
-
-def _ransac_circle(points, size):
-    rng = np.random.default_rng(_RNG_SEED)
-    best, best_count = None, 0
-    for _ in range(4):  # draws in blocks, so that memory stays small
-        picks = rng.integers(0, len(points), size=(_RANSAC_DRAWS // 4, 3))
-        ux, uy, r = _circles_through(*(points[picks[:, k]] for k in range(3)))
-        plausible = (r >= _MIN_RADIUS) & (r <= size)
-        for k in np.flatnonzero(plausible):
-            count = np.count_nonzero(
-                np.abs(np.hypot(points[:, 0] - ux[k], points[:, 1] - uy[k]) - r[k])
-                < _INLIER_PX
-            )
-            if count > best_count:
-                best, best_count = (ux[k], uy[k], r[k]), count
-    return None if best_count < 8 else np.array(best)
-
-
-def _near_circle(points, circle, tolerance):
-    cx, cy, r = circle
-    return np.abs(np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r) < tolerance
-
-
-def _geometric_fit(points, circle, weights=None):
-    """Least-squares circle (distances to the outline), Gauss-Newton from `circle`."""
-    circle = np.asarray(circle, dtype=np.float64)
-    w = np.ones(len(points)) if weights is None else weights
-    for _ in range(10):
-        dx = points[:, 0] - circle[0]
-        dy = points[:, 1] - circle[1]
-        dist = np.maximum(np.hypot(dx, dy), 1e-12)
-        residual = dist - circle[2]
-        jac = np.stack([-dx / dist, -dy / dist, -np.ones_like(dist)], axis=-1)
-        step, *_ = np.linalg.lstsq(jac * w[:, None], -residual * w, rcond=None)
-        circle = circle + step
-        if np.max(np.abs(step)) < 1e-6:
-            break
-    return circle
-
-
-def _robust_fit(points, circle, weights=None):
-    """`_geometric_fit` that drops points far from the consensus (3 MAD, ≥ 0.1 px)."""
-    keep = np.ones(len(points), bool)
-    w = np.ones(len(points)) if weights is None else weights
-    for _ in range(3):
-        circle = _geometric_fit(points[keep], circle, w[keep])
-        cx, cy, r = circle
-        residual = np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r
-        spread = 1.4826 * np.median(np.abs(residual[keep] - np.median(residual[keep])))
-        keep = np.abs(residual) < max(3 * spread, 0.1)
-        if np.count_nonzero(keep) < 8:
-            break
-    return circle
-
-
-def _arc_degrees(points, circle) -> float:
-    """How much of the outline (degrees, in 10° bins) the points cover."""
-    cx, cy, _ = circle
-    angles = np.degrees(np.arctan2(points[:, 1] - cy, points[:, 0] - cx)) % 360
-    counts = np.bincount((angles // 10).astype(int), minlength=36)
-    # A bin counts when it holds a fair share of points, not one stray.
-    expected = len(points) / 36
-    return 10.0 * np.count_nonzero(counts >= max(2, 0.2 * expected))
 
 
 def _bilinear(image, x, y):
@@ -396,7 +259,7 @@ def _edge_points(signal, sigma, threshold, circle):
 
 def _check_circle(circle, mask, width, height):
     cx, cy, r = circle
-    if not np.all(np.isfinite(circle)) or r < _MIN_RADIUS:
+    if not np.all(np.isfinite(circle)) or r < MIN_RADIUS:
         raise DetectionError("no sphere found (no round outline of 4 px or more)")
     tol = _EDGE_TOLERANCE
     if cx - r < -tol or cy - r < -tol or cx + r > width + tol or cy + r > height + tol:
@@ -412,67 +275,3 @@ def _check_circle(circle, mask, width, height):
             "the best circle)"
         )
 
-
-def _highlight_light(level, normal, inside, usable, clipped):
-    """The light from a compact highlight, or None when there is none."""
-    diffuse = _diffuse_fit(level[usable], normal[usable])
-    excess = np.where(inside, level, 0.0)
-    if diffuse is not None:
-        a, g = diffuse
-        excess = np.where(inside, level - a - np.maximum(normal @ g, 0), 0.0)
-    excess = np.where(clipped, max(float(excess.max()), 0.0), excess)
-    peak = float(excess.max())
-    centre = np.median(excess[inside])
-    spread = 1.4826 * float(np.median(np.abs(excess[inside] - centre)))
-    lift = peak - centre  # a highlight stands out from the sphere's typical level
-    if lift <= 0 or lift < 10 * spread or lift < 0.02 * float(level[inside].max()):
-        return None
-    weight = np.where(inside, np.maximum(excess - centre - 0.5 * lift, 0), 0)
-    n = np.tensordot(weight, normal, axes=([0, 1], [0, 1]))
-    n = n / np.linalg.norm(n)
-    # A half-maximum blob wider than about 30 degrees is no sharp highlight: the
-    # lit-side truncation would bias its centroid.
-    cos_spread = np.sum(weight * (normal @ n)) / np.sum(weight)
-    if cos_spread < np.cos(np.radians(30)) and diffuse is not None:
-        return None
-    light = 2 * n[2] * n - np.array([0.0, 0.0, 1.0])
-    return tuple(float(c) for c in light / np.linalg.norm(light))
-
-
-def _diffuse_fit(level, normal):
-    """`(a, g)` with `level ≈ a + max(N·g, 0)` over the lit pixels, or None.
-
-    Iterated: the lit pixels are those with `N·g` clearly positive, and pixels far
-    above the fit (a highlight) are dropped.
-    """
-    if level.size < 16:
-        return None
-    keep = level > np.percentile(level, 10)
-    g = None
-    for _ in range(6):
-        if np.count_nonzero(keep) < 16:
-            return None
-        basis = np.concatenate([np.ones((np.count_nonzero(keep), 1)), normal[keep]],
-                               axis=1)
-        coef = np.linalg.lstsq(basis, level[keep], rcond=None)[0]
-        a, g = coef[0], coef[1:]
-        strength = np.linalg.norm(g)
-        if not strength > 0:
-            return None
-        cos = normal @ (g / strength)
-        residual = level - a - normal @ g
-        spread = 1.4826 * np.median(np.abs(residual[keep]))
-        keep = (cos > 0.1) & (residual < 3 * spread + 1e-9)
-    return a, g
-
-
-def _diffuse_light(level, normal):
-    fit = _diffuse_fit(level, normal)
-    if fit is None:
-        return None
-    a, g = fit
-    strength = float(np.linalg.norm(g))
-    # Shading must stand out from the level's spread for the direction to mean much.
-    if strength < 1e-6 or strength < 0.02 * max(float(np.max(np.abs(level))), 1e-12):
-        return None
-    return tuple(float(c) for c in g / strength)

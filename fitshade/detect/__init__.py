@@ -1,0 +1,9 @@
+"""Finding the sphere, the light and the pixel sampling in an image (NumPy only).
+
+The CLI calls these for `--sphere auto`, `--light auto` and `--supersample auto`
+before JAX is imported, so nothing here imports JAX.
+"""
+
+from ._input import DetectionError as DetectionError
+from .light import estimate_light as estimate_light
+from .sphere import find_sphere as find_sphere
