@@ -1,8 +1,9 @@
 """data_synth: an independent float64 NumPy reference for fitshade.
 
-A reference renderer of Phong/Blinn spheres, the degradations an image goes through
-(noise, sRGB, quantisation), a small PNG encoder, and a dataset writer
-(`python -m data_synth --out DIR`). It never imports fitshade.
+A reference renderer of Phong/Blinn spheres, spheres of other reflectance models
+(Oren-Nayar, Fresnel-weighted Lambert, Cook-Torrance/Beckmann), the degradations an
+image goes through (noise, sRGB, quantisation), a small PNG encoder, and a dataset
+writer (`python -m data_synth --out DIR`). It never imports fitshade.
 """
 
 from .dataset import Case as Case
@@ -12,6 +13,7 @@ from .dataset import write_case as write_case
 from .dataset import write_dataset as write_dataset
 from .degrade import add_noise as add_noise
 from .degrade import quantise as quantise
+from .foreign import render_foreign as render_foreign
 from .png_encoder import read_chunks as read_chunks
 from .png_encoder import write_png as write_png
 from .reference import coverage as coverage

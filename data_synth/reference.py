@@ -7,6 +7,7 @@ It follows the conventions of `shared/DESIGN.md` literally and shares no code wi
 import numpy as np
 
 from ._types import Colour, Coverage, Image, Mask, Vector3
+from .pixel_filter import pixel_mean, samples_per_side
 
 _MODELS = ("phong", "blinn")
 _CAMERAS = ("orthographic", "perspective")
@@ -28,7 +29,7 @@ def render_sphere(
     camera: str = "orthographic",
     camera_distance: float = 5.0,
     background: Colour = 0.0,
-    supersample: int = 1,
+    supersample: int | str = 1,
 ) -> Image:
     """Render a Phong- or Blinn-shaded sphere as linear radiance.
 
@@ -60,7 +61,9 @@ def render_sphere(
     - `camera_distance`: d > 1, perspective only.
     - `background`: radiance where a sample misses the sphere.
     - `supersample`: K; each pixel is the mean of K×K samples at
-      `(j + (a + 0.5)/K, i + (b + 0.5)/K)`. K = 1 samples the pixel centre only.
+      `(j + (a + 0.5)/K, i + (b + 0.5)/K)`. K = 1 samples the pixel centre only;
+      `"box"` is the box filter, the mean over the pixel's area (see
+      `pixel_filter.pixel_mean`).
 
     **Returns:**
 
@@ -72,7 +75,7 @@ def render_sphere(
         raise ValueError(f"alpha must be finite and >= 0, got {alpha!r}")
     if (light is None) == (light_position is None):
         raise ValueError("give exactly one of light= and light_position=")
-    width, height, supersample = _check_image(width, height, sphere, supersample)
+    width, height = _check_image(width, height, sphere, supersample)
     _check_camera(camera, camera_distance)
     shading = dict(
         model=model,
@@ -90,40 +93,44 @@ def render_sphere(
     )
     background = _colour(background, "background")
 
-    total = np.zeros((height, width, 3))
-    for offset_x, offset_y in _offsets(supersample):
-        u, v = _plane(width, height, sphere, offset_x, offset_y)
+
+    def sample(u, v):
         hit, point, normal, view = _surface(u, v, camera, camera_distance)
         radiance = _shade(point, normal, view, **shading)
-        total += np.where(hit[..., None], radiance, background)
-    return total / supersample**2
+        return np.where(hit[..., None], radiance, background)
+
+    return pixel_mean(width, height, sphere, supersample, sample,
+                      silhouette_radius=_silhouette(sphere, camera, camera_distance))
 
 
 def coverage(
     width: int,
     height: int,
     sphere: tuple[float, float, float],
-    supersample: int = 4,
+    supersample: int | str = 4,
     *,
     camera: str = "orthographic",
     camera_distance: float = 5.0,
 ) -> Coverage:
     """The fraction of each pixel's K×K samples that hit the sphere.
 
-    Uses the same samples as `render_sphere`, so a supersampled render of a flat
-    scene is `coverage * inside + (1 − coverage) * background` exactly.
+    Uses the same samples as `render_sphere` (`supersample="box"` included), so a
+    supersampled render of a flat scene is
+    `coverage * inside + (1 − coverage) * background` exactly.
 
     **Returns:**
 
     A float64 array of shape `(height, width)` with values in [0, 1].
     """
-    width, height, supersample = _check_image(width, height, sphere, supersample)
+    width, height = _check_image(width, height, sphere, supersample)
     _check_camera(camera, camera_distance)
-    hits = np.zeros((height, width))
-    for offset_x, offset_y in _offsets(supersample):
-        u, v = _plane(width, height, sphere, offset_x, offset_y)
-        hits += _surface(u, v, camera, camera_distance)[0]
-    return hits / supersample**2
+
+    def sample(u, v):
+        return _surface(u, v, camera, camera_distance)[0][..., None].astype(float)
+
+    radius = _silhouette(sphere, camera, camera_distance)
+    return pixel_mean(width, height, sphere, supersample, sample,
+                      silhouette_radius=radius)[..., 0]
 
 
 def interior_mask(
@@ -202,20 +209,12 @@ def _surface(u, v, camera, camera_distance):
     return discriminant > 0.0, point, _normalise(point), view
 
 
-def _plane(width, height, sphere, offset_x, offset_y):
-    """`(u, v)` of the sample at `(j + offset_x, i + offset_y)` of every pixel."""
-    cx, cy, r = sphere
-    x = np.arange(width) + offset_x
-    y = np.arange(height) + offset_y
-    u = (x[None, :] - cx) / r
-    v = (cy - y[:, None]) / r
-    return np.broadcast_arrays(u, v)
-
-
-def _offsets(supersample):
-    """Sample offsets within a pixel, `(a + 0.5)/K` for a, b in 0..K−1."""
-    steps = (np.arange(supersample) + 0.5) / supersample
-    return [(float(a), float(b)) for b in steps for a in steps]
+def _silhouette(sphere, camera, camera_distance):
+    """The silhouette's radius in pixels: r, or `r·d/√(d² − 1)` in perspective."""
+    r = sphere[2]
+    if camera == "orthographic":
+        return r
+    return r * camera_distance / np.sqrt(camera_distance**2 - 1)
 
 
 def _dot(a, b):
@@ -255,9 +254,8 @@ def _check_image(width, height, sphere, supersample):
         raise ValueError(f"image size must be positive integers, got {width}x{height}")
     if len(sphere) != 3 or not np.all(np.isfinite(sphere)) or not sphere[2] > 0:
         raise ValueError(f"sphere must be finite (cx, cy, r) with r > 0, got {sphere}")
-    if int(supersample) != supersample or supersample < 1:
-        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
-    return int(width), int(height), int(supersample)
+    samples_per_side(supersample)
+    return int(width), int(height)
 
 
 def _check_camera(camera, camera_distance):

@@ -1,0 +1,224 @@
+"""Spheres shaded by other reflectance models, as images from other renderers are.
+
+fitshade fits Phong or Blinn; these renders test what it does with a sphere that
+is neither: a rough diffuse surface (Oren-Nayar), a diffuse term weighted by
+Fresnel transmission, and a microfacet (Cook-Torrance with Beckmann) highlight. The
+camera is orthographic and the light directional, with the sphere, pixel and
+supersampling conventions of `render_sphere`.
+
+Radiance has the scale of `render_sphere`: a Lambertian surface of reflectance
+`kd` lit head-on by `light_colour = 1` gives `kd`, i.e. every BRDF `f` enters as
+`π · f · (N·L)`.
+"""
+
+import numpy as np
+
+from ._types import Colour, Image, Vector3
+from .pixel_filter import pixel_mean
+from .reference import _check_image, _colour, _surface, _unit
+
+_DIFFUSE_MODELS = ("lambert", "oren-nayar", "fresnel-lambert")
+_SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann")
+_FRESNELS = ("schlick", "exact")
+
+
+def render_foreign(
+    width: int,
+    height: int,
+    *,
+    sphere: tuple[float, float, float],
+    diffuse: Colour,
+    specular: Colour = 0.0,
+    diffuse_model: str = "lambert",
+    specular_model: str = "none",
+    diffuse_roughness: float = 0.0,
+    specular_roughness: float = 0.3,
+    alpha: float | None = None,
+    ior: float = 1.5,
+    fresnel: str = "schlick",
+    ambient: Colour = 0.0,
+    light: Vector3,
+    light_colour: Colour = 1.0,
+    background: Colour = 0.0,
+    supersample: int | str = 1,
+) -> Image:
+    """Render a sphere with a non-Lambertian diffuse term and/or a foreign highlight.
+
+    Each sample is `ambient + light_colour * (diffuse * d + specular * s)` with, for
+    `n_l = N·L`, `n_v = N·V` (`V = (0, 0, 1)`), both terms 0 where `n_l ≤ 0`:
+
+    - `"lambert"`: `d = n_l`.
+    - `"oren-nayar"` (the qualitative model of Oren and Nayar 1994, roughness σ):
+      `d = n_l · (A + B · max(0, cos(φi − φr)) · sin(θmax) · tan(θmin))` with
+      `A = 1 − 0.5 σ²/(σ² + 0.33)`, `B = 0.45 σ²/(σ² + 0.09)`, which is
+      `n_l · A + B · n_l · max(0, L·V − n_l n_v) / max(n_l, n_v)`. σ = 0 is Lambert.
+    - `"fresnel-lambert"`: `d = (1 − F(n_l)) (1 − F(n_v)) n_l`, light that the
+      surface transmits in and out again.
+    - `"phong"` / `"blinn"`: `s = max(R·V, 0)^alpha` / `max(N·H, 0)^alpha`, as in
+      `render_sphere`.
+    - `"beckmann"`: Cook-Torrance, `s = π · D F G / (4 n_l n_v) · n_l
+      = π D(N·H) F(V·H) G / (4 n_v)`, with `H = (L + V)/|L + V|`, the Beckmann
+      distribution `D(c) = exp(−tan²θh / m²) / (π m² c⁴)` (normalised:
+      `∫ D(N·H) (N·H) dω_H = 1`) and the V-cavity geometry term
+      `G = min(1, 2 (N·H) n_v / (V·H), 2 (N·H) n_l / (V·H))` of Cook and Torrance.
+
+    `F` is Schlick's `F0 + (1 − F0)(1 − cos)^5` with `F0 = ((n − 1)/(n + 1))²`, or
+    the exact unpolarised dielectric Fresnel reflectance (`fresnel="exact"`).
+
+    **Arguments:**
+
+    - `width`, `height`, `sphere`, `ambient`, `light`, `light_colour`,
+      `background`, `supersample` (K, or `"box"`): as in `render_sphere`.
+    - `diffuse`, `specular`: kd and ks, a number (grey) or (r, g, b). `specular=0`
+      (the default) or `specular_model="none"` gives a sphere with no highlight.
+    - `diffuse_model`: `"lambert"`, `"oren-nayar"` or `"fresnel-lambert"`.
+    - `specular_model`: `"none"`, `"phong"`, `"blinn"` or `"beckmann"`.
+    - `diffuse_roughness`: Oren-Nayar's σ in radians, ≥ 0 (about 0.3 is chalky).
+    - `specular_roughness`: Beckmann's m (RMS microfacet slope), > 0.
+    - `alpha`: the Phong/Blinn exponent, needed by those two only.
+    - `ior`: the refractive index n > 1 of the Fresnel terms.
+    - `fresnel`: `"schlick"` or `"exact"`.
+
+    **Returns:**
+
+    A float64 array of shape `(height, width, 3)`.
+    """
+    _check_models(diffuse_model, specular_model, fresnel)
+    _check_parameters(specular_model, diffuse_roughness, specular_roughness, alpha,
+                      ior)
+    width, height = _check_image(width, height, sphere, supersample)
+    shading = dict(
+        diffuse_model=diffuse_model,
+        specular_model=specular_model,
+        diffuse_roughness=float(diffuse_roughness),
+        specular_roughness=float(specular_roughness),
+        alpha=None if alpha is None else float(alpha),
+        ior=float(ior),
+        fresnel=fresnel,
+    )
+    kd = _colour(diffuse, "diffuse")
+    ks = _colour(specular, "specular")
+    ambient = _colour(ambient, "ambient")
+    light_colour = _colour(light_colour, "light_colour")
+    background = _colour(background, "background")
+    to_light = _unit(light, "light")
+
+
+    def sample(u, v):
+        hit, _, normal, _ = _surface(u, v, "orthographic", None)
+        d, s = _terms(normal, to_light, **shading)
+        radiance = ambient + light_colour * (kd * d[..., None] + ks * s[..., None])
+        return np.where(hit[..., None], radiance, background)
+
+    return pixel_mean(width, height, sphere, supersample, sample,
+                      silhouette_radius=sphere[2])
+
+
+def schlick_fresnel(cosine, ior: float):
+    """Schlick's `F0 + (1 − F0)(1 − c)^5`, `F0 = ((n − 1)/(n + 1))²`, c in [0, 1]."""
+    f0 = ((ior - 1) / (ior + 1)) ** 2
+    c = np.clip(cosine, 0.0, 1.0)
+    return f0 + (1 - f0) * (1 - c) ** 5
+
+
+def dielectric_fresnel(cosine, ior: float):
+    """The exact unpolarised Fresnel reflectance from air into index n > 1.
+
+    `F = ½ ((g − c)/(g + c))² (1 + ((c(g + c) − 1)/(c(g − c) + 1))²)`,
+    `g = √(n² − 1 + c²)`; `F(1) = ((n − 1)/(n + 1))²`, `F(0) = 1`.
+    """
+    c = np.clip(cosine, 0.0, 1.0)
+    g = np.sqrt(ior * ior - 1 + c * c)
+    ratio = ((c * (g + c) - 1) / (c * (g - c) + 1)) ** 2
+    return 0.5 * ((g - c) / (g + c)) ** 2 * (1 + ratio)
+
+
+def beckmann_distribution(cos_half, roughness: float):
+    """Beckmann's `D(c) = exp(−tan²θ / m²) / (π m² c⁴)` for `c = N·H`; 0 where c ≤ 0.
+
+    Normalised as a microfacet distribution: `∫ D(N·H) (N·H) dω_H = 1` over the
+    hemisphere.
+    """
+    c = np.asarray(cos_half, dtype=np.float64)
+    safe = np.where(c > 0, c, 1.0)
+    tan2 = (1 - safe * safe) / (safe * safe)
+    m2 = roughness * roughness
+    return np.where(c > 0, np.exp(-tan2 / m2) / (np.pi * m2 * safe**4), 0.0)
+
+
+def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness,
+           specular_roughness, alpha, ior, fresnel):
+    """The diffuse factor `d` and specular factor `s` of every sample."""
+    view = np.array([0.0, 0.0, 1.0])
+    n_l = normal @ to_light
+    n_v = normal[..., 2]
+    lit = n_l > 0
+    reflectance = schlick_fresnel if fresnel == "schlick" else dielectric_fresnel
+    if diffuse_model == "lambert":
+        d = n_l
+    elif diffuse_model == "oren-nayar":
+        d = _oren_nayar(n_l, n_v, to_light @ view, diffuse_roughness)
+    else:
+        d = (1 - reflectance(n_l, ior)) * (1 - reflectance(n_v, ior)) * n_l
+    half = to_light + view
+    half = half / max(np.linalg.norm(half), 1e-300)
+    n_h = normal @ half
+    if specular_model == "none":
+        s = np.zeros_like(n_l)
+    elif specular_model == "phong":
+        reflected = 2 * n_l[..., None] * normal - to_light
+        s = np.maximum(reflected @ view, 0.0) ** alpha
+    elif specular_model == "blinn":
+        s = np.maximum(n_h, 0.0) ** alpha
+    else:
+        # L = −V leaves no half vector, but then nothing is lit either.
+        v_h = max(float(half @ view), 1e-300)
+        distribution = beckmann_distribution(n_h, specular_roughness)
+        s = np.pi * distribution * reflectance(v_h, ior) * _geometry_over_n_v(
+            n_h, n_l, n_v, v_h
+        ) / 4
+    return np.where(lit, d, 0.0), np.where(lit, s, 0.0)
+
+
+def _oren_nayar(n_l, n_v, l_v, sigma):
+    """Oren-Nayar's factor in the closed form `n_l A + B n_l max(0, L·V − n_l n_v) /
+    max(n_l, n_v)` (`sin θmax tan θmin` times `cos(φi − φr)` simplified)."""
+    s2 = sigma * sigma
+    a = 1 - 0.5 * s2 / (s2 + 0.33)
+    b = 0.45 * s2 / (s2 + 0.09)
+    largest = np.maximum(np.maximum(n_l, n_v), 1e-300)
+    return n_l * a + b * n_l * np.maximum(l_v - n_l * n_v, 0.0) / largest
+
+
+def _geometry_over_n_v(n_h, n_l, n_v, v_h):
+    """`G / n_v` for the V-cavity G; at the silhouette (n_v = 0) its limit
+    `2 (N·H)/(V·H)`."""
+    masking = 2 * np.maximum(n_h, 0.0) / v_h
+    geometry = np.minimum(np.minimum(1.0, masking * n_v), masking * n_l)
+    return np.where(n_v > 0, geometry / np.where(n_v > 0, n_v, 1.0), masking)
+
+
+def _check_models(diffuse_model, specular_model, fresnel):
+    for value, allowed, name in (
+        (diffuse_model, _DIFFUSE_MODELS, "diffuse_model"),
+        (specular_model, _SPECULAR_MODELS, "specular_model"),
+        (fresnel, _FRESNELS, "fresnel"),
+    ):
+        if value not in allowed:
+            raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+def _check_parameters(specular_model, diffuse_roughness, specular_roughness, alpha,
+                      ior):
+    if not (np.isfinite(diffuse_roughness) and diffuse_roughness >= 0):
+        raise ValueError(f"diffuse_roughness must be >= 0, got {diffuse_roughness!r}")
+    if not (np.isfinite(specular_roughness) and specular_roughness > 0):
+        raise ValueError(
+            f"specular_roughness must be > 0, got {specular_roughness!r}"
+        )
+    if not (np.isfinite(ior) and ior > 1):
+        raise ValueError(f"ior must be > 1, got {ior!r}")
+    if specular_model in ("phong", "blinn") and not (
+        alpha is not None and np.isfinite(alpha) and alpha >= 0
+    ):
+        raise ValueError(f"{specular_model} needs alpha >= 0, got {alpha!r}")
