@@ -6,4 +6,5 @@ before JAX is imported, so nothing here imports JAX.
 
 from ._input import DetectionError as DetectionError
 from .light import estimate_light as estimate_light
+from .sampling import estimate_supersample as estimate_supersample
 from .sphere import find_sphere as find_sphere

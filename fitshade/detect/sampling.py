@@ -1,0 +1,386 @@
+"""How an image's pixels were sampled, read off the sphere's silhouette.
+
+A point-sampled renderer (one sample at each pixel centre) leaves a hard outline:
+each pixel is wholly sphere or wholly background. An anti-aliased one leaves the
+pixels that the outline crosses partly covered, in steps of `1/K²` for `K×K`
+samples, continuously for a box filter. The pixels along the outline are compared
+with what each `K` predicts there, given the background, the sphere's shading just
+inside the outline and the exact sample positions.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ._input import DetectionError, check_image
+
+_CANDIDATES = (1, 2, 3, 4)  # what a fit may use; a box filter fits as the last
+_BOX_PER_SIDE = 4  # the box filter's model: this many soft samples per side
+_DEFAULT = 2  # the sampling to fit with when the outline does not tell
+_SECTOR_PX = 6.0  # arc length of one sector of the shading model
+_INNER = (1.0, 5.0)  # depths (px) inside the outline the shading model is fitted on
+_OUTER = (-4.0, -1.0)  # depths of the background ring (negative: outside)
+_EDGE = np.sqrt(0.5) + 0.05  # pixels whose square the outline may cross
+_SEARCH = 0.3  # how far (px) the given outline may be off
+# (error px, Gauss-Newton steps) per refit of the shading model
+_PLACING = ((0.3, 1), (0.2, 1), (0.1, 1), (0.1, 1))
+_MIN_CONTRAST = 8.0  # an edge pixel informs when its contrast is this many sigma
+_MIN_BACKGROUND = 16  # fewer background pixels than this: the image is all sphere
+_MIN_INFORMATIVE = 24  # fewer informative edge pixels than this decide nothing
+_MIN_MARGIN = 9.0  # the winner's lead (in chi²) for the evidence to decide
+_CLIP = 16.0  # squared-residual cap: one odd pixel cannot outvote the outline
+
+
+def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
+    """The `K×K` pixel sampling to fit an image with, from its silhouette's edge.
+
+    Along the outline each pixel's value is compared with what `K×K` point samples
+    of the pixel would give (`K = 1`: its centre only), for `K = 1 … 4` and for a
+    box filter (the mean over the pixel's area). The prediction mixes the
+    background (the median of a ring just outside) with the sphere's shading, as
+    fitted just inside the outline, over the part of each sample grid that falls
+    inside. The shading model is exact for Lambert plus ambient light near the
+    rim: along a radius at depth `t` px, `N·L = a + b·t + c·√(t(2 − t/r))`, fitted
+    per short arc. The given circle is first refined to a few hundredths of a pixel
+    by fitting the box model. Only the ~2πr pixels near the outline are read.
+
+    **Arguments:**
+
+    - `linear`: `(H, W, 3)` linear image (or `(H, W)` grey).
+    - `sphere`: `(cx, cy, r)` in pixels, as `find_sphere` gives it (a few tenths
+      of a pixel off is fine).
+    - `coverage`: optional `(H, W)` alpha in [0, 1]; when it shows a silhouette it
+      is used instead of the colours.
+
+    **Returns:**
+
+    `(K, known)`: `K` in 1…4, where a box filter and any `K ≥ 4` give 4. `known`
+    is False when the outline does not stand out from the background enough to
+    tell (a dark limb on a dark background, a sphere that fills the image), and
+    then `K` is 2; it is also False when the best sampling explains the outline
+    only a little better than another (then `K` is still the best one's).
+
+    **Raises:**
+
+    `DetectionError` for an image that cannot hold a sphere, or a bad `sphere`.
+    """
+    image = check_image(linear)
+    signal = _signal(image, coverage)
+    circle = _check_sphere(sphere)
+    band = _gather(signal, circle)
+    if band is None:
+        return _DEFAULT, False
+    # The shading model is refitted each time the circle moves: depths read off a
+    # circle 0.2 px off skew it, and it would hold the circle there.
+    for error, steps in _PLACING:
+        edge = _fit_edge(band, circle, _EDGE + error)
+        if edge is None:
+            return _DEFAULT, False
+        circle = _refine(edge, circle, steps)
+    edge = _fit_edge(band, circle, _EDGE)
+    if edge is None:
+        return _DEFAULT, False
+    scores, informative = _scores(edge, circle)
+    if informative < _MIN_INFORMATIVE:
+        return _DEFAULT, False
+    # The last score is the box filter's, which fits as the finest candidate.
+    choice = np.minimum(np.arange(len(scores)), len(_CANDIDATES) - 1)
+    best = int(np.argmin(scores))
+    rivals = scores[choice != choice[best]]
+    decided = bool(np.min(rivals) - scores[best] >= _MIN_MARGIN)
+    return _CANDIDATES[choice[best]], decided
+
+
+def _signal(image, coverage):
+    """The colours, or the alpha channel when it shows a silhouette."""
+    if coverage is not None:
+        alpha = np.clip(np.asarray(coverage, dtype=np.float64), 0, 1)
+        if alpha.shape == image.shape[:2] and np.any(alpha < 0.5):
+            return alpha[..., None]
+    return image
+
+
+def _check_sphere(sphere):
+    try:
+        circle = np.array([float(value) for value in sphere])
+    except (TypeError, ValueError):
+        circle = np.zeros(0)
+    if circle.shape != (3,) or not np.all(np.isfinite(circle)) or circle[2] <= 0:
+        raise DetectionError(
+            f"sphere must be finite (cx, cy, r) with r > 0, got {sphere!r}"
+        )
+    return circle
+
+
+def _sampling_layout(samplings):
+    """All the samplings' offsets from the pixel centre side by side, `(a + 0.5)/K
+    − 0.5` in x and y, with the matrix that averages each one's columns, which of
+    them are soft and their `K`."""
+    offsets_x, offsets_y, owners = [], [], []
+    for index, (per_side, _) in enumerate(samplings):
+        steps = (np.arange(per_side) + 0.5) / per_side - 0.5
+        x, y = np.meshgrid(steps, steps)
+        offsets_x.append(x.ravel())
+        offsets_y.append(y.ravel())
+        owners.append(np.full(per_side * per_side, index))
+    owner = np.concatenate(owners)
+    mean = (owner[:, None] == np.arange(len(samplings))).astype(float)
+    mean /= mean.sum(axis=0)
+    soft = np.array([samplings[k][1] for k in owner])
+    per_side = np.array([samplings[k][0] for k in owner], dtype=float)
+    return np.concatenate(offsets_x), np.concatenate(offsets_y), mean, soft, per_side
+
+
+def _spread(samplings):
+    """The variance of each sampling's sample offsets along any direction,
+    `(1 − 1/K²)/12`, `1/12` for the box: how much it averages a pixel."""
+    return np.array([1 / 12 if soft else (1 - 1 / k**2) / 12 for k, soft in samplings])
+
+
+# The samplings scored, `(K, soft)`: K×K point samples for K = 1…4, then the box
+# (soft samples: each a ramp one sample wide, so that their mean is the area's).
+_SAMPLINGS = [*((k, False) for k in _CANDIDATES), (_BOX_PER_SIDE, True)]
+_SCORED = _sampling_layout(_SAMPLINGS)
+# A coarser soft sampling suffices to place the outline (as a box).
+_PLACER = _sampling_layout([(2, True)])
+_SPREADS = _spread([*_SAMPLINGS, (2, True)])
+
+
+class _Band(NamedTuple):
+    """The pixels near the outline, sorted by sector, and the background."""
+
+    x: np.ndarray  # pixel centres, in pixels
+    y: np.ndarray
+    values: np.ndarray  # (n, channels)
+    sector: np.ndarray  # (n,) which short arc of the outline a pixel belongs to
+    arc: np.ndarray  # (n,) px along the outline from its sector's middle
+    sectors: int
+    background: np.ndarray  # (channels,) the median of the ring outside
+    spread: np.ndarray  # (channels,) the noise there, from the median deviation
+
+
+class _Edge(NamedTuple):
+    """The pixels the outline may cross, and the shading model there."""
+
+    x: np.ndarray  # pixel centres
+    y: np.ndarray
+    values: np.ndarray  # (m, channels)
+    background: np.ndarray  # (channels,)
+    # (m, samplings, 3, channels): the profile's coefficients (less the background)
+    # for each sampling of `_SAMPLINGS`, and the placing one last.
+    shading: np.ndarray
+    sigma: np.ndarray  # (channels,): the noise, or the model's own misfit
+
+
+def _gather(signal, circle) -> _Band | None:
+    """The pixels whose centres lie within the band of depths the model reads, for
+    any circle up to `_SEARCH` px from this one, inside the image; None when the
+    background ring outside is (nearly) missing."""
+    cx, cy, r = circle
+    height, width = signal.shape[:2]
+    outer = r - _OUTER[0] + _SEARCH
+    inner = max(r - _INNER[1] - _SEARCH, 0.0)
+    top, bottom = max(0, int(cy - outer)), min(height, int(np.ceil(cy + outer)) + 1)
+    left, right = max(0, int(cx - outer)), min(width, int(np.ceil(cx + outer)) + 1)
+    if top >= bottom or left >= right:
+        return None
+    y = np.arange(top, bottom) + 0.5
+    x = np.arange(left, right) + 0.5
+    distance2 = (x[None, :] - cx) ** 2 + (y[:, None] - cy) ** 2
+    rows, cols = np.nonzero((distance2 <= outer**2) & (distance2 >= inner**2))
+    x, y = x[cols], y[rows]
+    values = signal[rows + top, cols + left]
+    depth = r - np.hypot(x - cx, y - cy)
+    outside = values[(depth <= _OUTER[1] - _SEARCH)]
+    if len(outside) < _MIN_BACKGROUND:
+        return None
+    background = np.median(outside, axis=0)
+    spread = 1.4826 * np.median(np.abs(outside - background), axis=0)
+    # Sectors and arcs are fixed by the given circle: they only group pixels.
+    sectors = max(8, int(round(2 * np.pi * r / _SECTOR_PX)))
+    angle = np.arctan2(y - cy, x - cx) + np.pi  # in [0, 2π]
+    sector = np.minimum((angle * (sectors / (2 * np.pi))).astype(int), sectors - 1)
+    arc = r * (angle - (sector + 0.5) * (2 * np.pi / sectors))
+    order = np.argsort(sector, kind="stable")
+    return _Band(x[order], y[order], values[order], sector[order], arc[order],
+                 sectors, background, spread)
+
+
+def _profile(depth, r):
+    """The shading profile's functions of the depth `t` px inside the outline:
+    `1`, `t` and `√(t(2 − t/r))` (`r·n_z` of the sphere at that depth), 0 outside."""
+    t = np.maximum(depth, 0.0)
+    return np.ones_like(t), t, np.sqrt(t * np.maximum(2.0 - t / r, 0.0))
+
+
+def _rim_curvature(depth, r):
+    """Half the second derivative of `√(t(2 − t/r))` in t, for t > 0."""
+    g = depth * (2.0 - depth / r)
+    slope = 2.0 - 2.0 * depth / r
+    return (-4.0 * g / r - slope**2) / (8.0 * g**1.5)
+
+
+def _fit_edge(band: _Band, circle, reach) -> _Edge | None:
+    """The pixels within `reach` px of `circle`, with the shading model fitted to
+    the ring just inside it; None when there are too few."""
+    cx, cy, r = circle
+    depth = r - np.hypot(band.x - cx, band.y - cy)
+    inner = (depth >= _INNER[0]) & (depth <= _INNER[1])
+    edge = np.abs(depth) < reach
+    if np.count_nonzero(edge) < 16 or np.count_nonzero(inner) < 32:
+        return None
+    coef, change, residual = _shading_model(
+        band.values[inner], _profile(depth[inner], r),
+        _rim_curvature(depth[inner], r), band.arc[inner], band.sector[inner],
+        band.sectors,
+    )
+    noise = 1.4826 * np.median(np.abs(residual), axis=0)
+    # (samplings, sectors, 5, channels): each sampling averages the pixels the
+    # model is fitted to as much as it averages the edge pixels.
+    coef = coef + _SPREADS[:, None, None, None] * change
+    k, s = band.sector[edge], band.arc[edge][None, :, None]
+    shading = _at_pixels(coef, k, s) - band.background * _LEVEL
+    # Noiseless images still leave the model's own misfit, of about this size.
+    rim_level = shading[:, -1, 0] + shading[:, -1, 2]
+    floor = max(2e-3 * float(np.max(np.abs(rim_level))), 1e-6)
+    sigma = np.maximum(np.maximum(band.spread, noise), floor)
+    return _Edge(band.x[edge], band.y[edge], band.values[edge], band.background,
+                 shading, sigma)
+
+
+_LEVEL = np.array([1.0, 0.0, 0.0])[:, None]  # which profile function is the level
+
+
+def _at_pixels(coef, sector, arc):
+    """The profile's coefficients `(m, samplings, 3, channels)` at pixels of the
+    given sectors and arc positions, from `(samplings, sectors, 5, channels)`."""
+    return np.stack([
+        coef[:, sector, 0] + coef[:, sector, 1] * arc,
+        coef[:, sector, 2],
+        coef[:, sector, 3] + coef[:, sector, 4] * arc,
+    ], axis=2).transpose(1, 0, 2, 3)
+
+
+def _predict(edge: _Edge, circle, layout, shading, derivative=False):
+    """The edge pixels' values `(m, samplings, channels)` for each sampling of a
+    `_sampling_layout`, with its `shading` `(m, samplings, 3, channels)`; with
+    `derivative`, also their derivative as the outline moves out, for the shading
+    held fixed (soft samplings only)."""
+    offset_x, offset_y, mean, soft, per_side = layout
+    cx, cy, r = circle
+    t = r - np.hypot(edge.x[:, None] - cx + offset_x, edge.y[:, None] - cy + offset_y)
+    hit = np.where(soft, np.clip(per_side * t + 0.5, 0.0, 1.0), t > 0)
+    profile = _profile(t, r)
+    # (m, samplings, 3): the mean of each profile function over the hits.
+    moments = np.stack([(hit * f) @ mean for f in profile], axis=-1)
+    prediction = edge.background + np.einsum("msf,msfc->msc", moments, shading)
+    if not derivative:
+        return prediction, None
+    ramp = np.where(soft & (hit > 0) & (hit < 1), per_side, 0.0)
+    # d√(t(2 − t/r))/dt is unbounded at the outline; clamped, still integrable.
+    slopes = (np.zeros_like(t), np.ones_like(t),
+              (1.0 - t / r) / np.maximum(profile[2], 0.25))
+    rates = np.stack(
+        [(ramp * f + hit * g) @ mean for f, g in zip(profile, slopes)], axis=-1
+    )
+    return prediction, np.einsum("msf,msfc->msc", rates, shading)
+
+
+def _refine(edge: _Edge, circle, steps):
+    """The circle that best explains the edge pixels as box-filtered: Huber-weighted
+    Gauss-Newton on `(cx, cy, r)`, each pixel's depth moving by `n·δc + δr`
+    (n the outward normal at the pixel)."""
+    circle = np.array(circle, dtype=np.float64)
+    for _ in range(steps):
+        prediction, derivative = _predict(edge, circle, _PLACER,
+                                          edge.shading[:, -1:], derivative=True)
+        residual = ((edge.values - prediction[:, 0]) / edge.sigma).ravel()
+        x, y = edge.x - circle[0], edge.y - circle[1]
+        distance = np.maximum(np.hypot(x, y), 1e-12)
+        geometry = np.stack([x / distance, y / distance, np.ones_like(x)], axis=-1)
+        jacobian = (derivative[:, 0] / edge.sigma)[:, :, None] * geometry[:, None, :]
+        jacobian = jacobian.reshape(-1, 3)
+        # Huber weights on the residuals' own scale: a least-squares step for the
+        # bulk, less pull from the few pixels the model does not explain.
+        scale = 3.0 * max(1.4826 * float(np.median(np.abs(residual))), 1.0)
+        weight = np.minimum(1.0, scale / np.maximum(np.abs(residual), 1e-12))
+        normal = (jacobian * weight[:, None]).T @ jacobian
+        rhs = (jacobian * weight[:, None]).T @ residual
+        ridge = 1e-9 * np.trace(normal) + 1e-30
+        step = np.linalg.solve(normal + ridge * np.eye(3), rhs)
+        circle = circle + np.clip(step, -_SEARCH, _SEARCH)
+    return circle
+
+
+def _scores(edge: _Edge, circle):
+    """Robust misfit of each sampling (`K = 1…4`, then box) over the pixels the
+    outline crosses, and how many of them stand out from the background enough to
+    tell the samplings apart."""
+    prediction, _ = _predict(edge, circle, _SCORED, edge.shading[:, :-1])
+    residual = (edge.values[:, None, :] - prediction) / edge.sigma
+    scores = np.sum(np.minimum(np.sum(residual**2, axis=2), _CLIP), axis=0)
+    # A pixel half covered, at depth 0.25 px: what separates it from background.
+    box = edge.shading[:, -1]
+    half = box[:, 0] + 0.25 * box[:, 1] + 0.7 * box[:, 2]
+    contrast = np.sqrt(np.sum((0.5 * half / edge.sigma) ** 2, axis=1))
+    return scores, int(np.count_nonzero(contrast > _MIN_CONTRAST))
+
+
+def _shading_model(values, profile, curvature, arc, sector, sectors):
+    """Per sector, `value ≈ a + a'·s + b·t + (c + c'·s)·√(t(2 − t/r))` (`s` the arc
+    length from the sector's middle), fitted to the pixels just inside the outline.
+
+    A pixel's value is the mean over its samples, not the value at its centre:
+    `f(t) + ½ f''(t)·v` for samples whose offsets along the radius have variance
+    `v`. The fit is made for `v = 0`, and `change` is the first-order change of the
+    coefficients per unit of `v`.
+
+    **Arguments:**
+
+    - `values`: `(n, channels)`, sorted by `sector`.
+    - `profile`: the three functions of depth of `_profile` at the pixels.
+    - `curvature`: `½ f''` of the last of them at the pixels.
+
+    **Returns:**
+
+    `(coef, change, residual)`: `coef` and `change` `(sectors, 5, channels)` hold
+    `a, a', b, c, c'`; `residual` is the fit's residual at the pixels it was
+    fitted to.
+    """
+    one, depth, rim = profile
+    basis = [one, arc, depth, rim, arc * rim]
+    size, channels, count = len(basis), values.shape[1], len(one)
+    pairs = [(a, b) for a in range(size) for b in range(a, size)]
+    # A last row of zeros is what an empty sector at the end sums to.
+    products = np.zeros((count + 1, len(pairs) + size * (channels + 2)))
+    for column, (a, b) in enumerate(pairs):
+        products[:-1, column] = basis[a] * basis[b]
+    stacked = np.stack(basis, axis=1)
+    bent = np.stack([curvature, arc * curvature], axis=1)
+    products[:-1, len(pairs):] = np.concatenate(
+        [stacked[:, :, None] * values[:, None, :],
+         stacked[:, :, None] * bent[:, None, :]], axis=2
+    ).reshape(count, -1)
+    # Per-sector sums in one pass: the pixels come sorted by sector.
+    starts = np.searchsorted(sector, np.arange(sectors))
+    sums = np.add.reduceat(products, starts, axis=0)
+    sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
+    normal = np.empty((sectors, size, size))
+    for column, (a, b) in enumerate(pairs):
+        normal[:, a, b] = normal[:, b, a] = sums[:, column]
+    rhs = sums[:, len(pairs):].reshape(sectors, size, channels + 2)
+    # A sector with few pixels (cut off by the image's border) falls back on the
+    # mean level: the ridge keeps its system solvable.
+    ridge = 1e-6 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
+    normal = normal + ridge[:, None, None] * np.eye(size)
+    coef = np.linalg.solve(normal, rhs[:, :, :channels])
+    # The basis grows by v·(0, 0, 0, h, s·h): to first order the coefficients
+    # move by −(XᵀX)⁻¹ Xᵀ(h·(c + c's)) per unit of v.
+    pull = rhs[:, :, channels:channels + 1] * coef[:, None, 3] + (
+        rhs[:, :, channels + 1:] * coef[:, None, 4]
+    )
+    change = -np.linalg.solve(normal, pull)
+    residual = values - sum(
+        column[:, None] * coef[sector, index] for index, column in enumerate(basis)
+    )
+    return coef, change, residual
