@@ -250,6 +250,29 @@ def test_supersampling_gives_fractional_coverage_at_the_edge():
     np.testing.assert_allclose(cover.sum(), np.pi * 14.2**2, rtol=5e-3)
 
 
+def test_box_filter_is_the_area_mean():
+    # Coverage under the box filter is the exact area fraction, to the resolution
+    # of its 16×16 samples on the pixels the outline crosses.
+    size, sphere = 40, (19.3, 20.6, 14.2)
+    box = ds.coverage(size, size, sphere, "box")
+    np.testing.assert_allclose(box, ds.coverage(size, size, sphere, 16), atol=1e-15)
+    np.testing.assert_allclose(box.sum(), np.pi * 14.2**2, rtol=1e-3)
+    # In the interior the shading is smooth: K = 1 (centre) and the box agree to
+    # the pixel's curvature term, away from the rim and the highlight.
+    scene = dict(sphere=(32.0, 31.5, 25.0), model="phong", alpha=2.0, specular=0.0,
+                 diffuse=(0.5, 0.4, 0.3), light=(0.2, 0.3, 1.0))
+    centre = ds.render_sphere(64, 64, supersample=1, **scene)
+    area = ds.render_sphere(64, 64, supersample="box", **scene)
+    interior = ds.interior_mask(64, 64, scene["sphere"], margin=3.0)
+    np.testing.assert_allclose(area[interior], centre[interior], atol=1e-3)
+    # And the box agrees with a much finer point sampling everywhere.
+    fine = ds.render_sphere(64, 64, supersample=32, **scene)
+    np.testing.assert_allclose(area, fine, atol=5e-3)
+    np.testing.assert_allclose(area[interior], fine[interior], atol=1e-6)
+    with pytest.raises(ValueError, match="box"):
+        ds.render_sphere(64, 64, supersample="tent", **scene)
+
+
 # --- sRGB, noise, quantisation -------------------------------------------------------
 
 
