@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 import data_synth as ds
-from fitshade.detect import DetectionError, estimate_light, find_sphere
+from fitshade.detect import (
+    DetectionError,
+    estimate_light,
+    estimate_supersample,
+    find_sphere,
+)
 from fitshade.images import srgb_decode
 
 
@@ -139,3 +144,99 @@ def test_no_shading_is_an_error():
     image[ds.interior_mask(64, 64, (32, 32, 25), margin=0)] = 0.4
     with pytest.raises(DetectionError, match="light"):
         estimate_light(image, (32, 32, 25))
+
+
+# --- the pixel sampling --------------------------------------------------------------
+
+# Each render is K×K point samples (or the box filter) of a Phong or Blinn sphere;
+# from it come four images: noiseless 16-bit and noisy (σ 0.01) 8-bit sRGB files,
+# each on a black and on a grey background.
+SAMPLINGS = [1, 2, 3, 4, "box"]
+RADII = [20.4, 47.8, 83.1, 119.6]
+BACKGROUNDS = [0.0, 0.3]
+
+
+def _sampled(supersample, radius):
+    """The linear render on black, its coverage, and its sphere."""
+    index = SAMPLINGS.index(supersample) + RADII.index(radius)
+    size = int(2 * radius + 14)
+    sphere = (size / 2 + 0.31 * index % 1, size / 2 - 0.17 * index % 1, radius)
+    scene = dict(sphere=sphere, model=("phong", "blinn")[index % 2], alpha=30.0,
+                 specular=0.5, diffuse=(0.5, 0.3, 0.2), light=(0.3, 0.4, 1.0),
+                 supersample=supersample)
+    render = ds.render_sphere(size, size, **scene)
+    cover = ds.coverage(size, size, sphere, supersample)
+    return render, cover, sphere
+
+
+def _file(render, cover, background, noisy, seed):
+    """An image on `background`, through noise, sRGB and quantisation, decoded."""
+    image = render + (1 - cover[..., None]) * background
+    if noisy:
+        image = ds.add_noise(image, 0.01, seed)
+    bits = 8 if noisy else 16
+    codes = ds.quantise(ds.srgb_encode(image), bits)
+    return ds.srgb_decode(codes / (2**bits - 1))
+
+
+@pytest.fixture(scope="module")
+def sampling_grid():
+    """`(name, truth K, answer (K, known))` for every case of the grid."""
+    results = []
+    for supersample in SAMPLINGS:
+        for radius in RADII:
+            render, cover, sphere = _sampled(supersample, radius)
+            for background in BACKGROUNDS:
+                for noisy in (False, True):
+                    seed = len(results)
+                    image = _file(render, cover, background, noisy, seed)
+                    # Noisy cases get a sphere ~0.2 px off, as find_sphere gives it.
+                    offset = np.array([0.2, -0.15, 0.1]) if noisy else np.zeros(3)
+                    answer = estimate_supersample(image, np.array(sphere) + offset)
+                    want = 4 if supersample == "box" else supersample
+                    name = f"K={supersample} r={radius} bg={background} noisy={noisy}"
+                    results.append((name, want, answer))
+    return results
+
+
+def test_supersample_is_found_across_the_grid(sampling_grid):
+    right = [name for name, want, answer in sampling_grid if answer == (want, True)]
+    assert len(right) >= 0.95 * len(sampling_grid)
+    # On noisy small spheres 3×3 and 4×4 differ in few pixels; a confident answer
+    # may confuse neighbours there, never a hard outline with an anti-aliased one.
+    for name, want, (found, known) in sampling_grid:
+        if known:
+            assert abs(found - want) <= 1, name
+        else:
+            assert found in (1, 2, 3, 4), name
+
+
+@pytest.mark.parametrize("supersample", SAMPLINGS)
+def test_supersample_from_the_alpha_channel(supersample):
+    render, cover, sphere = _sampled(supersample, RADII[0])
+    # The colours say nothing here (uniform), the alpha channel all.
+    flat = np.full_like(render, 0.5)
+    want = 4 if supersample == "box" else supersample
+    assert estimate_supersample(flat, sphere, coverage=cover) == (want, True)
+
+
+def test_supersample_of_a_dark_limb_on_black_is_not_known():
+    # Lit from the viewer, the rim fades to black: nothing marks the outline.
+    size, sphere = 96, (48.2, 47.7, 38.0)
+    image = ds.render_sphere(size, size, sphere=sphere, alpha=30.0, specular=0.3,
+                             diffuse=0.05, light=(0, 0, 1), supersample=4)
+    image = _file(image, np.zeros((size, size)), 0.0, True, seed=1)
+    assert estimate_supersample(image, sphere) == (2, False)
+
+
+def test_supersample_of_a_sphere_that_fills_the_image_is_not_known():
+    size, sphere = 64, (32.0, 32.0, 50.0)  # even the corners are on the sphere
+    image = ds.render_sphere(size, size, sphere=sphere, alpha=30.0, specular=0.3,
+                             diffuse=0.5, light=(0.3, 0.2, 1), supersample=1)
+    assert estimate_supersample(image, sphere) == (2, False)
+
+
+@pytest.mark.parametrize("sphere", [(10, 10), (10, 10, -3), (10, np.nan, 5), "abc"])
+def test_supersample_rejects_a_bad_sphere(sphere):
+    with pytest.raises(DetectionError, match="sphere"):
+        estimate_supersample(np.zeros((32, 32, 3)), sphere)

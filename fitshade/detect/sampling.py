@@ -28,6 +28,7 @@ _MIN_CONTRAST = 8.0  # an edge pixel informs when its contrast is this many sigm
 _MIN_BACKGROUND = 16  # fewer background pixels than this: the image is all sphere
 _MIN_INFORMATIVE = 24  # fewer informative edge pixels than this decide nothing
 _MIN_MARGIN = 9.0  # the winner's lead (in chi²) for the evidence to decide
+_CLIPPED_SHARE = 0.2  # this share of zeros outside: the noise was clipped at black
 _CLIP = 16.0  # squared-residual cap: one odd pixel cannot outvote the outline
 
 
@@ -72,12 +73,14 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
         return _DEFAULT, False
     # The shading model is refitted each time the circle moves: depths read off a
     # circle 0.2 px off skew it, and it would hold the circle there.
+    sigma = None
     for error, steps in _PLACING:
-        edge = _fit_edge(band, circle, _EDGE + error)
+        edge = _fit_edge(band, circle, _EDGE + error, _PLACER_SPREAD, sigma)
         if edge is None:
             return _DEFAULT, False
+        sigma = edge.sigma
         circle = _refine(edge, circle, steps)
-    edge = _fit_edge(band, circle, _EDGE)
+    edge = _fit_edge(band, circle, _EDGE, _SCORED_SPREADS, sigma)
     if edge is None:
         return _DEFAULT, False
     scores, informative = _scores(edge, circle)
@@ -143,7 +146,8 @@ _SAMPLINGS = [*((k, False) for k in _CANDIDATES), (_BOX_PER_SIDE, True)]
 _SCORED = _sampling_layout(_SAMPLINGS)
 # A coarser soft sampling suffices to place the outline (as a box).
 _PLACER = _sampling_layout([(2, True)])
-_SPREADS = _spread([*_SAMPLINGS, (2, True)])
+_SCORED_SPREADS = _spread(_SAMPLINGS)
+_PLACER_SPREAD = _spread([(2, True)])
 
 
 class _Band(NamedTuple):
@@ -157,6 +161,7 @@ class _Band(NamedTuple):
     sectors: int
     background: np.ndarray  # (channels,) the median of the ring outside
     spread: np.ndarray  # (channels,) the noise there, from the median deviation
+    clipped: bool  # whether the background's noise was clipped at 0 (black)
 
 
 class _Edge(NamedTuple):
@@ -167,9 +172,10 @@ class _Edge(NamedTuple):
     values: np.ndarray  # (m, channels)
     background: np.ndarray  # (channels,)
     # (m, samplings, 3, channels): the profile's coefficients (less the background)
-    # for each sampling of `_SAMPLINGS`, and the placing one last.
+    # for each sampling the model was fitted for.
     shading: np.ndarray
     sigma: np.ndarray  # (channels,): the noise, or the model's own misfit
+    clipped: bool
 
 
 def _gather(signal, circle) -> _Band | None:
@@ -196,6 +202,8 @@ def _gather(signal, circle) -> _Band | None:
         return None
     background = np.median(outside, axis=0)
     spread = 1.4826 * np.median(np.abs(outside - background), axis=0)
+    # A file cannot hold the negative half of the noise on a black background.
+    clipped = bool(np.mean(outside <= 0.0) > _CLIPPED_SHARE)
     # Sectors and arcs are fixed by the given circle: they only group pixels.
     sectors = max(8, int(round(2 * np.pi * r / _SECTOR_PX)))
     angle = np.arctan2(y - cy, x - cx) + np.pi  # in [0, 2π]
@@ -203,7 +211,7 @@ def _gather(signal, circle) -> _Band | None:
     arc = r * (angle - (sector + 0.5) * (2 * np.pi / sectors))
     order = np.argsort(sector, kind="stable")
     return _Band(x[order], y[order], values[order], sector[order], arc[order],
-                 sectors, background, spread)
+                 sectors, background, spread, clipped)
 
 
 def _profile(depth, r):
@@ -220,45 +228,50 @@ def _rim_curvature(depth, r):
     return (-4.0 * g / r - slope**2) / (8.0 * g**1.5)
 
 
-def _fit_edge(band: _Band, circle, reach) -> _Edge | None:
+def _fit_edge(band: _Band, circle, reach, spreads, sigma=None) -> _Edge | None:
     """The pixels within `reach` px of `circle`, with the shading model fitted to
-    the ring just inside it; None when there are too few."""
+    the ring just inside it for samplings of the given `spreads` (see `_spread`);
+    None when there are too few. Without `sigma`, the noise is estimated from the
+    fit's residual."""
     cx, cy, r = circle
     depth = r - np.hypot(band.x - cx, band.y - cy)
     inner = (depth >= _INNER[0]) & (depth <= _INNER[1])
     edge = np.abs(depth) < reach
     if np.count_nonzero(edge) < 16 or np.count_nonzero(inner) < 32:
         return None
-    coef, change, residual = _shading_model(
-        band.values[inner], _profile(depth[inner], r),
-        _rim_curvature(depth[inner], r), band.arc[inner], band.sector[inner],
-        band.sectors,
-    )
-    noise = 1.4826 * np.median(np.abs(residual), axis=0)
-    # (samplings, sectors, 5, channels): each sampling averages the pixels the
-    # model is fitted to as much as it averages the edge pixels.
-    coef = coef + _SPREADS[:, None, None, None] * change
-    k, s = band.sector[edge], band.arc[edge][None, :, None]
-    shading = _at_pixels(coef, k, s) - band.background * _LEVEL
-    # Noiseless images still leave the model's own misfit, of about this size.
-    rim_level = shading[:, -1, 0] + shading[:, -1, 2]
-    floor = max(2e-3 * float(np.max(np.abs(rim_level))), 1e-6)
-    sigma = np.maximum(np.maximum(band.spread, noise), floor)
+    values = band.values[inner]
+    profile = _profile(depth[inner], r)
+    arc, sector = band.arc[inner], band.sector[inner]
+    coef, change = _shading_model(values, profile, _rim_curvature(depth[inner], r),
+                                  arc, sector, band.sectors)
+    k, s = band.sector[edge], band.arc[edge][:, None]
+    # Each sampling averages the pixels the model is fitted to as much as it
+    # averages the edge pixels: (m, samplings, 3, channels).
+    level = _at_pixels(coef, k, s) - band.background * _LEVEL
+    change = _at_pixels(change, k, s)
+    shading = level[:, None] + spreads[:, None, None] * change[:, None]
+    if sigma is None:
+        fitted = _at_pixels(coef, sector, arc[:, None])
+        residual = values - np.einsum("fn,nfc->nc", np.stack(profile), fitted)
+        noise = 1.4826 * np.median(np.abs(residual), axis=0)
+        # Noiseless images still leave the model's own misfit, of about this size.
+        rim_level = level[:, 0] + level[:, 2]
+        floor = max(2e-3 * float(np.max(np.abs(rim_level))), 1e-6)
+        sigma = np.maximum(np.maximum(band.spread, noise), floor)
     return _Edge(band.x[edge], band.y[edge], band.values[edge], band.background,
-                 shading, sigma)
+                 shading, sigma, band.clipped)
 
 
 _LEVEL = np.array([1.0, 0.0, 0.0])[:, None]  # which profile function is the level
 
 
 def _at_pixels(coef, sector, arc):
-    """The profile's coefficients `(m, samplings, 3, channels)` at pixels of the
-    given sectors and arc positions, from `(samplings, sectors, 5, channels)`."""
-    return np.stack([
-        coef[:, sector, 0] + coef[:, sector, 1] * arc,
-        coef[:, sector, 2],
-        coef[:, sector, 3] + coef[:, sector, 4] * arc,
-    ], axis=2).transpose(1, 0, 2, 3)
+    """The coefficients of the profile's three functions `(m, 3, channels)` at
+    pixels of the given sectors and arc positions `(m, 1)`, from the per-sector
+    `a, a', b, c, c'` `(sectors, 5, channels)`."""
+    at = coef[sector]
+    return np.stack([at[:, 0] + at[:, 1] * arc, at[:, 2], at[:, 3] + at[:, 4] * arc],
+                    axis=1)
 
 
 def _predict(edge: _Edge, circle, layout, shading, derivative=False):
@@ -274,6 +287,8 @@ def _predict(edge: _Edge, circle, layout, shading, derivative=False):
     # (m, samplings, 3): the mean of each profile function over the hits.
     moments = np.stack([(hit * f) @ mean for f in profile], axis=-1)
     prediction = edge.background + np.einsum("msf,msfc->msc", moments, shading)
+    if edge.clipped:
+        prediction, below = _clipped_mean(prediction, edge.sigma)
     if not derivative:
         return prediction, None
     ramp = np.where(soft & (hit > 0) & (hit < 1), per_side, 0.0)
@@ -283,7 +298,18 @@ def _predict(edge: _Edge, circle, layout, shading, derivative=False):
     rates = np.stack(
         [(ramp * f + hit * g) @ mean for f, g in zip(profile, slopes)], axis=-1
     )
-    return prediction, np.einsum("msf,msfc->msc", rates, shading)
+    rate = np.einsum("msf,msfc->msc", rates, shading)
+    return prediction, rate * below if edge.clipped else rate
+
+
+def _clipped_mean(value, sigma):
+    """`(E[max(value + noise, 0)], its derivative)` for Gaussian noise of `sigma`:
+    what a pixel near black reads once a file has clipped its noise."""
+    z = value / sigma
+    # The normal distribution function in tanh form (error below 2e-4).
+    below = 0.5 * (1.0 + np.tanh(0.7978845608 * (z + 0.044715 * z**3)))
+    density = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+    return sigma * (z * below + density), below
 
 
 def _refine(edge: _Edge, circle, steps):
@@ -293,7 +319,7 @@ def _refine(edge: _Edge, circle, steps):
     circle = np.array(circle, dtype=np.float64)
     for _ in range(steps):
         prediction, derivative = _predict(edge, circle, _PLACER,
-                                          edge.shading[:, -1:], derivative=True)
+                                          edge.shading, derivative=True)
         residual = ((edge.values - prediction[:, 0]) / edge.sigma).ravel()
         x, y = edge.x - circle[0], edge.y - circle[1]
         distance = np.maximum(np.hypot(x, y), 1e-12)
@@ -316,7 +342,7 @@ def _scores(edge: _Edge, circle):
     """Robust misfit of each sampling (`K = 1…4`, then box) over the pixels the
     outline crosses, and how many of them stand out from the background enough to
     tell the samplings apart."""
-    prediction, _ = _predict(edge, circle, _SCORED, edge.shading[:, :-1])
+    prediction, _ = _predict(edge, circle, _SCORED, edge.shading)
     residual = (edge.values[:, None, :] - prediction) / edge.sigma
     scores = np.sum(np.minimum(np.sum(residual**2, axis=2), _CLIP), axis=0)
     # A pixel half covered, at depth 0.25 px: what separates it from background.
@@ -343,32 +369,27 @@ def _shading_model(values, profile, curvature, arc, sector, sectors):
 
     **Returns:**
 
-    `(coef, change, residual)`: `coef` and `change` `(sectors, 5, channels)` hold
-    `a, a', b, c, c'`; `residual` is the fit's residual at the pixels it was
-    fitted to.
+    `(coef, change)`, `(sectors, 5, channels)` each, holding `a, a', b, c, c'`.
     """
     one, depth, rim = profile
-    basis = [one, arc, depth, rim, arc * rim]
-    size, channels, count = len(basis), values.shape[1], len(one)
-    pairs = [(a, b) for a in range(size) for b in range(a, size)]
+    basis = np.stack([one, arc, depth, rim, arc * rim], axis=1)
+    count, size = basis.shape
+    channels = values.shape[1]
+    targets = np.concatenate(
+        [values, curvature[:, None], (arc * curvature)[:, None]], axis=1
+    )
     # A last row of zeros is what an empty sector at the end sums to.
-    products = np.zeros((count + 1, len(pairs) + size * (channels + 2)))
-    for column, (a, b) in enumerate(pairs):
-        products[:-1, column] = basis[a] * basis[b]
-    stacked = np.stack(basis, axis=1)
-    bent = np.stack([curvature, arc * curvature], axis=1)
-    products[:-1, len(pairs):] = np.concatenate(
-        [stacked[:, :, None] * values[:, None, :],
-         stacked[:, :, None] * bent[:, None, :]], axis=2
+    products = np.zeros((count + 1, size * (size + targets.shape[1])))
+    products[:-1] = np.concatenate(
+        [basis[:, :, None] * basis[:, None, :],
+         basis[:, :, None] * targets[:, None, :]], axis=2,
     ).reshape(count, -1)
     # Per-sector sums in one pass: the pixels come sorted by sector.
     starts = np.searchsorted(sector, np.arange(sectors))
     sums = np.add.reduceat(products, starts, axis=0)
     sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
-    normal = np.empty((sectors, size, size))
-    for column, (a, b) in enumerate(pairs):
-        normal[:, a, b] = normal[:, b, a] = sums[:, column]
-    rhs = sums[:, len(pairs):].reshape(sectors, size, channels + 2)
+    sums = sums.reshape(sectors, size, -1)
+    normal, rhs = sums[:, :, :size], sums[:, :, size:]
     # A sector with few pixels (cut off by the image's border) falls back on the
     # mean level: the ridge keeps its system solvable.
     ridge = 1e-6 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
@@ -379,8 +400,4 @@ def _shading_model(values, profile, curvature, arc, sector, sectors):
     pull = rhs[:, :, channels:channels + 1] * coef[:, None, 3] + (
         rhs[:, :, channels + 1:] * coef[:, None, 4]
     )
-    change = -np.linalg.solve(normal, pull)
-    residual = values - sum(
-        column[:, None] * coef[sector, index] for index, column in enumerate(basis)
-    )
-    return coef, change, residual
+    return coef, -np.linalg.solve(normal, pull)
