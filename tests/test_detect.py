@@ -236,6 +236,14 @@ def test_supersample_of_a_sphere_that_fills_the_image_is_not_known():
     assert estimate_supersample(image, sphere) == (2, False)
 
 
+def test_supersample_of_a_tiny_sphere_is_not_known():
+    sphere = (12.1, 11.7, 5.0)
+    image = ds.render_sphere(24, 24, sphere=sphere, alpha=10.0, specular=0.3,
+                             diffuse=0.5, light=(0.3, 0.3, 1), background=0.2,
+                             supersample=3)
+    assert estimate_supersample(image, sphere) == (2, False)
+
+
 @pytest.mark.parametrize("sphere", [(10, 10), (10, 10, -3), (10, np.nan, 5), "abc"])
 def test_supersample_rejects_a_bad_sphere(sphere):
     with pytest.raises(DetectionError, match="sphere"):

@@ -23,8 +23,10 @@ _OUTER = (-4.0, -1.0)  # depths of the background ring (negative: outside)
 _EDGE = np.sqrt(0.5) + 0.05  # pixels whose square the outline may cross
 _SEARCH = 0.3  # how far (px) the given outline may be off
 # (error px, Gauss-Newton steps) per refit of the shading model
-_PLACING = ((0.3, 1), (0.2, 1), (0.1, 1), (0.1, 1))
+_PLACING = ((0.3, 2), (0.1, 1))
+_MAX_EDGE = 600  # edge pixels read at most: enough to place and to decide
 _MIN_CONTRAST = 8.0  # an edge pixel informs when its contrast is this many sigma
+_MIN_RADIUS = 8.0  # smaller outlines cross too few pixels to tell the samplings apart
 _MIN_BACKGROUND = 16  # fewer background pixels than this: the image is all sphere
 _MIN_INFORMATIVE = 24  # fewer informative edge pixels than this decide nothing
 _MIN_MARGIN = 9.0  # the winner's lead (in chi²) for the evidence to decide
@@ -42,8 +44,11 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
     fitted just inside the outline, over the part of each sample grid that falls
     inside. The shading model is exact for Lambert plus ambient light near the
     rim: along a radius at depth `t` px, `N·L = a + b·t + c·√(t(2 − t/r))`, fitted
-    per short arc. The given circle is first refined to a few hundredths of a pixel
-    by fitting the box model. Only the ~2πr pixels near the outline are read.
+    per short arc to the pixels one to five pixels inside, each sampling allowing
+    for how much its own pixels average that curve. Noise that a file clipped at
+    black is modelled as such. The given circle is first refined by fitting the
+    box model (to a few hundredths of a pixel where the outline stands out all
+    round). Only a band about ten pixels wide along the outline is read.
 
     **Arguments:**
 
@@ -57,9 +62,10 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
 
     `(K, known)`: `K` in 1…4, where a box filter and any `K ≥ 4` give 4. `known`
     is False when the outline does not stand out from the background enough to
-    tell (a dark limb on a dark background, a sphere that fills the image), and
-    then `K` is 2; it is also False when the best sampling explains the outline
-    only a little better than another (then `K` is still the best one's).
+    tell (a dark limb on a dark background, a sphere that fills the image, a
+    radius under 8 px), and then `K` is 2; it is also False when the best
+    sampling explains the outline only a little better than another (then `K` is
+    still the best one's).
 
     **Raises:**
 
@@ -68,7 +74,7 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
     image = check_image(linear)
     signal = _signal(image, coverage)
     circle = _check_sphere(sphere)
-    band = _gather(signal, circle)
+    band = None if circle[2] < _MIN_RADIUS else _gather(signal, circle)
     if band is None:
         return _DEFAULT, False
     # The shading model is refitted each time the circle moves: depths read off a
@@ -235,9 +241,9 @@ def _fit_edge(band: _Band, circle, reach, spreads, sigma=None) -> _Edge | None:
     fit's residual."""
     cx, cy, r = circle
     depth = r - np.hypot(band.x - cx, band.y - cy)
-    inner = (depth >= _INNER[0]) & (depth <= _INNER[1])
-    edge = np.abs(depth) < reach
-    if np.count_nonzero(edge) < 16 or np.count_nonzero(inner) < 32:
+    inner = np.flatnonzero((depth >= _INNER[0]) & (depth <= _INNER[1]))
+    edge = _spaced(np.flatnonzero(np.abs(depth) < reach), _MAX_EDGE)
+    if len(edge) < 16 or len(inner) < 32:
         return None
     values = band.values[inner]
     profile = _profile(depth[inner], r)
@@ -263,6 +269,12 @@ def _fit_edge(band: _Band, circle, reach, spreads, sigma=None) -> _Edge | None:
 
 
 _LEVEL = np.array([1.0, 0.0, 0.0])[:, None]  # which profile function is the level
+
+
+def _spaced(indices, most):
+    """At most `most` of `indices`, evenly spaced: the band is sorted by sector, so
+    a large sphere's outline is thinned out evenly all round."""
+    return indices[:: -(-len(indices) // most)] if len(indices) > most else indices
 
 
 def _at_pixels(coef, sector, arc):
