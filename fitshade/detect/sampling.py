@@ -387,29 +387,27 @@ def _shading_model(values, profile, curvature, arc, sector, sectors):
     basis = np.stack([one, arc, depth, rim, arc * rim], axis=1)
     count, size = basis.shape
     channels = values.shape[1]
-    targets = np.concatenate(
-        [values, curvature[:, None], (arc * curvature)[:, None]], axis=1
+    # Each pixel's row: the basis against itself, the values and the curvature.
+    against = np.concatenate(
+        [basis, values, curvature[:, None], (arc * curvature)[:, None]], axis=1
     )
     # A last row of zeros is what an empty sector at the end sums to.
-    products = np.zeros((count + 1, size * (size + targets.shape[1])))
-    products[:-1] = np.concatenate(
-        [basis[:, :, None] * basis[:, None, :],
-         basis[:, :, None] * targets[:, None, :]], axis=2,
-    ).reshape(count, -1)
+    products = np.empty((count + 1, size, against.shape[1]))
+    np.multiply(basis[:, :, None], against[:, None, :], out=products[:-1])
+    products[-1] = 0.0
     # Per-sector sums in one pass: the pixels come sorted by sector.
     starts = np.searchsorted(sector, np.arange(sectors))
     sums = np.add.reduceat(products, starts, axis=0)
     sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
-    sums = sums.reshape(sectors, size, -1)
     normal, rhs = sums[:, :, :size], sums[:, :, size:]
     # A sector with few pixels (cut off by the image's border) falls back on the
     # mean level: the ridge keeps its system solvable.
     ridge = 1e-6 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
-    normal = normal + ridge[:, None, None] * np.eye(size)
-    coef = np.linalg.solve(normal, rhs[:, :, :channels])
+    inverse = np.linalg.inv(normal + ridge[:, None, None] * np.eye(size))
+    coef = inverse @ rhs[:, :, :channels]
     # The basis grows by v·(0, 0, 0, h, s·h): to first order the coefficients
     # move by −(XᵀX)⁻¹ Xᵀ(h·(c + c's)) per unit of v.
     pull = rhs[:, :, channels:channels + 1] * coef[:, None, 3] + (
         rhs[:, :, channels + 1:] * coef[:, None, 4]
     )
-    return coef, -np.linalg.solve(normal, pull)
+    return coef, -(inverse @ pull)
