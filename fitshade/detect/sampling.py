@@ -181,7 +181,7 @@ class _Edge(NamedTuple):
     # for each sampling the model was fitted for.
     shading: np.ndarray
     sigma: np.ndarray  # (channels,): the noise, or the model's own misfit
-    clipped: bool
+    clipped: bool  # as `_Band.clipped`
 
 
 def _gather(signal, circle) -> _Band | None:
