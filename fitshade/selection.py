@@ -293,6 +293,7 @@ def to_json(selection: Selection) -> dict:
                  light=[_number(v) for v in c.light],
                  alpha_stderr=_number(c.alpha_stderr),
                  identifiable=c.identifiable, converged=c.converged,
+                 misfit=_number(c.fit.misfit), adequate=bool(c.fit.adequate),
                  chosen=c is selection.best)
             for c in selection.candidates
         ],

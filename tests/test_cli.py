@@ -24,7 +24,7 @@ SIZE = 96  # every fitted image has this shape: one compilation serves them all
 FIELDS = (
     "image", "model", "alpha", "alpha_stderr", "specular", "diffuse", "ambient",
     "light", "sphere", "colorspace", "rms", "converged", "identifiable", "solver",
-    "steps", "seconds",
+    "steps", "seconds", "supersample", "noise", "misfit", "adequate",
 )
 
 
@@ -113,14 +113,23 @@ def test_model_auto_reports_its_selection(files, capsys):
     assert len(selection["candidates"]) == 8
     assert sum(c["chosen"] for c in selection["candidates"]) == 1
     assert abs(record["alpha"] / truth["alpha"] - 1) < 0.03
+    # The record is its chosen candidate's fit: the same alpha and flags.
+    chosen = next(c for c in selection["candidates"] if c["chosen"])
+    assert chosen["alpha"] == pytest.approx(record["alpha"], rel=1e-6)
+    for flag in ("converged", "identifiable"):
+        assert chosen[flag] == record[flag]
 
 
 def test_no_highlight_exits_3_with_the_result(files, capsys):
     path, _ = files["matte"]
-    status, out, _ = run(capsys, "fit", path, "--json")
-    assert status == 3
-    record = json.loads(out)
-    assert record["identifiable"] is False and record["converged"] is False
+    for model in ("phong", "blinn", "auto"):
+        status, out, _ = run(capsys, "fit", path, "--json", "--model", model)
+        assert status == 3, model
+        record = json.loads(out)
+        assert record["identifiable"] is False and record["converged"] is False
+        if model == "auto":
+            assert not any(c["identifiable"]
+                           for c in record["selection"]["candidates"])
 
 
 def test_clipped_pixels_are_left_out(tmp_path, capsys):
