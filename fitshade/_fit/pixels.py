@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
+from .. import disc
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
@@ -70,28 +71,13 @@ class Geometry(eqx.Module):
 def orthographic_normals(scene: Scene, supersample: int):
     """Interior pixel indices and their sub-sample normals, in NumPy (float64).
 
-    The orthographic geometry is a closed form: computing it here, once, avoids
-    dozens of small JAX dispatches at start-up. A pixel is interior when its centre
-    and its four corners lie inside the outline.
+    The orthographic geometry is a closed form (`fitshade.disc`): computing it on
+    the host, once, avoids dozens of small JAX dispatches at start-up.
     """
     s = scene.sphere
-    cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
-    x = np.arange(scene.width) + 0.5
-    y = np.arange(scene.height)[:, None] + 0.5
-    inside = (x - cx) ** 2 + (y - cy) ** 2 < r**2
-    for dx in (-0.5, 0.5):
-        for dy in (-0.5, 0.5):
-            inside &= (x + dx - cx) ** 2 + (y + dy - cy) ** 2 < r**2
-    index = np.flatnonzero(inside)
-    rows, columns = np.divmod(index, scene.width)
-    k = supersample
-    offsets = (np.arange(k) + 0.5) / k
-    sub_x = columns[None, None, :] + offsets[None, :, None]  # (1, K, P)
-    sub_y = rows[None, None, :] + offsets[:, None, None]  # (K, 1, P)
-    dx, dy = np.broadcast_arrays(sub_x - cx, cy - sub_y)
-    z = np.sqrt(np.maximum(r**2 - dx**2 - dy**2, 0))
-    normal = np.stack([dx, dy, z], axis=-1) / r  # (K, K, P, 3)
-    return index, normal.reshape(k * k, index.size, 3)
+    sphere = (float(s.cx), float(s.cy), float(s.radius))
+    index = np.flatnonzero(disc.wholly_inside(scene.height, scene.width, sphere))
+    return index, disc.sample_normals(index, scene.width, sphere, supersample)
 
 
 def on_device(x, dtype=None):

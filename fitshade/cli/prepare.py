@@ -6,13 +6,13 @@ the file, so that `fit` reports it in one line and goes on with the other files.
 """
 
 import dataclasses
-import inspect
 import math
 import time
 
 import numpy as np
 
 from ..detect import DetectionError, estimate_light, find_sphere
+from ..disc import centre_distance
 from ..images import ImageError, LoadedImage, read_image
 from .arguments import MIN_SIDE
 from .errors import Failure, report
@@ -23,10 +23,6 @@ MIN_PIXELS = 20  # usable sphere pixels a fit needs
 AUTO_MARGIN = 1.5  # px left out inside a detected outline, for its uncertainty
 _OTHER_SPHERE_GAP = 2.0  # px beyond a found outline where another object starts
 _MAX_SPHERES = 16  # counted at most, for the note about them
-
-# `read_image` checks `max_pixels` from the file's header where it takes it.
-_READ_CHECKS_SIZE = "max_pixels" in inspect.signature(read_image).parameters
-
 
 @dataclasses.dataclass
 class PreparedImage:
@@ -59,17 +55,11 @@ def prepare_image(path, args) -> PreparedImage:
 
 
 def _read(path, args) -> LoadedImage:
+    """The image, its size checked from the file's header before decoding."""
     try:
-        if _READ_CHECKS_SIZE:
-            return read_image(path, args.colorspace, max_pixels=args.max_pixels)
-        loaded = read_image(path, args.colorspace)
+        return read_image(path, args.colorspace, max_pixels=args.max_pixels)
     except ImageError as exc:
         raise Failure("", str(exc)) from None
-    height, width = loaded.shape
-    if width * height > args.max_pixels:
-        raise Failure(path, f"{width}x{height} is {width * height:,} pixels, more "
-                      f"than --max-pixels {args.max_pixels:,}")
-    return loaded
 
 
 def _prepare(path, args) -> PreparedImage:
@@ -90,7 +80,7 @@ def _prepare(path, args) -> PreparedImage:
     else:
         sphere = args.sphere
         _check_inside(path, sphere, width, height)
-    distance = _distance(sphere, width, height)
+    distance = centre_distance(height, width, sphere)
     cx, cy, r = sphere
     if args.sphere == "auto":
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
@@ -110,14 +100,6 @@ def _prepare(path, args) -> PreparedImage:
         norm = math.sqrt(sum(c * c for c in args.light))
         light = tuple(c / norm for c in args.light)
     return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0)
-
-
-def _distance(sphere, width, height) -> np.ndarray:
-    """Each pixel centre's distance from the sphere's centre, in pixels."""
-    cx, cy, _ = sphere
-    x = np.arange(width) + 0.5 - cx
-    y = np.arange(height) + 0.5 - cy
-    return np.hypot(x[None, :], y[:, None])
 
 
 def _find_sphere(path, image, coverage):
@@ -151,7 +133,7 @@ def count_other_spheres(image, coverage, sphere) -> int:
     silhouette = coverage is not None and np.any(coverage < 0.5)
     found = 0
     while found < _MAX_SPHERES - 1:
-        outside = _distance(sphere, width, height) > sphere[2] + _OTHER_SPHERE_GAP
+        outside = centre_distance(height, width, sphere) > sphere[2] + _OTHER_SPHERE_GAP
         if silhouette:
             stray = outside & (coverage >= 0.5)
         else:

@@ -5,7 +5,7 @@ NumPy only. The estimate is a start: `fit(..., free=Free(light=True))` refines i
 
 import numpy as np
 
-from ._disc import disc_coordinates
+from ..disc import disc_coordinates
 from ._input import DetectionError, check_image
 
 
