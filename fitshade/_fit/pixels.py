@@ -82,8 +82,8 @@ def orthographic_normals(scene: Scene, supersample: int):
 
 def on_device(x, dtype=None):
     """`x` as a JAX array: host arrays are cast by NumPy and copied over, as
-    `jnp.asarray` of a NumPy array compiles a copy (or a cast) per new shape, ~13 ms
-    each in a new process."""
+    `jnp.asarray` of a NumPy array compiles a copy (or a cast) per new shape, which
+    a new process pays for on every shape."""
     if isinstance(x, jax.Array):
         return x if dtype is None or x.dtype == dtype else x.astype(dtype)
     return jax.device_put(np.asarray(x, dtype))

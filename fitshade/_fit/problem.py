@@ -98,9 +98,9 @@ def _centred_sums(rows: tuple[Array, ...], d: Array) -> Array:
     q_b` (`w` 0 or 1). One reduction each: a matrix-vector product is faster but
     rounds more coarsely along the rows, and these sums set the colours, whose error
     the normal equations amplify when the lobe is broad (the spec basis then nearly
-    a mix of the others): on the noiseless 16-bit Blinn α = 3 image of
-    `tests/test_fit.py` the colours come out within 4e-6 of a float64 projection
-    this way and 2.5e-5 with matrix-vector products, and α then 1.5e-5 off."""
+    a mix of the others): with matrix-vector products the colours of a noiseless
+    broad-lobe image, and α with them, come out several times further from a
+    float64 projection (the noiseless cases of `tests/test_fit.py` bound it)."""
     w, wd, *q = rows
     return pixel_sums([w, wd, wd * d, *q, *(d * x for x in q)])
 
@@ -117,7 +117,7 @@ class LitRows(eqx.Module):
 
     Every sum an evaluation needs is of `spec` or `∂spec` against a fixed row, or
     of `spec` against itself: the fixed rows are stacked into `basis`, and one
-    matrix-vector product gives all their sums (on the CPU ~5x faster than a
+    matrix-vector product gives all their sums (on the CPU much faster than a
     reduction per row; its coarser rounding is harmless here, unlike in
     `_centred_sums`). The target enters as `q_c = (a0_c + kd0_c·d − y_c)·w`, its
     residual against `reference_colours`, so that sums against it stay small near a

@@ -11,8 +11,8 @@ def blocked_sums(rows: list[Array], blocks: int = 128) -> Array:
     """The sums of rows of the same length (a multiple of `blocks`) in one pass,
     each summed in `blocks` pieces and the pieces then added: a single variadic
     reduction adds along the whole row one term after another, and its rounding
-    grows with the row (the loss jittered by 1e-6 of itself, against 2e-8 so, as
-    with one reduction per row)."""
+    grows with the row (the loss would jitter from step to step far more than with
+    one reduction per row)."""
     zero = jnp.zeros((), rows[0].dtype)
     pieces = jax.lax.reduce(
         tuple(row.reshape(blocks, -1) for row in rows), (zero,) * len(rows),
@@ -23,8 +23,8 @@ def blocked_sums(rows: list[Array], blocks: int = 128) -> Array:
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
     products into its reduction. (Stacking the rows first costs a copy of them all.
-    A matrix-vector product against rows that stay fixed is ~5x faster, but it
-    accumulates its rounding along the row: see `_centred_sums`.)"""
+    A matrix-vector product against rows that stay fixed is faster, but it
+    accumulates its rounding along the row: see `problem._centred_sums`.)"""
     return jnp.stack([jnp.sum(row) for row in rows])
 
 
