@@ -251,13 +251,11 @@ def _candidate(model, free: Free, result: FitResult, criterion: str) -> Candidat
     rss = rms**2 * n
     k = free.count() + 1  # and the noise variance
     m = result.material
-    material = Material(float(m.alpha), np.asarray(m.specular),
-                        np.asarray(m.diffuse), np.asarray(m.ambient))
     score = _criterion(criterion, rss, n, k) if n > k + 1 else math.inf
     return Candidate(
         model=model, free=free, k=k, rss=rss, rms=rms, score=score,
         alpha=float(m.alpha), alpha_stderr=float(result.stderr.alpha),
-        material=material, light=tuple(float(v) for v in np.asarray(result.light)),
+        material=m, light=tuple(float(v) for v in np.asarray(result.light)),
         identifiable=bool(result.identifiable), converged=bool(result.converged),
         fit=result,
     )
