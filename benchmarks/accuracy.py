@@ -1,26 +1,21 @@
-"""The accuracy figures of the README, on the cases of `tests/test_fit.py`.
+"""The accuracy figures of the README, on the cases of
+`fitshade.bench.accuracy_cases` (the ones `tests/test_fit.py` asserts bounds on).
 
     python benchmarks/accuracy.py
 
 Noiseless 16-bit images (α from 1 to 5000, both models): the worst α and specular
 errors. Noisy 8-bit sRGB images (σ = 0.01, 2×2 supersampled, fitted with
-`supersample=2`): the median and worst α errors. The tests assert bounds on the same
-fits; this prints the figures.
+`supersample=2`): the median and worst α errors.
 """
-
-import pathlib
-import sys
 
 import numpy as np
 
-# The cases and fits are the tests' own.
-sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "tests"))
-from test_fit import (  # noqa: E402
+from fitshade.bench.accuracy_cases import (
     NOISELESS_ALPHAS,
     SPECULAR,
-    _noisy_cases,
     fit_noiseless,
     fit_noisy,
+    noisy_cases,
 )
 
 
@@ -35,7 +30,7 @@ def main():
     print(f"noiseless 16-bit, {len(alpha_errors)} fits: worst alpha error "
           f"{max(alpha_errors):.1e}, worst specular error {max(specular_errors):.1e}")
     errors = []
-    for case in _noisy_cases():
+    for case in noisy_cases():
         result = fit_noisy(case)
         errors.append(abs(float(result.material.alpha) / case["alpha"] - 1))
     print(f"noisy 8-bit sRGB, {len(errors)} fits: median alpha error "

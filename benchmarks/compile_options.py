@@ -1,24 +1,29 @@
-"""What `fitshade.fitting.compiler_options()` buys on the CPU: XLA's fusion emitters
-off against its defaults, for the bench's headline fit.
+"""What `fitshade.fitting.compiler_options()` buys on the CPU: fitshade's XLA options
+(fusion emitters off) against XLA's defaults, for the bench's headline fit.
 
-    python benchmarks/compile_options.py
+    python benchmarks/compile_options.py [--runs 3]
 
-Each setting runs in fresh processes (three each, alternating): the first fit's time
-(tracing, compiling and one run) and the median of 200 fits after it.
+XLA's defaults are selected with the environment variable `FITSHADE_XLA_DEFAULTS=1`,
+which `compiler_options()` reads when a fit first compiles; so each setting runs in
+fresh processes (`--runs` each, alternating). Printed: the first fit's time (tracing,
+compiling and one run) and the median of 200 fits after it.
 """
 
+import argparse
+import json
+import os
 import statistics
 import subprocess
 import sys
 
+# Prints `first_s steady_s options`: the options are the ones the fit compiled with,
+# so a setting that did not take effect cannot pass for one that did.
 CHILD = r"""
-import statistics, sys, time
+import json, statistics, time
 import jax, jax.numpy as jnp
 import fitshade as fs
-import fitshade.fitting as fitting
+from fitshade import fitting
 from fitshade.bench import cases, headline
-if sys.argv[1] == "default":
-    fitting._CPU_OPTIONS = {}
 case = headline.HEADLINE
 image, exclude = cases.target(case)
 image = jax.device_put(jnp.asarray(image, jnp.float32))
@@ -30,22 +35,41 @@ start = time.perf_counter(); fit(); first = time.perf_counter() - start
 times = []
 for _ in range(200):
     start = time.perf_counter(); fit(); times.append(time.perf_counter() - start)
-print(first, statistics.median(times))
+print(first, statistics.median(times), json.dumps(fitting.compiler_options()))
 """
+
+SETTINGS = {"fitshade's options": {}, "XLA defaults": {"FITSHADE_XLA_DEFAULTS": "1"}}
+
+
+def _run(extra_env: dict) -> tuple[float, float, dict]:
+    """One fresh process: `(first fit s, median later fit s, compiler options)`."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("FITSHADE_XLA_DEFAULTS", None)  # each setting is only what it names
+    env.update(extra_env)
+    out = subprocess.run([sys.executable, "-c", CHILD], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    first, steady, options = out.strip().splitlines()[-1].split(" ", 2)
+    return float(first), float(steady), json.loads(options)
 
 
 def main():
-    results = {"default": [], "fusion emitters off": []}
-    for _ in range(3):
-        for name in results:
-            argument = "default" if name == "default" else "off"
-            out = subprocess.run([sys.executable, "-c", CHILD, argument], check=True,
-                                 capture_output=True, text=True).stdout.split()
-            results[name].append((float(out[0]), float(out[1])))
-    for name, runs in results.items():
-        first = statistics.median(r[0] for r in runs)
-        steady = statistics.median(r[1] for r in runs)
-        print(f"{name:20s} first fit {first:.2f} s, then {1e3 * steady:.2f} ms a fit")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3)
+    runs = parser.parse_args().runs
+    results = {name: [] for name in SETTINGS}
+    options = {}
+    for _ in range(runs):
+        for name, extra_env in SETTINGS.items():
+            first, steady, options[name] = _run(extra_env)
+            results[name].append((first, steady))
+    if options["XLA defaults"]:
+        sys.exit("compile_options.py: this fitshade ignores FITSHADE_XLA_DEFAULTS "
+                 f"(it compiled with {options['XLA defaults']}); nothing to compare")
+    for name, measured in results.items():
+        first = statistics.median(m[0] for m in measured)
+        steady = statistics.median(m[1] for m in measured)
+        print(f"{name:20s} first fit {first:.2f} s, then {1e3 * steady:.2f} ms a fit"
+              f"  (options {options[name] or 'none'})")
 
 
 if __name__ == "__main__":

@@ -10,8 +10,8 @@ cache and fitshade's traced fits from the first).
 """
 
 import argparse
+import json
 import os
-import pathlib
 import statistics
 import subprocess
 import sys
@@ -41,6 +41,16 @@ def _seconds(command, env=None) -> float:
     return time.perf_counter() - start
 
 
+def _fit_compiler_options(python) -> dict:
+    """The XLA options fitshade's fits compile with, asked of a process of their own:
+    the floor's process must not import fitshade (its import time is not floor)."""
+    ask = ("import json; from fitshade import fitting; "
+           "print(json.dumps(fitting.compiler_options()))")
+    out = subprocess.run([python, "-c", ask], check=True, capture_output=True,
+                         text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
@@ -66,12 +76,7 @@ def main():
         figures["fitshade fit, first run"] = first
         figures["fitshade fit, second run"] = later
         cache = os.path.join(folder, "cache0", "fitshade")
-        # The compiler options are read from fitshade's source: importing fitshade
-        # would add its own import time to the floor.
-        source = pathlib.Path(__file__).parents[1] / "fitshade" / "fitting.py"
-        options = next(line for line in source.read_text().splitlines()
-                       if line.startswith("_CPU_OPTIONS = "))
-        floor = options.replace("_CPU_OPTIONS", "OPTIONS") + "\n" + _FLOOR
+        floor = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _FLOOR
         figures["import jax + load and run the cached fit"] = [
             _seconds([python, "-c", floor, cache]) for _ in range(runs)]
     print(f"median of {runs} processes each")

@@ -1,6 +1,9 @@
 """Shared cases for the tests: models and the scenes compared with data_synth."""
 
+import pathlib
+
 import fitshade as fs
+from fitshade.images import LoadedImage, read_image, write_image
 
 MODELS = (fs.Phong(), fs.Blinn())
 MODEL_NAMES = ("phong", "blinn")
@@ -53,3 +56,11 @@ def reference_kwargs(case: dict, model: str) -> dict:
         kwargs["camera"] = "perspective"
         kwargs["camera_distance"] = case["camera_distance"]
     return kwargs
+
+
+def png_round_trip(folder, linear, *, bits=8, colorspace="srgb") -> LoadedImage:
+    """`linear` as a fit of a saved file sees it: written with `write_image` to a PNG
+    in `folder` (a pytest `tmp_path`) and read back with `read_image`."""
+    path = pathlib.Path(folder) / f"round-trip-{bits}-{colorspace}.png"
+    write_image(path, linear, bits=bits, colorspace=colorspace)
+    return read_image(path)

@@ -2,12 +2,15 @@
 
 import argparse
 import csv
+import dataclasses
 import inspect
 import math
 
 import numpy as np
 import pytest
+from helpers import png_round_trip
 
+import data_synth
 import fitshade.bench as bench
 from fitshade.bench import cases, charts, peer, report, stability, sweep
 from fitshade.bench.methods import DEFAULT
@@ -66,15 +69,21 @@ def test_peer_is_written_without_fitshade():
                    for line in imports)
 
 
-def test_noisy_case_is_an_8_bit_round_trip_with_clipped_pixels_excluded():
+def test_noisy_case_is_an_8_bit_round_trip_with_clipped_pixels_excluded(tmp_path):
     case = cases.Case("phong", 48, 20.0, 0.0, noise=0.01, seed=2,
                       specular=(1.5, 1.2, 1.0), supersample=2)
     image, exclude = cases.target(case)
     assert exclude.any()
     # Clipped pixels decode to exactly 1 in some channel, and only they do.
     np.testing.assert_array_equal(exclude, np.any(image >= 1.0, axis=-1))
-    codes = np.rint(np.clip(image, 0, None) ** (1 / 2.4) * 255)  # monotone proxy
-    assert len(np.unique(codes)) < 256
+    # The same noisy render written to an 8-bit sRGB PNG and read back by fitshade
+    # gives the same pixels and the same clipped ones.
+    render, _ = cases.target(dataclasses.replace(case, noise=0.0))
+    loaded = png_round_trip(tmp_path, data_synth.add_noise(render, case.noise,
+                                                           case.seed))
+    assert loaded.bits == 8 and loaded.colorspace == "srgb"
+    np.testing.assert_array_equal(loaded.linear, image.astype(np.float32))
+    np.testing.assert_array_equal(loaded.clipped, exclude)
     clean, none_excluded = cases.target(cases.Case("phong", 48, 20.0))
     assert not none_excluded.any() and clean.max() < 1.0
 

@@ -13,42 +13,20 @@ import pytest
 import data_synth
 import fitshade as fs
 from fitshade import fitting
-from fitshade.images import srgb_decode
-from fitshade.models import model_named
-
-SIZE = 128
-SPHERE = (64.0, 64.0, 57.0)
-LIGHT = (0.3, 0.4, 1.0)
-SPECULAR = (0.6, 0.5, 0.4)
-DIFFUSE = (0.3, 0.2, 0.25)
-AMBIENT = (0.02, 0.02, 0.03)
-
-
-def scene(light=LIGHT, sphere=SPHERE, size=SIZE):
-    return fs.Scene(size, size, fs.Sphere(*sphere), light=fs.Directional(light))
-
-
-def reference(model, alpha, *, light=LIGHT, specular=SPECULAR, sphere=SPHERE,
-              size=SIZE, supersample=1):
-    return data_synth.render_sphere(
-        size, size, sphere=sphere, model=model, alpha=alpha, specular=specular,
-        diffuse=DIFFUSE, ambient=AMBIENT, light=light, supersample=supersample)
-
-
-def eight_bit_srgb(linear, sigma, seed):
-    """What a noisy 8-bit sRGB file gives back: linear values and clipped pixels."""
-    noisy = data_synth.add_noise(linear, sigma, seed)
-    codes = data_synth.quantise(data_synth.srgb_encode(np.clip(noisy, 0, None)), 8)
-    return srgb_decode(codes / 255.0).astype(np.float32), (codes == 255).any(-1)
-
-
-NOISELESS_ALPHAS = (1, 3, 10, 30, 100, 300, 1000, 3000, 5000)
-
-
-def fit_noiseless(model, alpha):
-    """The fit of a noiseless 16-bit linear image (also `benchmarks/accuracy.py`)."""
-    codes = data_synth.quantise(reference(model, alpha), 16)
-    return fs.fit((codes / 65535).astype(np.float32), scene(), model_named(model))
+from fitshade.bench.accuracy_cases import (
+    DIFFUSE,
+    LIGHT,
+    NOISELESS_ALPHAS,
+    SIZE,
+    SPECULAR,
+    SPHERE,
+    eight_bit_srgb,
+    fit_noiseless,
+    fit_noisy,
+    noisy_cases,
+    reference,
+    scene,
+)
 
 
 @pytest.mark.parametrize("model", ["phong", "blinn"])
@@ -65,30 +43,9 @@ def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
         assert bool(result.converged)
 
 
-def _noisy_cases(count=24, seed=1):
-    rng = np.random.default_rng(seed)
-    for k in range(count):
-        theta, phi = np.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * np.pi)
-        light = (np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
-                 np.cos(theta))
-        yield dict(model=("phong", "blinn")[k % 2],
-                   alpha=float(np.exp(rng.uniform(np.log(2), np.log(500)))),
-                   light=light, specular=tuple(rng.uniform(0.2, 0.7, 3)), seed=k)
-
-
-def fit_noisy(case):
-    """The fit of a noisy 8-bit sRGB, 2×2-supersampled image of one of
-    `_noisy_cases` (also `benchmarks/accuracy.py`)."""
-    linear = reference(case["model"], case["alpha"], light=case["light"],
-                       specular=case["specular"], supersample=2)
-    image, clipped = eight_bit_srgb(linear, 0.01, case["seed"])
-    return fs.fit(image, scene(case["light"]), model_named(case["model"]),
-                  exclude=clipped, supersample=2)
-
-
 @pytest.fixture(scope="module")
 def noisy_fits():
-    return [(case, fit_noisy(case)) for case in _noisy_cases()]
+    return [(case, fit_noisy(case)) for case in noisy_cases()]
 
 
 def test_noisy_8_bit_srgb_accuracy(noisy_fits):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import MODELS
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -147,7 +147,6 @@ def _batched(model):
 
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-@settings(max_examples=20, deadline=None)
 @given(geometry=geometries())
 def test_values_and_gradients_are_finite(model, dtype, geometry):
     with jax.enable_x64(dtype == np.float64):
@@ -161,7 +160,6 @@ def test_values_and_gradients_are_finite(model, dtype, geometry):
 
 
 @pytest.mark.parametrize("model", MODELS)
-@settings(max_examples=15, deadline=None)
 @given(geometry=geometries())
 def test_gradients_match_finite_differences(model, geometry):
     with jax.enable_x64(True):

@@ -12,6 +12,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import time
 import warnings
 
@@ -146,16 +147,64 @@ def test_table_agrees_with_the_sweep(results):
     np.testing.assert_allclose(m, np.sqrt(2 / (np.asarray(table["alpha_blinn"]) + 2)))
 
 
-def _csv_table(notebook) -> dict:
-    """The conversion table the notebook prints as CSV: {α_Phong: [α_Blinn, ...]}."""
+def _csv_table(notebook) -> tuple[list[float], dict]:
+    """The conversion table the notebook prints as CSV: `(θ in degrees, {α_Phong:
+    [α_Blinn at each θ]})`."""
     for cell in notebook.cells:
         for output in cell.get("outputs", []):
             text = output.get("text", "")
             stream = output.get("output_type") == "stream"
             if stream and text.startswith("alpha_phong,"):
-                rows = [line.split(",") for line in text.strip().splitlines()[1:]]
-                return {float(row[0]): [float(v) for v in row[1:]] for row in rows}
+                head, *body = text.strip().splitlines()
+                angles = [float(name.removeprefix("blinn_at_").removesuffix("deg"))
+                          for name in head.split(",")[1:]]
+                rows = [line.split(",") for line in body]
+                table = {float(row[0]): [float(v) for v in row[1:]] for row in rows}
+                return angles, table
     raise AssertionError("no conversion table in the notebook's outputs")
+
+
+def _shown_text(notebook) -> list[str]:
+    """Every text the executed notebook shows: streams, Markdown and plain text."""
+    texts = []
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            texts.append(output.get("text", ""))
+            data = output.get("data", {})
+            texts += [data.get("text/markdown", ""), data.get("text/plain", "")]
+    return [t for t in texts if t]
+
+
+def test_shown_numbers_are_finite(executed):
+    shown = _shown_text(executed[0])
+    assert len(shown) >= 10
+    for text in shown:
+        assert not re.search(r"\b(nan|inf)\b", text, re.IGNORECASE), text
+
+
+def test_printed_table_follows_the_half_angle_law(executed):
+    # The table a reader copies: α_Blinn / α_Phong approaches 4·cos(θ/2) from above
+    # and is within 2 % of it from α_Phong = 30 on, at every angle of the table.
+    angles, table = _csv_table(executed[0])
+    assert angles == [0, 15, 30, 45, 60, 75]
+    law = 4 * np.cos(np.radians(angles) / 2)
+    shiny = [alpha for alpha in table if alpha >= 30]
+    assert len(shiny) >= 4
+    for alpha, blinn in table.items():
+        ratio = np.asarray(blinn) / alpha
+        assert np.all(np.isfinite(ratio))
+        assert np.all(np.diff(ratio) < 0)  # falls with the light angle
+        assert np.all(ratio / law - 1 > -2e-3)
+        if alpha in shiny:
+            assert np.all(ratio / law - 1 < 0.02), (alpha, ratio)
+
+
+def test_printed_table_is_far_above_four_at_alpha_one(executed):
+    angles, table = _csv_table(executed[0])
+    ratio = np.asarray(table[1.0])
+    assert 6.0 < ratio[angles.index(0)] < 6.9
+    # Broad lobes are not Gaussians: at every angle, far above the law.
+    assert np.all(ratio / (4 * np.cos(np.radians(angles) / 2)) > 1.4)
 
 
 def test_committed_notebook_has_current_outputs(executed):
@@ -176,7 +225,8 @@ def test_committed_notebook_has_current_outputs(executed):
         if cell.cell_type == "code":
             assert cell.execution_count is not None
             assert not any(o.output_type == "error" for o in cell.outputs)
-    old, new = _csv_table(committed), _csv_table(executed[0])
-    assert old.keys() == new.keys()
+    (old_angles, old), (new_angles, new) = _csv_table(committed), _csv_table(
+        executed[0])
+    assert old_angles == new_angles and old.keys() == new.keys()
     for alpha in old:
         np.testing.assert_allclose(old[alpha], new[alpha], rtol=0.01)
