@@ -1,5 +1,7 @@
 import os
+import tempfile
 
+import pytest
 from hypothesis import settings
 
 # Tests run on the CPU; a GPU, if any, is not needed and must not change results.
@@ -12,3 +14,35 @@ settings.register_profile("ci", derandomize=True, deadline=None, max_examples=20
                           database=None, print_blob=True)
 settings.register_profile("explore", deadline=None, max_examples=200)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+_NOTEBOOK_RUN = pytest.StashKey()
+
+
+def pytest_collection_finish(session):
+    # The notebook runs in a kernel of its own for about a minute, compiling on one
+    # core: started as soon as its tests are known to run, it runs beside the other
+    # tests instead of after them.
+    if any(item.path.name == "test_notebook.py" for item in session.items):
+        _start_notebook(session.config)
+
+
+def _start_notebook(config):
+    from helpers import NOTEBOOK, NotebookRun
+
+    folder = tempfile.TemporaryDirectory(prefix="fitshade-notebook-")
+    config.stash[_NOTEBOOK_RUN] = NotebookRun(NOTEBOOK, folder.name), folder
+    return config.stash[_NOTEBOOK_RUN][0]
+
+
+def pytest_unconfigure(config):
+    run = config.stash.get(_NOTEBOOK_RUN, None)
+    if run is not None:
+        run[0].stop()
+        run[1].cleanup()
+
+
+@pytest.fixture(scope="session")
+def notebook_run(request):
+    """The notebook's execution (`helpers.NotebookRun`), started at collection."""
+    run = request.config.stash.get(_NOTEBOOK_RUN, None)
+    return _start_notebook(request.config) if run is None else run[0]

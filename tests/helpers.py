@@ -64,3 +64,71 @@ def png_round_trip(folder, linear, *, bits=8, colorspace="srgb") -> LoadedImage:
     path = pathlib.Path(folder) / f"round-trip-{bits}-{colorspace}.png"
     write_image(path, linear, bits=bits, colorspace=colorspace)
     return read_image(path)
+
+
+NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / (
+    "alpha_equivalence.ipynb")
+
+# Executes a notebook with nbclient (kernel "python3", which ipykernel provides for
+# this interpreter) and writes the executed copy, even when a cell fails.
+_NOTEBOOK_RUNNER = """
+import os, sys
+import nbformat
+from nbclient import NotebookClient
+path, folder = sys.argv[1:]
+notebook = nbformat.read(path, as_version=4)
+client = NotebookClient(notebook, kernel_name="python3", timeout=300,
+                        resources={"metadata": {"path": os.path.dirname(path)}})
+env = dict(os.environ, FITSHADE_NOTEBOOK_RESULTS=os.path.join(folder, "results.json"))
+env.setdefault("JAX_PLATFORMS", "cpu")
+try:
+    client.execute(env=env)  # raises CellExecutionError on any error in a cell
+finally:
+    nbformat.write(notebook, os.path.join(folder, "executed.ipynb"))
+"""
+
+
+class NotebookRun:
+    """An execution of `notebook` in a process of its own, started at once.
+
+    Its outputs go to `folder`: `executed.ipynb`, `results.json` (the key results the
+    notebook writes to `FITSHADE_NOTEBOOK_RESULTS`) and `log.txt`.
+    """
+
+    def __init__(self, notebook, folder):
+        import subprocess
+        import sys
+
+        self.folder = pathlib.Path(folder)
+        self._log = open(self.folder / "log.txt", "w")
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", _NOTEBOOK_RUNNER, str(notebook), str(folder)],
+            stdout=self._log, stderr=subprocess.STDOUT)
+
+    def wait(self, timeout: float):
+        """`(executed notebook, results)`; raises `RuntimeError` with the log's end
+        if the execution failed."""
+        import json
+        import subprocess
+
+        import nbformat
+
+        try:
+            returncode = self._process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise RuntimeError(f"the notebook ran past {timeout} s") from None
+        self._log.close()
+        if returncode != 0:
+            log = (self.folder / "log.txt").read_text()
+            raise RuntimeError(f"the notebook failed (exit {returncode}):\n"
+                               f"{log[-4000:]}")
+        notebook = nbformat.read(self.folder / "executed.ipynb", as_version=4)
+        return notebook, json.loads((self.folder / "results.json").read_text())
+
+    def stop(self):
+        """Ends the execution if it still runs."""
+        if self._process.poll() is None:
+            self._process.kill()
+            self._process.wait()
+        self._log.close()

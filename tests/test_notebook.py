@@ -1,54 +1,30 @@
 """notebooks/alpha_equivalence.ipynb runs, its results hold, its outputs are current.
 
-The notebook is executed once per session with nbclient (kernel "python3", which
-ipykernel provides for the running interpreter) and writes its key results to a JSON
-file named by `FITSHADE_NOTEBOOK_RESULTS`. The fitted ratios are those of
+The notebook is executed once per session, in a process of its own started when the
+tests are collected (`conftest.py`, `helpers.NotebookRun`), and writes its key results
+to a JSON file named by `FITSHADE_NOTEBOOK_RESULTS`. The fitted ratios are those of
 `fs.equivalent_alpha` on a 256×256 orthographic sphere, α_Phong from 1 to 1000 and light
-angles θ from 0° to 80°.
+angles θ from 0° to 80°. The tests read both those results and what the executed
+notebook shows a reader.
 """
 
 import base64
-import json
 import math
-import os
-import pathlib
 import re
-import time
-import warnings
 
 import nbformat
 import numpy as np
 import pytest
-from nbclient import NotebookClient
-
-NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / (
-    "alpha_equivalence.ipynb"
-)
+from helpers import NOTEBOOK
 
 
 @pytest.fixture(scope="module")
-def executed(tmp_path_factory):
-    """`(notebook, results, seconds)` of a fresh execution."""
-    results_path = tmp_path_factory.mktemp("notebook") / "results.json"
-    notebook = nbformat.read(NOTEBOOK, as_version=4)
-    env = dict(os.environ, FITSHADE_NOTEBOOK_RESULTS=str(results_path))
-    env.setdefault("JAX_PLATFORMS", "cpu")
-    client = NotebookClient(
-        notebook,
-        kernel_name="python3",
-        timeout=300,  # per cell; the whole notebook takes about a minute
-        resources={"metadata": {"path": str(NOTEBOOK.parent)}},
-    )
-    start = time.perf_counter()
-    with warnings.catch_warnings():
-        # The Jupyter client stack (jupyter_core, jupyter_client, zmq, asyncio) may
-        # warn about its own deprecations; they are not this project's concern.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        warnings.simplefilter("ignore", PendingDeprecationWarning)
-        client.execute(env=env)  # raises CellExecutionError on any error in a cell
-    seconds = time.perf_counter() - start
-    results = json.loads(results_path.read_text())
-    return notebook, results, seconds
+def executed(notebook_run):
+    """`(executed notebook, results)` of a fresh execution."""
+    try:
+        return notebook_run.wait(timeout=1200)
+    except RuntimeError as error:
+        pytest.fail(str(error), pytrace=False)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +38,7 @@ def results(executed):
 
 
 def test_every_cell_ran_without_error(executed):
-    notebook, _, _ = executed
+    notebook, _ = executed
     for cell in notebook.cells:
         if cell.cell_type != "code":
             continue
