@@ -112,9 +112,9 @@ def test_sweep_rows_of_the_peer(peer_rows):
 
 
 def test_sweep_rows_of_fitshade():
-    # 64 px, float32, default solver, an exclusion mask: the same compilation as
+    # 68 px, float32, default solver, an exclusion mask: the same compilation as
     # the stability tests' default fits.
-    config = sweep.Config(DEFAULT, "phong", "float32", 64, alphas=(10.0,))
+    config = sweep.Config(DEFAULT, "phong", "float32", 68, alphas=(10.0,))
     # Earlier tests may have compiled this fit already; measure a real compile.
     from fitshade import fitting
 

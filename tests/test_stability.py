@@ -24,7 +24,10 @@ from fitshade._assessment import SAMPLING_TOLERANCE
 from fitshade.bench import cases, stability
 from fitshade.bench.methods import DEFAULT, METHODS, method_named
 
-SIZE = 64
+# At 68 px the fit's pixel counts pad to the same sizes at every light angle of these
+# tests (at 64 px the 85° scene pads to fewer lit pixels than the others), so each
+# method's fits share one compilation.
+SIZE = 68
 OPTX_METHODS = tuple(m.name for m in METHODS if not m.is_peer)
 
 # The bench's grid, coarse: at 512 px even α = 5000 spreads over enough pixels (the
@@ -35,7 +38,7 @@ DEFAULT_GRID = stability.Grid(
     true_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
     angles=(0.0, 30.0, 60.0, 85.0),
 )
-# A small grid for every method: true α that a 64-pixel image resolves (at α = 100
+# A small grid for every method: true α that a 68-pixel image resolves (at α = 100
 # the highlight is ~2 pixels across and the fit rightly declines to claim α: another
 # pixel sampling would move it by more than the sampling tolerance), starts from
 # near to far.
@@ -168,8 +171,8 @@ def test_alpha_near_one_half(alpha, angle):
 @pytest.mark.parametrize("alpha", [3000.0, 5000.0])
 @pytest.mark.parametrize("angle", [0.0, 60.0, 85.0])
 def test_alpha_near_5000_on_a_small_image_is_reported(alpha, angle):
-    """On 64 px the highlight is narrower than a pixel: fitshade says it did not
-    converge (on 256 px the same α is recovered: the default-grid test)."""
+    """On 68 px the highlight is narrower than a pixel: fitshade says it did not
+    converge (on 512 px the same α is recovered: the default-grid test)."""
     result, error = _fit(cases.Case("phong", SIZE, alpha, angle))
     assert not bool(result.converged)
 
@@ -247,7 +250,7 @@ def test_supersampled_narrow_highlight_is_not_a_false_success():
     assert _honest(result, error)
 
 
-def test_noisy_alpha_5000_on_256_pixels_is_not_a_false_success():
+def test_noisy_alpha_5000_on_512_pixels_is_not_a_false_success():
     grid = dataclasses.replace(DEFAULT_GRID, noise=0.01)
     result, error = _fit(grid.case(DEFAULT_GRID.true_alphas[-1], 0.0))
     assert _honest(result, error)
