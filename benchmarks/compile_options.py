@@ -16,13 +16,11 @@ import statistics
 import subprocess
 import sys
 
-# Prints `first_s steady_s options`: the options are the ones the fit compiled with,
-# so a setting that did not take effect cannot pass for one that did.
+# Prints `first_s steady_s`.
 CHILD = r"""
-import json, statistics, time
+import statistics, time
 import jax, jax.numpy as jnp
 import fitshade as fs
-from fitshade import fitting
 from fitshade.bench import cases, headline
 case = headline.HEADLINE
 image, exclude = cases.target(case)
@@ -35,36 +33,40 @@ start = time.perf_counter(); fit(); first = time.perf_counter() - start
 times = []
 for _ in range(200):
     start = time.perf_counter(); fit(); times.append(time.perf_counter() - start)
-print(first, statistics.median(times), json.dumps(fitting.compiler_options()))
+print(first, statistics.median(times))
 """
+OPTIONS = ("import json; from fitshade import fitting; "
+           "print(json.dumps(fitting.compiler_options()))")
 
 SETTINGS = {"fitshade's options": {}, "XLA defaults": {"FITSHADE_XLA_DEFAULTS": "1"}}
 
 
-def _run(extra_env: dict) -> tuple[float, float, dict]:
-    """One fresh process: `(first fit s, median later fit s, compiler options)`."""
+def _output(code: str, extra_env: dict) -> str:
+    """The last line `code` prints in a fresh process with `extra_env` set."""
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("FITSHADE_XLA_DEFAULTS", None)  # each setting is only what it names
     env.update(extra_env)
-    out = subprocess.run([sys.executable, "-c", CHILD], env=env, check=True,
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                          capture_output=True, text=True).stdout
-    first, steady, options = out.strip().splitlines()[-1].split(" ", 2)
-    return float(first), float(steady), json.loads(options)
+    return out.strip().splitlines()[-1]
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     runs = parser.parse_args().runs
+    # Checked first: a setting that does not take effect must not pass for one that
+    # does.
+    options = {name: json.loads(_output(OPTIONS, extra_env))
+               for name, extra_env in SETTINGS.items()}
+    if options["XLA defaults"] or not options["fitshade's options"]:
+        sys.exit(f"compile_options.py: nothing to compare (compiler options {options}"
+                 "; FITSHADE_XLA_DEFAULTS=1 should clear them on the CPU)")
     results = {name: [] for name in SETTINGS}
-    options = {}
     for _ in range(runs):
         for name, extra_env in SETTINGS.items():
-            first, steady, options[name] = _run(extra_env)
-            results[name].append((first, steady))
-    if options["XLA defaults"]:
-        sys.exit("compile_options.py: this fitshade ignores FITSHADE_XLA_DEFAULTS "
-                 f"(it compiled with {options['XLA defaults']}); nothing to compare")
+            first, steady = _output(CHILD, extra_env).split()
+            results[name].append((float(first), float(steady)))
     for name, measured in results.items():
         first = statistics.median(m[0] for m in measured)
         steady = statistics.median(m[1] for m in measured)
