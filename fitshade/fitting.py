@@ -101,7 +101,8 @@ class FitResult(eqx.Module):
     - `rms`: root-mean-square residual over the pixels used.
     - `noise`: the image's noise σ (linear units), measured on the residual's
       pixel-to-pixel variation, which no smooth misfit reaches.
-    - `misfit`: `rms / noise`; near 1 when the model explains the image.
+    - `misfit`: `rms / max(noise, 1e-3 · the image's level)`; near 1 when the
+      model explains the image (the floor: noiseless renders, found spheres).
     - `adequate`: `misfit <= 1.5`, the model explains the image to within its noise.
       Not part of `converged`: a Blinn lobe fitted to a Phong image is an
       approximation on purpose.

@@ -10,7 +10,8 @@ pixel sampling.
 differences of horizontally neighbouring residuals cancel whatever smooth misfit the
 model leaves, and the smooth shading and highlight with it, so they see only what
 varies from pixel to pixel (sensor noise, film grain, quantisation). `misfit` is the
-residual's rms over that noise: near 1 when the model explains the image.
+residual's rms over that noise, or over a thousandth of the image's level where the
+noise is smaller (a noiseless render): near 1 when the model explains the image.
 
 **Uncertainty under misfit.** The classical standard error assumes white residuals.
 A misfit (another reflectance model, a wrong sphere or light) is correlated over the
@@ -44,6 +45,10 @@ SHOULDER = 0.25  # the lobe must reach this on a used pixel
 SIGNAL_OVER_NOISE = 5.0  # the highlight's peak over the residual's σ
 SIGNAL_OVER_LEVEL = 1e-3  # the highlight's peak over the image's level
 ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the image
+# The smallest noise the misfit is measured against, as a fraction of the image's
+# level: the σ of an 8-bit file's rounding, and about what a sphere found from its
+# outline (a few hundredths of a pixel off) lets a right model match.
+RESOLUTION = 1e-3
 _TRIM = 0.96  # the share of squared second differences kept (outliers trimmed)
 _TRIMMED_GAUSSIAN = 0.7930  # E[x² | x² below its 96th percentile] for unit Gaussian x
 
@@ -162,8 +167,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
     stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
     rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
-    noise = jnp.maximum(noise, 1e-7 * level + tiny(dtype))
-    misfit = rms / noise
+    misfit = rms / jnp.maximum(noise, RESOLUTION * level + tiny(dtype))
     adequate = misfit <= ADEQUATE_MISFIT
     return (material, stderr, light(problem, offset), rms, pixels, identifiable,
             converged, noise, misfit, adequate)
