@@ -1,9 +1,10 @@
 """`fitshade bench`: speed against accuracy, compile cost and the stability map.
 
-Writes to `--out DIR`: `sweep.csv`, `stability.csv`, `headline.csv`, the charts
-`speed_accuracy.png`, `time_vs_size.png`, `compile.png`, `stability.png`,
-`stability_noisy.png`, and `summary.md` (Markdown tables for the README). Progress
-goes to stderr.
+Writes to `--out DIR`: `sweep.csv`, `stability.csv`, `headline.csv`, `foreign.csv`,
+the charts `speed_accuracy.png`, `time_vs_size.png`, `compile.png`, `stability.png`,
+`stability_noisy.png`, `foreign.png` (fits to images fitshade did not shade, see
+`foreign`), and `summary.md` (Markdown tables for the README). Progress goes to
+stderr.
 
 The measurements run in subprocesses (`worker`): float32 and the SciPy peer in one,
 float64 in another with `JAX_ENABLE_X64=1`, both with BLAS limited to
@@ -192,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
          blas_threads: int | None = 1) -> None:
-    from . import charts, report, stability, sweep, worker
+    from . import charts, foreign, report, stability, sweep, worker
     from .timing import Progress
 
     here, x64 = configs(p)
@@ -221,6 +222,10 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
     rows = [row for rows in [results[0]] + results[3:2 + n_sweep] + results64
             for row in rows]
     stability_rows = [row for rows in results[2 + n_sweep:] for row in rows]
+    # Outcomes only, no timings: this process (its compilation cache on) will do.
+    foreign_rows = foreign.run(quick)
+    print(f"fitshade bench: foreign images: {foreign.counts(foreign_rows)}",
+          file=sys.stderr)
     # The headline ran after the default fit's sweep config had compiled it; that
     # config's first call, the first fit of the process, is the compile time.
     head["first_call_s"] = results[0][0]["first_call_s"]
@@ -247,8 +252,10 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
             charts.stability_map([r for r in stability_rows
                                   if r["noise"] == grid.noise],
                                  grid, title, os.path.join(out, name))
-    text = report.summary(head, batch, rows, stability_rows, ref_size=p.ref_size,
-                          quick=quick, machine_text=machine_text,
+    report.write_csv(foreign_rows, foreign.COLUMNS, os.path.join(out, "foreign.csv"))
+    foreign.chart(foreign_rows, title, os.path.join(out, "foreign.png"))
+    text = report.summary(head, batch, rows, stability_rows, foreign_rows,
+                          ref_size=p.ref_size, quick=quick, machine_text=machine_text,
                           backend_text=backend_text, date=date)
     with open(os.path.join(out, "summary.md"), "w") as file:
         file.write(text)

@@ -6,7 +6,7 @@ import math
 import os
 import platform
 
-from . import charts, stability
+from . import charts, foreign, stability
 from .methods import DEFAULT, describe
 
 
@@ -51,8 +51,8 @@ def _yes(flag) -> str:
     return "yes" if flag else "**no**"
 
 
-def summary(head, batch, sweep_rows, stability_rows, *, ref_size, quick, machine_text,
-            backend_text, date) -> str:
+def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), *, ref_size,
+            quick, machine_text, backend_text, date) -> str:
     """The Markdown summary (DIR/summary.md) the README embeds."""
     case = head["case"]
     lines = [
@@ -100,13 +100,15 @@ def summary(head, batch, sweep_rows, stability_rows, *, ref_size, quick, machine
     if projection:
         lines.append(projection)
     lines += ["", *_stability_table(stability_rows)]
+    if foreign_rows:
+        lines += ["", *foreign.markdown_table(foreign_rows)]
     lines += ["", *_front_lines(sweep_rows, ref_size)]
     names = list(dict.fromkeys(r["method"] for r in sweep_rows))
     lines += [
         "",
         "Charts: `speed_accuracy.png`, `time_vs_size.png`, `compile.png`, "
-        "`stability.png`, `stability_noisy.png`; data: `sweep.csv`, "
-        "`stability.csv`, `headline.csv`.",
+        "`stability.png`, `stability_noisy.png`, `foreign.png`; data: `sweep.csv`, "
+        "`stability.csv`, `headline.csv`, `foreign.csv`.",
         "",
         methods_table(names),
         "",
