@@ -41,10 +41,10 @@ def test_the_quick_subset_gets_the_right_answers(rows):
     by_kind = {}
     for r in rows:
         by_kind.setdefault(r["kind"], []).append(r)
-    for r in by_kind["point-sampled"] + by_kind["box-filtered"]:
+    for r in by_kind["point-sampled"] + by_kind["anti-aliased"]:
         assert r["converged"] and r["alpha_err"] < foreign.EXACT_TOLERANCE, r
     assert [r["supersample"] for r in by_kind["point-sampled"]] == [1]
-    assert [r["supersample"] for r in by_kind["box-filtered"]] == [4]
+    assert [r["supersample"] for r in by_kind["anti-aliased"]] == [4]
     for r in by_kind["highlight-free"]:
         assert not r["identifiable"] and not r["converged"], r
     for r in by_kind["wrong sphere"] + by_kind["wrong light"]:

@@ -1,16 +1,17 @@
 """The foreign-image panel: fits to spheres fitshade did not shade.
 
-Each case is an image from `data_synth` that is not fitshade's own model fitted at
-fitshade's default pixel sampling: point-sampled and box-filtered Phong/Blinn
-renders, a Cook-Torrance (Beckmann) highlight fitted with Blinn, highlight-free
-spheres with other diffuse terms, and a fit given the wrong sphere or the wrong
-light. Every fit uses the default solver, `supersample="auto"` and the scene's light
-and sphere; the image is 16-bit, as a renderer would write it. A case is a function
-of a seed: the seed moves the sphere's centre within a pixel and draws the noise.
+Each case is an image from `data_synth`, the independent renderer, that fitshade's
+model at its default pixel sampling does not reproduce: point-sampled and
+anti-aliased (K×K samples, a box filter) Phong/Blinn renders, a Cook-Torrance
+(Beckmann) highlight fitted with Blinn, highlight-free spheres with other diffuse
+terms, and fits given the wrong sphere or the wrong light. Every fit uses the
+default solver, `supersample="auto"` and the scene's light and sphere; the image is
+16-bit, as a renderer would write it. A case is a function of a seed: the seed moves
+the sphere's centre within a pixel and draws the noise.
 
 Each case knows its right answer, and the fit is classed as in the stability map:
 
-- exact models (`point-sampled`, `box-filtered`): `correct` if converged with α
+- exact models (`point-sampled`, `anti-aliased`): `correct` if converged with α
   within 5 %, `failure` if not converged, `false success` otherwise;
 - `beckmann`: the same against the Beckmann-Blinn relation α = 2/m² − 2, within
   15 % (the lobes differ in shape, so no exponent matches exactly);
@@ -36,7 +37,7 @@ COLUMNS = ("case", "kind", "size", "seed", "truth", "alpha_true", "alpha_fit",
            "alpha_err", "converged", "identifiable", "adequate", "misfit", "noise",
            "supersample", "outcome", "seconds", "error")
 
-KINDS = ("point-sampled", "box-filtered", "beckmann", "highlight-free",
+KINDS = ("point-sampled", "anti-aliased", "beckmann", "highlight-free",
          "wrong sphere", "wrong light")
 LIGHT = (0.3, 0.4, 1.0)
 DIFFUSE = (0.3, 0.2, 0.25)
@@ -100,7 +101,7 @@ def _point(model, alpha, size):
 
 def _box(model, alpha, size, sampling="box"):
     label = "box" if sampling == "box" else f"{sampling}×{sampling}"
-    return ForeignCase(f"{model} α={alpha:g} {label} {size}px", "box-filtered", size,
+    return ForeignCase(f"{model} α={alpha:g} {label} {size}px", "anti-aliased", size,
                        fit_model=model, specular_model=model, alpha=alpha,
                        sampling=sampling)
 
@@ -243,9 +244,10 @@ def fit_case(case: ForeignCase, seed: int = 0) -> dict:
 
 
 def run(quick: bool, seed: int = 0) -> list[dict]:
-    """The panel's rows: the quick subset or every case, smaller images first."""
+    """The panel's rows: the quick subset or every case, by kind, then size."""
     chosen = QUICK if quick else CASES
-    return [fit_case(c, seed) for c in sorted(chosen, key=lambda c: c.size)]
+    order = sorted(chosen, key=lambda c: (KINDS.index(c.kind), c.size))
+    return [fit_case(c, seed) for c in order]
 
 
 def counts(rows) -> dict:
@@ -261,7 +263,8 @@ def chart(rows, title, path) -> None:
     from .charts import _OUTCOME_COLOURS, _pyplot
 
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(10.5, 0.32 * len(rows) + 1.9))
+    height = 0.3 * len(rows) + 1.6
+    fig, ax = plt.subplots(figsize=(12.0, height))
     low, high = 0.25, 4.0
     y = np.arange(len(rows))
     for k, r in enumerate(rows):
@@ -269,9 +272,11 @@ def chart(rows, title, path) -> None:
         ratio = r["alpha_fit"] / r["alpha_true"] if r["alpha_true"] == r[
             "alpha_true"] else math.nan
         if math.isfinite(ratio) and ratio > 0:
-            ax.plot(min(max(ratio, low), high), k, "o", color=colour, markersize=7)
+            ax.plot(min(max(ratio, low), high), k, "o", color=colour, markersize=7,
+                    zorder=3, clip_on=False)
         else:  # no right α to divide by: the bar says only the outcome
-            ax.barh(k, high - low, left=low, height=0.5, color=colour, alpha=0.35)
+            ax.barh(k, high - low, left=low, height=0.5, color=colour, alpha=0.5,
+                    zorder=3)
         flags = "".join(f" {name}" for name in ("converged", "identifiable",
                                                 "adequate") if r[name])
         ax.annotate(f"α {r['alpha_fit']:.4g}, misfit {r['misfit']:.3g}, "
@@ -286,8 +291,8 @@ def chart(rows, title, path) -> None:
     ax.minorticks_off()
     ax.set_yticks(y, [f"{r['case']} ({r['kind']})" for r in rows], fontsize=7)
     ax.invert_yaxis()
-    ax.set_xlabel("fitted α / right α (grey: ±5 %, light grey: ±15 % for Beckmann; "
-                  "bars: no right α)")
+    ax.set_xlabel("fitted α / right α (grey: ±5 %, light grey: ±15 % for Beckmann;"
+                  "\nbars: no right α)", fontsize=8)
     ax.grid(True, axis="x", alpha=0.3)
     labels = {"correct": "right answer", "failure": "reported failure",
               "false success": "false success"}
@@ -296,7 +301,9 @@ def chart(rows, title, path) -> None:
                frameon=False)
     fig.suptitle(f"Foreign images ({BITS}-bit, default solver, sampling found from "
                  f"the image)\n{title}", fontsize=9)
-    fig.tight_layout(rect=(0, 0.06, 0.62, 1))
+    # Room for the case names on the left and the annotations on the right.
+    fig.subplots_adjust(left=0.25, right=0.6, top=1 - 0.6 / height,
+                        bottom=0.85 / height)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
