@@ -399,10 +399,24 @@ def fit(
     """
     image = _checks.image_array(image)
     _check_image(image, scene, batched=False)
+    return _fit(image, scene, model, solver=solver, free=free, init=init,
+                exclude=exclude, separable=separable, max_steps=max_steps,
+                sampling=_sampling(image, scene, supersample))
+
+
+def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_steps,
+         sampling, every_row_lit=False) -> FitResult:
+    """`fit` with the pixel sampling resolved (`_sampling`'s pair). With
+    `every_row_lit` every pixel counts as lit, so that the compiled code's shapes
+    depend on the sphere alone, not on the light (as `select`, which fits many
+    lights with many candidates, wants)."""
+    supersample, sampling = sampling
+    image = _checks.image_array(image)
+    _check_image(image, scene, batched=False)
     exclude = _check_exclude(exclude, image.shape[:-1])
-    supersample, sampling = _sampling(image, scene, supersample)
     image = _pixels.on_device(image)
-    geometry = _pixels.geometry(scene, model, supersample, image.dtype, free.light)
+    geometry = _pixels.geometry(scene, model, supersample, image.dtype,
+                                free.light or every_row_lit)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
     if _exported.enabled():

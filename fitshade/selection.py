@@ -17,7 +17,8 @@ from typing import Literal
 
 import numpy as np
 
-from .fitting import FitResult, Free, fit
+from . import _checks
+from .fitting import FitResult, Free, _check_image, _fit, _sampling
 from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
 from .scene import Directional, Orthographic, Scene
@@ -226,12 +227,17 @@ def select(
     needs_init = any(getattr(f, block) == "fixed" for f in frees for block in _BLOCKS)
     if needs_init and init is None:
         raise ValueError("a Free with a 'fixed' colour needs init= for its value")
+    image = _checks.image_array(image)
+    _check_image(image, scene, batched=False)
+    # The sampling is found once; every candidate lays its pixels out as lit, so
+    # that candidates of any light share compiled code.
     options = dict(solver=solver, init=init, exclude=exclude, max_steps=max_steps,
-                   supersample=supersample)
+                   separable=True, sampling=_sampling(image, scene, supersample),
+                   every_row_lit=True)
     candidates = []
     for model in models:
         for f in frees:
-            result = fit(image, scene, model, free=f, **options)
+            result = _fit(image, scene, model, free=f, **options)
             candidates.append(_candidate(model, f, result, criterion))
     pixels = int(candidates[0].fit.pixels)
     if 3 * pixels <= max(c.k for c in candidates) + 1:

@@ -118,7 +118,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     residual = _residual_rows(problem, colours, f)
     robust_var = _robust_variance(problem, e, f, colours, residual)[0, 0]
     alpha_se = alpha * jnp.sqrt(jnp.maximum(free_se[0] ** 2, robust_var))
-    noise = _noise(problem, residual)
+    noise = _noise(problem, colours, f)
     colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
     colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
     colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
@@ -237,16 +237,24 @@ def _robust_variance(problem: Problem, e, f, colours, residual):
     return inverse @ meat @ inverse
 
 
-def _noise(problem: Problem, residual) -> jnp.ndarray:
+def _noise(problem: Problem, colours, f) -> jnp.ndarray:
     """The residual's pixel-to-pixel σ: the trimmed mean square of its horizontal
-    second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise)."""
-    left, centre, right = problem.triples
-    w = problem.pixels.weight
-    valid = (w[left] * w[centre] * w[right]) > 0
-    squares = jnp.concatenate([
-        jnp.where(valid, (r[left] - 2 * r[centre] + r[right]) ** 2, jnp.inf)
-        for r in residual])
-    ordered = jnp.sort(squares)
+    second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise),
+    the residual evaluated on those rows only."""
+    data = problem.pixels
+    rows = problem.triples  # (3, T): left, centre, right
+    lit = f.spec.size
+    spec = jnp.where(rows < lit, f.spec[jnp.minimum(rows, lit - 1)], 0)
+    d = (problem.lobe.cos_light if f.diffuse.size < data.weight.size
+         else f.diffuse)[rows]
+    w = data.weight[rows]
+    valid = (w[0] * w[1] * w[2]) > 0
+    squares = []
+    for c in range(3):
+        r = (colours[c] + colours[3 + c] * d + colours[6 + c] * spec
+             - data.target[c][rows])
+        squares.append(jnp.where(valid, (r[0] - 2 * r[1] + r[2]) ** 2, jnp.inf))
+    ordered = jnp.sort(jnp.concatenate(squares))
     kept = jnp.floor(_TRIM * 3 * jnp.sum(valid))
     keep = jnp.arange(ordered.size) < kept
     mean = jnp.sum(jnp.where(keep, ordered, 0)) / jnp.maximum(kept, 1)
