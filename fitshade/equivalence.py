@@ -68,7 +68,8 @@ def equivalent_alpha(
     """
     scene = matching_scene() if scene is None else scene
     image = render(scene, Material(alpha, specular=1.0), source)
-    result = fit(image, scene, target, free=_LOBE_ONLY)
+    # A lobe matched to another on purpose: its misfit is the question, not noise.
+    result = fit(image, scene, target, free=_LOBE_ONLY, uncertainty="white")
     return Equivalence(
         result.material.alpha,
         result.material.specular[0],

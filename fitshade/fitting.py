@@ -157,7 +157,7 @@ def default_solver() -> optx.AbstractLeastSquaresSolver:
 
 def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, sampling, model, free,
-    separable, solver, max_steps,
+    separable, solver, max_steps, robust=True,
 ) -> FitResult:
     pixels = _pixels.gather(image, exclude, geometry)
     problem = make_problem(pixels, geometry, light0, init_colours, model,
@@ -189,17 +189,17 @@ def _solve(
     steps = solution.stats["num_steps"]
     supersample, known = sampling[0], sampling[1] > 0
     (material, stderr, light, rms, pixels, identifiable, converged, noise, misfit,
-     adequate) = assess(problem, params, result, at_solution, known)
+     adequate) = assess(problem, params, result, at_solution, known, robust)
     return FitResult(material, stderr, light, rms, pixels, steps, result,
                      identifiable, converged, noise, misfit, adequate, supersample)
 
 
 def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
                  sampling, solver_arrays, model, free, separable, solver_rest,
-                 max_steps):
+                 max_steps, robust):
     solver = eqx.combine(solver_arrays, solver_rest)
     return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                  sampling, model, free, separable, solver, max_steps)
+                  sampling, model, free, separable, solver, max_steps, robust)
 
 
 def _solve_stack(groups, excludes, *args):
@@ -221,7 +221,7 @@ def _solve_stack(groups, excludes, *args):
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_STATIC = (8, 9, 10, 11, 12)  # model, free, separable, solver_rest, max_steps
+_STATIC = (8, 9, 10, 11, 12, 13)  # model, free, separable, solver, max_steps, robust
 
 
 def compiler_options() -> dict:
@@ -355,6 +355,7 @@ def fit(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
+    uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
@@ -380,6 +381,11 @@ def fit(
     - `separable`: project out the linear colours (default) or hand every parameter
       to the solver.
     - `max_steps`: the solver's step limit.
+    - `uncertainty`: `"robust"` (default): `alpha`'s standard error is the larger
+      of the classical one and one that holds when the residual is correlated over
+      the sphere (a misfit); `"white"`: the classical one alone, for images that a
+      model matches on purpose only approximately, such as one lobe fitted to a
+      noiseless render of another (`equivalent_alpha`).
     - `supersample`: model each pixel as the mean of `K×K` samples, as an
       anti-aliased renderer (or a camera's pixel area) does. `K = 1` samples pixel
       centres, as a point-sampled render (no anti-aliasing) has them; a narrow
@@ -401,11 +407,19 @@ def fit(
     _check_image(image, scene, batched=False)
     return _fit(image, scene, model, solver=solver, free=free, init=init,
                 exclude=exclude, separable=separable, max_steps=max_steps,
-                sampling=_sampling(image, scene, supersample))
+                sampling=_sampling(image, scene, supersample),
+                robust=_robust(uncertainty))
+
+
+def _robust(uncertainty) -> bool:
+    if uncertainty not in ("robust", "white"):
+        raise ValueError(f"uncertainty must be 'robust' or 'white', got "
+                         f"{uncertainty!r}")
+    return uncertainty == "robust"
 
 
 def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_steps,
-         sampling, every_row_lit=False) -> FitResult:
+         sampling, every_row_lit=False, robust=True) -> FitResult:
     """`fit` with the pixel sampling resolved (`_sampling`'s pair). With
     `every_row_lit` every pixel counts as lit, so that the compiled code's shapes
     depend on the sphere alone, not on the light (as `select`, which fits many
@@ -421,11 +435,11 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
     if _exported.enabled():
         return _exported.solve(_solve, _result_template(), arrays,
-                               (model, free, separable, solver, max_steps),
+                               (model, free, separable, solver, max_steps, robust),
                                compiler_options())
     solver_arrays, solver_rest = _split(solver)
     return _compiled(_solve_split)(*arrays, solver_arrays, model, free, separable,
-                                   solver_rest, max_steps)
+                                   solver_rest, max_steps, robust)
 
 
 def fit_batch(
@@ -439,6 +453,7 @@ def fit_batch(
     exclude=None,
     separable: bool = True,
     max_steps: int = 256,
+    uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
@@ -469,7 +484,8 @@ def fit_batch(
     solver_arrays, solver_rest = _split(solver)
     result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
                                      init_alpha, sampling, solver_arrays, model,
-                                     free, separable, solver_rest, max_steps)
+                                     free, separable, solver_rest, max_steps,
+                                     _robust(uncertainty))
     return jax.tree_util.tree_map(
         lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
 

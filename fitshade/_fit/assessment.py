@@ -54,14 +54,14 @@ _TRIMMED_GAUSSIAN = 0.7930  # E[x² | x² below its 96th percentile] for unit Ga
 
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
-           sampling_known=False):
+           sampling_known=False, robust=True):
     """`(material, stderr, light, rms, pixels, identifiable, converged, noise,
     misfit, adequate)`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
     `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
     sampling is the fit's (given, or found from the image), so `alpha` cannot hang
-    on it.
+    on it. `robust`: also the cluster sandwich error (else the classical alone).
 
     The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
     the light offsets, the free colours), whatever the solver saw: its colour block is
@@ -116,7 +116,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
     alpha = jnp.exp(log_alpha)
     residual = _residual_rows(problem, colours, f)
-    robust_var = _robust_variance(problem, e, f, colours, residual)[0, 0]
+    robust_var = (_robust_variance(problem, e, f, colours, residual)[0, 0] if robust
+                  else 0.0)
     alpha_se = alpha * jnp.sqrt(jnp.maximum(free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
     colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
