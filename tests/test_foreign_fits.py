@@ -78,14 +78,30 @@ def test_highlight_free_spheres_are_not_identifiable(diffuse_model, roughness):
 
 @pytest.mark.parametrize("roughness", [0.07, 0.1])
 def test_beckmann_lobe_fitted_by_blinn(roughness):
+    # Over a Lambertian diffuse a narrow Beckmann lobe is a Blinn lobe of
+    # α ≈ 2/m² − 2 (Walter et al. 2007).
     size, sphere = 128, (64.0, 64.0, 57.0)
     linear = ds.render_foreign(size, size, sphere=sphere, diffuse=DIFFUSE,
-                               specular=0.04, specular_model="beckmann",
+                               specular=0.3, specular_model="beckmann",
                                specular_roughness=roughness, ambient=0.02,
                                light=LIGHT, supersample=1)
     result = fs.fit(_sixteen_bit(linear), _scene(size, sphere), fs.Blinn(),
                     supersample=1)
     law = 2 / roughness**2 - 2
-    assert abs(float(result.material.alpha) / law - 1) < 0.15
+    assert abs(float(result.material.alpha) / law - 1) < 0.05
+    assert bool(result.converged)
+
+
+def test_rough_plastic_is_fitted_but_not_explained():
+    # A Beckmann highlight over a Fresnel-weighted diffuse, as a rough plastic
+    # has: Blinn finds the lobe, and says it does not explain the image.
+    size, sphere = 128, (64.0, 64.0, 57.0)
+    linear = ds.render_foreign(size, size, sphere=sphere, diffuse=(0.6, 0.35, 0.2),
+                               diffuse_model="fresnel-lambert", specular=1.0,
+                               specular_model="beckmann", specular_roughness=0.1,
+                               ambient=0.02, light=LIGHT, supersample=1)
+    result = fs.fit(_sixteen_bit(linear), _scene(size, sphere), fs.Blinn(),
+                    supersample=1)
+    assert abs(float(result.material.alpha) / 198 - 1) < 0.05
     assert bool(result.converged)
     assert not bool(result.adequate) and float(result.misfit) > 1.5
