@@ -70,6 +70,10 @@ def render(
     - `scene`, `material`, `model`: what to draw.
     - `supersample`: `K` for `K×K` samples per pixel, averaged (anti-aliased edges).
     """
+    if isinstance(supersample, bool) or not isinstance(supersample, int) or (
+            supersample < 1):
+        raise ValueError(f"supersample must be a positive integer, got "
+                         f"{supersample!r}")
     surface = scene.pixel_surface(supersample)
     radiance = shade(surface, material, model, scene.light_colour)
     radiance = jnp.where(surface.inside[..., None], radiance, scene.background)
