@@ -149,9 +149,20 @@ _FIT_EPILOG = """\
 output: a summary per image, or with --json one JSON object per line (JSON
 Lines) with the fields image, model, alpha, alpha_stderr, specular [r,g,b],
 diffuse [r,g,b], ambient [r,g,b], light [x,y,z] (unit), sphere [cx,cy,r],
-colorspace, rms, converged, identifiable, solver, steps, seconds, and also
-specular_stderr, diffuse_stderr, ambient_stderr, pixels, clipped, light_auto,
-sphere_auto. -o writes the same JSON Lines to a file (whatever --json says).
+colorspace, rms, converged, identifiable, solver, steps, seconds, supersample
+(the K used), noise (the image's noise sigma, linear), misfit (rms over the
+noise), adequate, and also specular_stderr, diffuse_stderr, ambient_stderr,
+pixels, clipped, light_auto, sphere_auto. -o writes the same JSON Lines to a
+file (whatever --json says).
+
+flags: identifiable: the image determines alpha (a highlight stands above the
+noise); converged: alpha can be trusted (the solver settled, 3 standard errors
+within 5 %, the standard error robust to a misfit that is correlated over the
+sphere, and alpha does not hang on an unknown pixel sampling); adequate: the
+model explains the image to within its noise (misfit <= 1.5; fitting Blinn to a
+Phong image is an approximation on purpose, so it does not change the exit
+status). A wrong --sphere or --light shows as a large misfit and a large
+alpha_stderr, and is not converged.
 
 exit status: 0 every fit converged; 3 a fit ran but did not converge or alpha is
 not identifiable (no highlight visible); 2 bad usage or a bad file (reported on
