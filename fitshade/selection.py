@@ -85,7 +85,7 @@ class Candidate:
 class Selection:
     """The outcome of `select`.
 
-    - `best`: the chosen `Candidate`; `fit` is its `FitResult`.
+    - `best`: the chosen `Candidate`; `fit` is its `FitResult` (see `refit`).
     - `candidates`: every candidate scored, in the order tried.
     - `criterion`: `"bic"` or `"aicc"`; `evidence`: the score difference taken as
       decisive.
@@ -202,8 +202,12 @@ def select(
     - `evidence`: the criterion difference between the best candidates of two models
       below which they count as indistinguishable (10: "very strong" on the
       Kass-Raftery scale).
-    - `refit`: kept for compatibility; every candidate is a full fit, so `fit` is
-      always the chosen candidate's `FitResult`.
+    - `refit`: fit the chosen candidate again with `fit`'s own pixel layout
+      (default), so that `Selection.fit` is exactly what `fit` with its model and
+      `Free` returns. Candidates lay every pixel out as lit, so that candidates
+      of any light share compiled code; their `alpha` and flags are `fit`'s too,
+      to rounding (an `alpha` that is not identifiable may wander elsewhere on
+      its flat loss). Without a refit, `fit` is the candidate's own result.
 
     **Returns:**
 
@@ -211,7 +215,6 @@ def select(
     `alpha`, or a difference below `evidence`), `distinguishable` is `False` and
     `reason` says which.
     """
-    del refit
     if criterion not in ("bic", "aicc"):
         raise ValueError(f"criterion must be 'bic' or 'aicc', got {criterion!r}")
     frees = freedoms() if free is None else (
@@ -247,7 +250,13 @@ def select(
     margins = _margins(best, candidates)
     distinguishable, reason = _verdict(best, candidates, margins, criterion,
                                        evidence)
-    return Selection(best, best.fit, tuple(candidates), criterion, float(evidence),
+    result = best.fit
+    if refit:
+        # The chosen candidate fitted with `fit`'s own pixel layout, so that the
+        # answer is exactly what `fit` with its model and `Free` gives.
+        result = _fit(image, scene, best.model, free=best.free,
+                      **dict(options, every_row_lit=False))
+    return Selection(best, result, tuple(candidates), criterion, float(evidence),
                      margins, distinguishable, reason, pixels)
 
 

@@ -280,10 +280,16 @@ def test_every_candidate_is_the_fit_of_its_model_and_free():
         for c in s.candidates:
             alone = fs.fit(image, scene, c.model, free=c.free, exclude=exclude,
                            supersample=K)
-            assert c.alpha == pytest.approx(float(alone.material.alpha), rel=1e-3)
+            if c.identifiable:  # an alpha the image does not fix is arbitrary
+                assert c.alpha == pytest.approx(float(alone.material.alpha),
+                                                rel=1e-3)
             assert c.converged == bool(alone.converged)
             assert c.identifiable == bool(alone.identifiable)
-        assert s.fit is s.best.fit
+        # The answer is exactly `fit`'s with the chosen model and Free.
+        chosen = fs.fit(image, scene, s.best.model, free=s.best.free,
+                        exclude=exclude, supersample=K)
+        assert float(s.fit.material.alpha) == float(chosen.material.alpha)
+        assert bool(s.fit.converged) == bool(chosen.converged)
         if case is dull:
             assert not any(c.identifiable for c in s.candidates)
             assert not s.distinguishable
