@@ -7,11 +7,12 @@ one evaluation at the solution, one pass over the residual and one pass with ano
 pixel sampling.
 
 **Noise.** The image's noise is measured on the residual, not on the image: second
-differences of horizontally neighbouring residuals cancel whatever smooth misfit the
-model leaves, and the smooth shading and highlight with it, so they see only what
-varies from pixel to pixel (sensor noise, film grain, quantisation). `misfit` is the
-residual's rms over that noise, or over a thousandth of the image's level where the
-noise is smaller (a noiseless render): near 1 when the model explains the image.
+differences of horizontally neighbouring residuals (3σ-clipped) cancel whatever
+smooth misfit the model leaves, and the smooth shading and highlight with it, so
+they see only what varies from pixel to pixel (sensor noise, film grain,
+quantisation). `misfit` is the residual's rms over that noise, or over a thousandth
+of the image's level where the noise is smaller (a noiseless render): near 1 when
+the model explains the image.
 
 **Uncertainty under misfit.** The classical standard error assumes white residuals.
 A misfit (another reflectance model, a wrong sphere or light) is correlated over the
@@ -49,8 +50,8 @@ ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the i
 # level: the σ of an 8-bit file's rounding, and about what a sphere found from its
 # outline (a few hundredths of a pixel off) lets a right model match.
 RESOLUTION = 1e-3
-_TRIM = 0.96  # the share of squared second differences kept (outliers trimmed)
-_TRIMMED_GAUSSIAN = 0.7930  # E[x² | x² below its 96th percentile] for unit Gaussian x
+_CLIP_ROUNDS = 4  # rounds of 3σ clipping of the squared second differences
+_CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
@@ -239,7 +240,7 @@ def _robust_variance(problem: Problem, e, f, colours, residual):
 
 
 def _noise(problem: Problem, colours, f) -> jnp.ndarray:
-    """The residual's pixel-to-pixel σ: the trimmed mean square of its horizontal
+    """The residual's pixel-to-pixel σ: the 3σ-clipped mean square of its horizontal
     second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise),
     the residual evaluated on those rows only."""
     data = problem.pixels
@@ -255,8 +256,14 @@ def _noise(problem: Problem, colours, f) -> jnp.ndarray:
         r = (colours[c] + colours[3 + c] * d + colours[6 + c] * spec
              - data.target[c][rows])
         squares.append(jnp.where(valid, (r[0] - 2 * r[1] + r[2]) ** 2, jnp.inf))
-    ordered = jnp.sort(jnp.concatenate(squares))
-    kept = jnp.floor(_TRIM * 3 * jnp.sum(valid))
-    keep = jnp.arange(ordered.size) < kept
-    mean = jnp.sum(jnp.where(keep, ordered, 0)) / jnp.maximum(kept, 1)
-    return jnp.sqrt(mean / (6 * _TRIMMED_GAUSSIAN))
+    squares = jnp.concatenate(squares)
+    finite = jnp.isfinite(squares)
+    squares = jnp.where(finite, squares, 0)
+    # Sigma clipping at 3σ, a few rounds, instead of a trimmed mean: a sort of a
+    # few thousand values costs XLA on the CPU more than the rest of the fit.
+    mean = jnp.sum(squares) / jnp.maximum(jnp.sum(finite), 1)
+    for _ in range(_CLIP_ROUNDS):
+        kept = finite & (squares <= 9 * mean)
+        mean = jnp.sum(jnp.where(kept, squares, 0)) / jnp.maximum(jnp.sum(kept), 1)
+        mean = mean / _CLIPPED_GAUSSIAN
+    return jnp.sqrt(mean / 6)
