@@ -423,10 +423,9 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     """`fit` with the pixel sampling resolved (`_sampling`'s pair). With
     `every_row_lit` every pixel counts as lit, so that the compiled code's shapes
     depend on the sphere alone, not on the light (as `select`, which fits many
-    lights with many candidates, wants)."""
+    lights with many candidates, wants). `image` has been checked
+    (`_checks.image_array`, `_check_image`) by the caller."""
     supersample, sampling = sampling
-    image = _checks.image_array(image)
-    _check_image(image, scene, batched=False)
     exclude = _check_exclude(exclude, image.shape[:-1])
     image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,

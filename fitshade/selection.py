@@ -18,7 +18,8 @@ from typing import Literal
 import numpy as np
 
 from . import _checks
-from .fitting import FitResult, Free, _check_image, _fit, _sampling
+from ._fit.pixels import on_device
+from .fitting import FitResult, Free, _check_exclude, _check_image, _fit, _sampling
 from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
 from .scene import Directional, Orthographic, Scene
@@ -232,10 +233,14 @@ def select(
         raise ValueError("a Free with a 'fixed' colour needs init= for its value")
     image = _checks.image_array(image)
     _check_image(image, scene, batched=False)
+    # On the device once, for every candidate.
+    exclude = _check_exclude(exclude, image.shape[:-1])
+    sampling = _sampling(image, scene, supersample)
+    image = on_device(image)
     # The sampling is found once; every candidate lays its pixels out as lit, so
     # that candidates of any light share compiled code.
     options = dict(solver=solver, init=init, exclude=exclude, max_steps=max_steps,
-                   separable=True, sampling=_sampling(image, scene, supersample),
+                   separable=True, sampling=sampling,
                    every_row_lit=True)
     candidates = []
     for model in models:

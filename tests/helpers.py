@@ -168,3 +168,13 @@ class NotebookRun:
             self._process.kill()
             self._process.wait()
         self._log.close()
+
+
+def run_cli(capsys, *argv):
+    """`(status, stdout, stderr)` of `fitshade ARGV`, run in this process (a
+    subprocess would import JAX again, seconds each)."""
+    from fitshade import cli
+
+    status = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return status, out, err

@@ -14,9 +14,9 @@ import sys
 import numpy as np
 import OpenEXR
 import pytest
+from helpers import run_cli
 
 import data_synth as ds
-from fitshade import cli
 from fitshade.cli import demo
 from fitshade.images import read_image
 
@@ -32,13 +32,6 @@ FIELDS = (
 def _no_cache(monkeypatch):
     # In-process runs must not point the test session's JAX at a cache folder.
     monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
-
-
-def run(capsys, *argv):
-    """`(status, stdout, stderr)` of `fitshade ARGV`, run in this process."""
-    status = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def _angle(a, b) -> float:
@@ -76,7 +69,7 @@ def files(tmp_path_factory):
 
 def test_fit_recovers_alpha_light_and_sphere(files, capsys):
     path, truth = files["srgb8"]
-    status, out, err = run(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json")
     assert status == 0, err
     record = json.loads(out)
     assert set(FIELDS) <= set(record)
@@ -92,10 +85,10 @@ def test_fit_recovers_alpha_light_and_sphere(files, capsys):
 
 def test_fit_16_bit_linear_and_summary(files, capsys):
     path, truth = files["linear16"]
-    status, out, err = run(capsys, "fit", path)
+    status, out, err = run_cli(capsys, "fit", path)
     assert status == 0, err
     assert path in out and "converged" in out and "linear" in out
-    status, out, _ = run(capsys, "fit", path, "--json")
+    status, out, _ = run_cli(capsys, "fit", path, "--json")
     record = json.loads(out)
     assert record["colorspace"] == "linear"
     assert abs(record["alpha"] / truth["alpha"] - 1) < 0.03
@@ -104,7 +97,7 @@ def test_fit_16_bit_linear_and_summary(files, capsys):
 
 def test_model_auto_reports_its_selection(files, capsys):
     path, truth = files["srgb8"]
-    status, out, err = run(capsys, "fit", path, "--model", "auto", "--free", "auto",
+    status, out, err = run_cli(capsys, "fit", path, "--model", "auto", "--free", "auto",
                            "--json")
     assert status == 0, err
     record = json.loads(out)
@@ -123,7 +116,7 @@ def test_model_auto_reports_its_selection(files, capsys):
 def test_no_highlight_exits_3_with_the_result(files, capsys):
     path, _ = files["matte"]
     for model in ("phong", "blinn", "auto"):
-        status, out, _ = run(capsys, "fit", path, "--json", "--model", model)
+        status, out, _ = run_cli(capsys, "fit", path, "--json", "--model", model)
         assert status == 3, model
         record = json.loads(out)
         assert record["identifiable"] is False and record["converged"] is False
@@ -135,7 +128,7 @@ def test_no_highlight_exits_3_with_the_result(files, capsys):
 def test_clipped_pixels_are_left_out(tmp_path, capsys):
     path, truth = _write(tmp_path, "bright", alpha=40, specular=1.5, ambient=0.02,
                          light=(0.4, 0.4, 1))
-    status, out, err = run(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json")
     assert status == 0, err
     record = json.loads(out)
     assert record["clipped"] > 10
@@ -148,7 +141,7 @@ def test_many_files_one_bad_one_results_file(files, tmp_path, capsys):
     other, _ = files["linear16"]
     missing = str(tmp_path / "missing.png")
     results = tmp_path / "results.jsonl"
-    status, out, err = run(capsys, "fit", good, missing, other, "--json",
+    status, out, err = run_cli(capsys, "fit", good, missing, other, "--json",
                            "-o", results)
     assert status == 2
     lines = err.strip().splitlines()
@@ -163,7 +156,7 @@ def test_given_sphere_and_light_fit_together(files, capsys):
     path, truth = files["srgb8"]
     sphere = ",".join(str(v) for v in truth["sphere"])
     light = ",".join(str(v) for v in truth["light"])
-    status, out, err = run(capsys, "fit", path, path, "--sphere", sphere,
+    status, out, err = run_cli(capsys, "fit", path, path, "--sphere", sphere,
                            "--light", light, "--json")
     assert status == 0, err
     records = [json.loads(line) for line in out.splitlines()]
@@ -175,12 +168,12 @@ def test_given_sphere_and_light_fit_together(files, capsys):
 
 def test_render_then_fit_round_trip(tmp_path, capsys):
     out = tmp_path / "ball.png"
-    status, text, err = run(capsys, "render", "-o", out, "--size", SIZE,
+    status, text, err = run_cli(capsys, "render", "-o", out, "--size", SIZE,
                             "--alpha", 50, "--light", "-0.3,0.4,1",
                             "--specular", "0.6,0.5,0.4")
     assert status == 0, err
     assert "wrote" in text and out.exists()
-    status, text, err = run(capsys, "fit", out, "--json")
+    status, text, err = run_cli(capsys, "fit", out, "--json")
     assert status == 0, err
     record = json.loads(text)
     assert abs(record["alpha"] / 50 - 1) < 0.03
@@ -201,7 +194,7 @@ def test_rgba_alpha_is_a_coverage_mask(tmp_path, capsys):
         png.Writer(SIZE, SIZE, alpha=True, greyscale=False).write(
             f, rgba.reshape(SIZE, -1)
         )
-    status, out, err = run(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json")
     assert status == 0, err
     record = json.loads(out)
     assert abs(record["alpha"] / 30 - 1) < 0.03
@@ -213,7 +206,7 @@ def test_greyscale_is_grey_rgb(tmp_path, capsys):
                         ambient=0.02, light=(0.3, -0.2, 1))
     path = tmp_path / "grey.png"
     ds.write_png(path, case.codes[..., 0])
-    status, out, err = run(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json")
     assert status == 0, err
     record = json.loads(out)
     assert abs(record["alpha"] / 40 - 1) < 0.03
@@ -222,14 +215,14 @@ def test_greyscale_is_grey_rgb(tmp_path, capsys):
 
 def test_render_bits_colorspace_and_exr(tmp_path, capsys):
     png16 = tmp_path / "b.png"
-    status, _, err = run(capsys, "render", "-o", png16, "--size", "40x24", "--bits",
+    status, _, err = run_cli(capsys, "render", "-o", png16, "--size", "40x24", "--bits",
                          16, "--colorspace", "linear", "--model", "blinn")
     assert status == 0, err
     loaded = read_image(png16)
     assert loaded.bits == 16 and loaded.colorspace == "linear"
     assert loaded.shape == (24, 40)
     exr = tmp_path / "b.exr"
-    status, _, err = run(capsys, "render", "-o", exr, "--size", "40x24",
+    status, _, err = run_cli(capsys, "render", "-o", exr, "--size", "40x24",
                          "--model", "blinn", "--supersample", 4)
     assert status == 0, err
     # Same scene: the linear 16-bit PNG matches the float file to a code step.
@@ -243,7 +236,7 @@ def test_render_bits_colorspace_and_exr(tmp_path, capsys):
 def test_vector_values_may_start_with_a_minus(tmp_path, capsys, form):
     out = tmp_path / "left.png"
     light = ["--light", "-1,0,0.2"] if form == "split" else ["--light=-1,0,0.2"]
-    status, _, err = run(capsys, "render", "-o", out, "--size", 32, *light,
+    status, _, err = run_cli(capsys, "render", "-o", out, "--size", 32, *light,
                          "--ambient", 0)
     assert status == 0, err
     image = read_image(out).linear
@@ -252,10 +245,10 @@ def test_vector_values_may_start_with_a_minus(tmp_path, capsys, form):
 
 
 def test_minus_values_reach_the_checks(tmp_path, capsys):
-    status, _, err = run(capsys, "render", "-o", tmp_path / "x.png", "--alpha",
+    status, _, err = run_cli(capsys, "render", "-o", tmp_path / "x.png", "--alpha",
                          "-2")
     assert status == 2 and err.startswith("fitshade: --alpha: must be > 0")
-    status, _, err = run(capsys, "fit", tmp_path / "none.png", "--sphere",
+    status, _, err = run_cli(capsys, "fit", tmp_path / "none.png", "--sphere",
                          "-10,5,3")
     # The vector parsed; the sphere lies outside the image (or the file is missing).
     assert status == 2 and "none.png" in err
@@ -324,7 +317,7 @@ def test_bad_file_is_one_line_exit_2(bad_folder, name, capsys):
     path = bad_folder / name
     results = bad_folder / f"{name}.jsonl"
     results.write_text("a stale result\n")
-    status, out, err = run(capsys, "fit", path, "-o", results)
+    status, out, err = run_cli(capsys, "fit", path, "-o", results)
     assert status == 2 and out == ""
     _one_line(err, str(path), BAD_FILES[name])
     # Exactly this run's results: none, replacing whatever the file held.
@@ -337,7 +330,7 @@ def test_bad_file_is_one_line_exit_2(bad_folder, name, capsys):
      ("16,16,-4", "radius must be > 0"), ("16,16,1", "too small")],
 )
 def test_bad_given_sphere(bad_folder, sphere, words, capsys):
-    status, out, err = run(capsys, "fit", bad_folder / "good.png", "--sphere",
+    status, out, err = run_cli(capsys, "fit", bad_folder / "good.png", "--sphere",
                            sphere)
     assert status == 2 and out == ""
     _one_line(err, words)
@@ -380,7 +373,7 @@ def test_bad_given_sphere(bad_folder, sphere, words, capsys):
 )
 def test_bad_usage_is_one_line_exit_2(tmp_path, capsys, monkeypatch, argv, words):
     monkeypatch.chdir(tmp_path)
-    status, out, err = run(capsys, *argv)
+    status, out, err = run_cli(capsys, *argv)
     assert status == 2 and out == ""
     _one_line(err, *words)
     assert os.listdir(tmp_path) == []
@@ -388,14 +381,14 @@ def test_bad_usage_is_one_line_exit_2(tmp_path, capsys, monkeypatch, argv, words
 
 def test_bench_without_its_module_is_one_line(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "fitshade.bench", None)
-    status, out, err = run(capsys, "bench")
+    status, out, err = run_cli(capsys, "bench")
     assert status == 2
     _one_line(err, "bench")
 
 
 def test_bench_help_comes_from_its_module(capsys):
     pytest.importorskip("fitshade.bench")
-    status, out, _ = run(capsys, "bench", "--help")
+    status, out, _ = run_cli(capsys, "bench", "--help")
     assert status == 0 and "--quick" in out
 
 
@@ -403,28 +396,28 @@ def test_bench_help_comes_from_its_module(capsys):
 
 
 def test_convert_phong_to_blinn(capsys):
-    status, out, err = run(capsys, "convert", "--alpha", 30, "--json")
+    status, out, err = run_cli(capsys, "convert", "--alpha", 30, "--json")
     assert status == 0, err
     record = json.loads(out)
     assert record["folklore_alpha"] == 120 and record["half_angle_alpha"] == 120
     # Above the 4·cos(θ/2) law, by about 2 % at this exponent (DESIGN.md).
     assert 1.0 < record["equivalent_alpha"] / 120 < 1.05
     assert record["rms"] < 0.05 and record["converged"]
-    status, out, _ = run(capsys, "convert", "--alpha", 30)
+    status, out, _ = run_cli(capsys, "convert", "--alpha", 30)
     assert status == 0
     assert "folklore" in out and "4*cos(theta/2)" in out
     assert f"{record['equivalent_alpha']:.4g}" in out
 
 
 def test_convert_to_the_same_model_is_the_identity(capsys):
-    status, out, _ = run(capsys, "convert", "--alpha", 7, "--from", "blinn",
+    status, out, _ = run_cli(capsys, "convert", "--alpha", 7, "--from", "blinn",
                          "--to", "blinn", "--json")
     assert status == 0 and json.loads(out)["equivalent_alpha"] == 7
 
 
 def test_demo_writes_its_picture(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(demo, "DEMO_SIZE", SIZE)  # the fits' shape: no new compile
-    status, out, err = run(capsys, "demo", "--out", tmp_path)
+    status, out, err = run_cli(capsys, "demo", "--out", tmp_path)
     assert status == 0, err
     picture = read_image(tmp_path / "fitshade-demo.png")
     assert picture.shape == (SIZE, 4 * SIZE + 3 * 4)

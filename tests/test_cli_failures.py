@@ -15,10 +15,10 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 import data_synth as ds
 import fitshade
-from fitshade import cli
 from fitshade.cli import parser, prepare, progress
 from fitshade.detect import find_sphere
 from fitshade.images import read_image
@@ -34,12 +34,6 @@ GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LI
 @pytest.fixture(autouse=True)
 def _no_cache(monkeypatch):
     monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
-
-
-def run(capsys, *argv):
-    status = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def one_line(err, *words):
@@ -93,7 +87,7 @@ def test_output_that_names_an_input_is_refused(balls, tmp_path, capsys, monkeypa
     link.symlink_to(balls[0])
     monkeypatch.chdir(os.path.dirname(balls[0]))
     for output in (balls[0], "./" + os.path.basename(balls[0]), link):
-        status, out, err = run(capsys, "fit", balls[1], balls[0], "-o", output)
+        status, out, err = run_cli(capsys, "fit", balls[1], balls[0], "-o", output)
         assert status == 2 and out == ""
         one_line(err, "-o", "input")
     with open(balls[0], "rb") as f:
@@ -111,7 +105,7 @@ def test_fit_batch_gets_every_image_of_the_scene_at_once(balls, tmp_path, capsys
 
     monkeypatch.setattr(fitshade, "fit_batch", counting)
     results = tmp_path / "r.jsonl"
-    status, out, err = run(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    status, out, err = run_cli(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
     assert status == 0, err
     assert calls == [len(balls)]
     records = [json.loads(line) for line in out.splitlines()]
@@ -147,7 +141,7 @@ def test_out_of_memory_is_that_files_error(balls, tmp_path, capsys, monkeypatch)
     monkeypatch.setattr(fitshade, "fit_batch", batch_out_of_memory)
     monkeypatch.setattr(fitshade, "fit", first_out_of_memory)
     results = tmp_path / "r.jsonl"
-    status, out, err = run(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    status, out, err = run_cli(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
     assert status == 2
     lines = err.strip().splitlines()
     assert len(lines) == 2 and "Traceback" not in err
@@ -209,22 +203,22 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
 def test_what_float32_or_memory_cannot_hold_is_refused(tmp_path, capsys,
                                                        monkeypatch, argv, words):
     monkeypatch.chdir(tmp_path)
-    status, out, err = run(capsys, *argv)
+    status, out, err = run_cli(capsys, *argv)
     assert status == 2 and out == ""
     one_line(err, *words)
     assert os.listdir(tmp_path) == []
 
 
 def test_render_limit_is_in_the_help(capsys):
-    status, out, _ = run(capsys, "render", "--help")
+    status, out, _ = run_cli(capsys, "render", "--help")
     assert status == 0
     assert f"{parser.MAX_RENDER_SAMPLES:,}" in " ".join(out.split())
 
 
 def test_max_pixels_is_parsed_documented_and_applied(balls, capsys):
-    status, out, _ = run(capsys, "fit", "--help")
+    status, out, _ = run_cli(capsys, "fit", "--help")
     assert status == 0 and "--max-pixels N" in out and "50,000,000" in out
-    status, out, err = run(capsys, "fit", balls[0], "--max-pixels", SIZE * SIZE - 1)
+    status, out, err = run_cli(capsys, "fit", balls[0], "--max-pixels", SIZE * SIZE - 1)
     assert status == 2 and out == ""
     one_line(err, balls[0])
 
@@ -236,17 +230,17 @@ def test_image_names_starting_with_a_minus(balls, tmp_path, capsys, monkeypatch)
     monkeypatch.chdir(tmp_path)
     with open(balls[0], "rb") as f:
         (tmp_path / "-x.png").write_bytes(f.read())
-    status, out, err = run(capsys, "fit", "-x.png", "--json", *GIVEN)
+    status, out, err = run_cli(capsys, "fit", "-x.png", "--json", *GIVEN)
     assert status == 0, err
     assert json.loads(out)["image"] == "-x.png"
-    status, out, err = run(capsys, "fit", "--json", *GIVEN, "--", "-x.png")
+    status, out, err = run_cli(capsys, "fit", "--json", *GIVEN, "--", "-x.png")
     assert status == 0, err
     assert json.loads(out)["image"] == "-x.png"
     # A missing one is still taken for an option; after -- it is a missing file.
-    status, _, err = run(capsys, "fit", "-y.png")
+    status, _, err = run_cli(capsys, "fit", "-y.png")
     assert status == 2
     one_line(err, "-y.png", "unknown option", "after --")
-    status, _, err = run(capsys, "fit", "--", "-y.png")
+    status, _, err = run_cli(capsys, "fit", "--", "-y.png")
     assert status == 2
     one_line(err, "-y.png", "no such file")
 
@@ -254,7 +248,7 @@ def test_image_names_starting_with_a_minus(balls, tmp_path, capsys, monkeypatch)
 def test_control_characters_in_a_name_stay_on_one_line(tmp_path, capsys):
     name = tmp_path / "two\nlines\x1b[31m.png"
     name.write_text("not an image")
-    status, out, err = run(capsys, "fit", name)
+    status, out, err = run_cli(capsys, "fit", name)
     assert status == 2 and out == ""
     one_line(err, "two\\nlines\\x1b[31m.png")
 
@@ -317,7 +311,7 @@ def test_two_spheres_fit_the_largest_and_say_so(tmp_path, capsys):
     sphere = find_sphere(image)
     assert np.allclose(sphere, (34, 48, 26), atol=0.5)
     assert prepare.count_other_spheres(image, None, sphere) == 1
-    status, out, err = run(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json")
     assert status == 0, err
     one_line(err, "two.png", "2 separate spheres", "largest")
     assert np.allclose(json.loads(out)["sphere"], (34, 48, 26), atol=0.5)

@@ -41,8 +41,10 @@ def _source_hash() -> str:
     global _SOURCE_HASH
     if _SOURCE_HASH is None:
         digest = hashlib.sha256()
-        root = pathlib.Path(__file__).parents[1]  # the whole package
-        for path in sorted(root.rglob("*.py")):
+        # What a trace depends on: the engine and the modules it is built from
+        # (not the command line, the readers or the bench).
+        root = pathlib.Path(__file__).parents[1]
+        for path in sorted([*root.glob("*.py"), *root.glob("_fit/*.py")]):
             digest.update(str(path.relative_to(root)).encode())
             digest.update(path.read_bytes())
         _SOURCE_HASH = digest.hexdigest()
