@@ -1,0 +1,100 @@
+"""The pinhole camera's view of a unit sphere, on the host (NumPy only).
+
+`shared/DESIGN.md`: the camera sits at the eye-space origin looking along −z, pixel
+`(x, y)` is the ray `((x − W/2)/f, −(y − H/2)/f, −1)` with `f = (W/2)/tan(fov/2)`,
+lengths are in sphere radii. The rays that graze a sphere of centre `c` form a
+cone about `a = c/|c|` of half-angle `β`, `sin β = 1/|c|`; its image, the outline,
+is an ellipse. A cone is kept as `w = a / cos β`: a unit ray `d` lies on it where
+`d·w = 1`, inside where `d·w > 1`.
+"""
+
+import numpy as np
+
+
+def focal_length(width: int, fov: float) -> float:
+    """`f` in pixels for a horizontal field of view of `fov` degrees."""
+    return (width / 2) / np.tan(np.radians(fov) / 2)
+
+
+def rays(x, y, width: int, height: int, f: float) -> np.ndarray:
+    """Unit eye-space rays `(..., 3)` through image points `(x, y)` (pixels)."""
+    ray = np.stack([(x - width / 2) / f, -(y - height / 2) / f,
+                    -np.ones(np.shape(x))], axis=-1)
+    return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+
+
+def cone_of(centre) -> np.ndarray:
+    """`w` of the sphere of eye-space centre `centre` (`|centre| > 1`)."""
+    centre = np.asarray(centre, dtype=np.float64)
+    distance = np.linalg.norm(centre)
+    cos_beta = np.sqrt(1 - 1 / distance**2)
+    return centre / (distance * cos_beta)
+
+
+def centre_of(w) -> np.ndarray:
+    """The sphere's eye-space centre from its cone `w` (`|w| > 1`):
+    `distance = 1/sin β` along `a = w/|w|`."""
+    norm = np.linalg.norm(w)
+    sin_beta = np.sqrt(1 - 1 / norm**2)
+    return w / (norm * sin_beta)
+
+
+def depth(x, y, width: int, height: int, f: float, w) -> np.ndarray:
+    """How far (px) image points lie inside the outline of cone `w`; negative
+    outside. First order in the distance: `(d·w − 1)/|∇(d·w)|`."""
+    d = rays(x, y, width, height, f)
+    g = d @ w
+    # d = r/|r| with ∂r/∂x = (1/f, 0, 0) and ∂r/∂y = (0, −1/f, 0).
+    r_norm = np.sqrt(((x - width / 2) / f) ** 2 + ((y - height / 2) / f) ** 2 + 1)
+    gx = (w[0] - g * d[..., 0]) / (f * r_norm)
+    gy = -(w[1] - g * d[..., 1]) / (f * r_norm)
+    return (g - 1) / np.maximum(np.hypot(gx, gy), 1e-30)
+
+
+def outline(w, width: int, height: int, f: float):
+    """The outline of cone `w` as a function of `t` in [0, 1) giving image points
+    `(n, 2)` and outward unit normals `(n, 2)`, and its length in pixels."""
+    norm = np.linalg.norm(w)
+    axis = w / norm
+    cos_beta, sin_beta = 1 / norm, np.sqrt(1 - 1 / norm**2)
+    # Two unit vectors across the axis.
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array(
+        [0.0, 1.0, 0.0])
+    across = np.cross(axis, helper)
+    across /= np.linalg.norm(across)
+    other = np.cross(axis, across)
+
+    def points(t):
+        angle = 2 * np.pi * np.asarray(t)
+        spoke = np.cos(angle)[:, None] * across + np.sin(angle)[:, None] * other
+        ray = cos_beta * axis + sin_beta * spoke
+        x = width / 2 + f * ray[:, 0] / -ray[:, 2]
+        y = height / 2 - f * ray[:, 1] / -ray[:, 2]
+        # Out of the cone: the image of the ray tilted further from the axis.
+        tilted = ray + 1e-4 * (-sin_beta * axis + cos_beta * spoke)
+        out = np.stack([width / 2 + f * tilted[:, 0] / -tilted[:, 2] - x,
+                        height / 2 - f * tilted[:, 1] / -tilted[:, 2] - y], axis=-1)
+        return np.stack([x, y], axis=-1), out / np.linalg.norm(out, axis=-1,
+                                                                keepdims=True)
+
+    ring, _ = points((np.arange(256) + 0.5) / 256)
+    closed = np.concatenate([ring, ring[:1]])
+    length = float(np.sum(np.linalg.norm(np.diff(closed, axis=0), axis=-1)))
+    return points, length
+
+
+def bounding_circle(w, width: int, height: int, f: float) -> tuple[float, ...]:
+    """`(cx, cy, r)` in pixels: the smallest circle around the outline of cone `w`
+    (in front of the camera). Its major axis points away from the image centre,
+    between the images of the rays at `θ ∓ β` from the optical axis."""
+    norm = np.linalg.norm(w)
+    axis = w / norm
+    beta = np.arccos(1 / norm)
+    theta = np.arccos(np.clip(-axis[2], -1, 1))
+    near, far = np.tan(theta - beta), np.tan(theta + beta)
+    sideways = np.hypot(axis[0], axis[1])
+    # In the image, x right and y down.
+    unit = (np.array([axis[0], -axis[1]]) / sideways if sideways > 1e-12
+            else np.zeros(2))
+    middle = np.array([width / 2, height / 2]) + unit * f * (near + far) / 2
+    return float(middle[0]), float(middle[1]), float(f * (far - near) / 2)
