@@ -37,7 +37,8 @@ def pixel_mean(
     supersample: int | str,
     sample: Callable[[np.ndarray, np.ndarray], np.ndarray],
     *,
-    silhouette_radius: float,
+    silhouette_radius: float | None = None,
+    edge_pixels: np.ndarray | None = None,
 ) -> np.ndarray:
     """Each pixel's value: the mean of `sample(u, v)` over its samples.
 
@@ -53,6 +54,8 @@ def pixel_mean(
     - `sample`: maps `u`, `v` of any shape `S` to values of shape `S + (C,)`.
     - `silhouette_radius`: the silhouette's radius in pixels (the pixels it crosses
       are those whose centre is within `√½` of it).
+    - `edge_pixels`: instead of `silhouette_radius`, a `(height, width)` boolean
+      mask of the pixels the silhouette may cross (an outline that is no circle).
 
     **Returns:**
 
@@ -66,10 +69,12 @@ def pixel_mean(
     nodes, weights = np.polynomial.legendre.leggauss(_GAUSS_NODES)
     total = _product_rule(width, height, sphere, sample, (nodes + 1) / 2, weights / 2)
     cx, cy, r = sphere
-    x = np.arange(width) + 0.5
-    y = np.arange(height) + 0.5
-    distance = np.hypot(x[None, :] - cx, y[:, None] - cy)
-    rows, cols = np.nonzero(np.abs(distance - silhouette_radius) < np.sqrt(0.5) + 1e-9)
+    if edge_pixels is None:
+        x = np.arange(width) + 0.5
+        y = np.arange(height) + 0.5
+        distance = np.hypot(x[None, :] - cx, y[:, None] - cy)
+        edge_pixels = np.abs(distance - silhouette_radius) < np.sqrt(0.5) + 1e-9
+    rows, cols = np.nonzero(edge_pixels)
     steps = (np.arange(BOX_SAMPLES) + 0.5) / BOX_SAMPLES
     offset_x, offset_y = (grid.ravel() for grid in np.meshgrid(steps, steps))
     u = (cols[:, None] + offset_x[None, :] - cx) / r

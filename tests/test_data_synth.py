@@ -556,3 +556,110 @@ def test_cli_help_explains_the_output():
     assert result.returncode == 0
     for word in ("--out", "--size", "--seed", "index.json", ".json", "examples"):
         assert word in result.stdout
+
+
+# --- the pinhole camera --------------------------------------------------------------
+
+
+def _pinhole_ellipse(width, height, fov, centre):
+    """Each pixel centre's value of the outline's conic, written as an ellipse.
+
+    The tangent cone of half-angle β = asin(1/|c|) about the sphere's direction,
+    which is θ off the optical axis at azimuth φ, meets the image plane z = −f in
+    the ellipse `A (s − s0)² + cos²β t² = R` in coordinates (s, t) turned by φ.
+    Returns `1 − (A (s − s0)² + cos²β t²)/R` (> 0 inside) and the ellipse's area.
+    """
+    f = (width / 2) / np.tan(np.radians(fov) / 2)
+    distance = np.linalg.norm(centre)
+    beta = np.arcsin(1 / distance)
+    theta = np.arccos(-centre[2] / distance)
+    phi = np.arctan2(centre[1], centre[0])
+    x = np.arange(width) + 0.5 - width / 2
+    y = height / 2 - (np.arange(height) + 0.5)
+    x, y = np.meshgrid(x, y)
+    s = x * np.cos(phi) + y * np.sin(phi)
+    t = -x * np.sin(phi) + y * np.cos(phi)
+    a = np.cos(beta) ** 2 - np.sin(theta) ** 2
+    s0 = f * np.sin(theta) * np.cos(theta) / a
+    r = f * f * (np.cos(theta) ** 2 - np.cos(beta) ** 2) + a * s0 * s0
+    level = 1 - (a * (s - s0) ** 2 + np.cos(beta) ** 2 * t * t) / r
+    return level, np.pi * r / np.sqrt(a * np.cos(beta) ** 2)
+
+
+@pytest.mark.parametrize("centre", [(0.0, 0.0, -4.0), (1.0, -0.5, -5.5)])
+def test_pinhole_outline_is_the_analytic_ellipse(centre):
+    width, height, fov = 64, 48, 50.0
+    camera = dict(camera="pinhole", fov=fov, sphere_centre=centre)
+    level, area = _pinhole_ellipse(width, height, fov, np.array(centre))
+    hit = ds.coverage(width, height, None, 1, **camera)
+    clear = np.abs(level) > 1e-9
+    np.testing.assert_array_equal(hit[clear], (level > 0)[clear])
+    box = ds.coverage(width, height, None, "box", **camera)
+    np.testing.assert_allclose(box, ds.coverage(width, height, None, 16, **camera),
+                               atol=1e-12)
+    np.testing.assert_allclose(box.sum(), area, rtol=2e-3)
+    interior = ds.interior_mask(width, height, **camera)
+    assert interior.sum() > 0.8 * area - 4 * np.sqrt(area)
+    np.testing.assert_allclose(box[interior], 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", _MODELS)
+def test_pinhole_far_on_axis_approaches_orthographic(model):
+    # A sphere at distance D subtends asin(1/D): r = f/√(D² − 1) pixels.
+    size, radius = 48, 18.0
+    scene = dict(model=model, alpha=10.0, specular=0.5, diffuse=0.4,
+                 light=(0.3, 0.4, 1.0))
+    sphere = (size / 2, size / 2, radius)
+    interior = ds.interior_mask(size, size, sphere)
+    orthographic = ds.render_sphere(size, size, sphere=sphere, **scene)[interior]
+    errors = []
+    for distance in (3.0, 30.0, 300.0, 3000.0):
+        fov = 2 * np.degrees(np.arctan(size / 2 / (radius * np.sqrt(distance**2 - 1))))
+        pinhole = ds.render_sphere(size, size, camera="pinhole", fov=fov,
+                                   sphere_centre=(0, 0, -distance), **scene)
+        errors.append(np.max(np.abs(pinhole[interior] - orthographic)))
+    assert errors[0] > 0.05
+    assert all(later < 0.2 * earlier for earlier, later in zip(errors, errors[1:]))
+    assert errors[-1] < 1e-3
+
+
+@pytest.mark.parametrize("model", _MODELS)
+def test_pinhole_light_position_is_relative_to_the_camera(model):
+    # A lamp at the camera lights every point along its view ray (L = V); the ray
+    # through the sphere's centre meets it square on: the full highlight.
+    centre = (1.2, -0.6, -6.0)
+    f = 16.5 / np.tan(np.radians(35.0) / 2)
+    column = int(16.5 + f * centre[0] / -centre[2])
+    row = int(16.5 - f * centre[1] / -centre[2])
+    image = ds.render_sphere(33, 33, camera="pinhole", fov=35.0, sphere_centre=centre,
+                             model=model, alpha=30.0, specular=_KS, diffuse=_KD,
+                             light_position=(0.0, 0.0, 0.0))
+    ray = np.array([column + 0.5 - 16.5, 16.5 - (row + 0.5), -f])
+    ray /= np.linalg.norm(ray)
+    # N·V for that ray from the chord geometry: cos of the angle at the hit point.
+    sin_offset = np.linalg.norm(np.cross(ray, centre))  # distance of centre from ray
+    cosine = np.sqrt(1 - sin_offset**2)
+    expected = _KD * cosine + _KS * (
+        cosine**30 if model == "blinn" else (2 * cosine**2 - 1) ** 30
+    )
+    np.testing.assert_allclose(image[row, column], expected, rtol=1e-9)
+    assert sin_offset < 0.1
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(fov=0.0),
+        dict(fov=180.0),
+        dict(sphere_centre=(0.0, 0.0, 3.0)),
+        dict(sphere_centre=(0.0, 0.0, -0.9)),
+        dict(sphere_centre=(0.5, 0.5, 0.5)),
+        dict(sphere=(16.0, 16.0, 8.0)),
+        dict(fov=None),
+    ],
+)
+def test_pinhole_bad_arguments_raise(bad):
+    arguments = dict(camera="pinhole", fov=40.0, sphere_centre=(0.0, 0.0, -4.0),
+                     alpha=5.0, specular=0.5, diffuse=0.5, light=(0, 0, 1)) | bad
+    with pytest.raises(ValueError):
+        ds.render_sphere(_SIZE, _SIZE, **arguments)
