@@ -91,6 +91,37 @@ def sphere(text):
     return "auto" if text == "auto" else sphere_values(text)
 
 
+def fov(text) -> float:
+    """A pinhole camera's horizontal field of view, degrees in (0, 180)."""
+    (value,) = numbers(text, (1,), "")
+    if not 0 < value < 180:
+        raise argparse.ArgumentTypeError(
+            f"must be above 0 and below 180 degrees, got {text!r}"
+        )
+    return value
+
+
+def position(text) -> tuple[float, float, float]:
+    """X,Y,Z: a point in eye space, in sphere radii."""
+    return numbers(text, (3,), "X,Y,Z")
+
+
+def sphere_centre(text) -> tuple[float, float, float]:
+    """X,Y,Z of the sphere's centre, in front of a pinhole camera at the origin
+    that looks along −z, and more than one radius from it."""
+    centre = position(text)
+    if centre[2] >= 0:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is behind the camera (it looks along -z: Z must be < 0)"
+        )
+    if math.fsum(c * c for c in centre) <= 1:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} puts the camera inside the sphere (the centre must be more "
+            "than 1 radius from the origin)"
+        )
+    return centre
+
+
 def colour(text) -> tuple[float, float, float]:
     """S (grey) or R,G,B, each >= 0."""
     values = numbers(text, (1, 3), "(S or R,G,B)")

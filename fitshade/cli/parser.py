@@ -7,6 +7,7 @@ and exiting, so that `main` reports it in one line.
 """
 
 import argparse
+import math
 import re
 import sys
 
@@ -14,7 +15,8 @@ from .. import __version__
 from ..solvers import SOLVER_NAMES
 from . import arguments
 from .errors import ExitRequest, Failure
-from .render import BYTES_PER_SAMPLE, MAX_RENDER_SAMPLES
+from .records import fmt
+from .render import BYTES_PER_SAMPLE, MAX_RENDER_SAMPLES, default_centre
 
 # The models' names, without importing JAX; `fitshade.models.model_named` maps them
 # to the models (the tests check that the two agree).
@@ -54,6 +56,13 @@ class Parser(argparse.ArgumentParser):
         command.options = self.options
         command.value_options = self.value_options
         return command
+
+    def parse_args(self, args=None, namespace=None):
+        """argparse's namespace, with the options that depend on each other
+        checked and their defaults filled in (`check_scene_options`)."""
+        parsed = super().parse_args(args, namespace)
+        check_scene_options(parsed)
+        return parsed
 
     def error(self, message):
         raise Failure(*_where(message))
@@ -100,12 +109,16 @@ Phong and Blinn specular models: render shiny spheres, recover shininess (the
 exponent alpha) and specular colour from images of spheres, and convert exponents
 between the two models.
 
-Conventions: eye space as in OpenGL (+x right, +y up, +z towards the viewer); the
-camera is orthographic, so the view direction is (0, 0, 1). A light X,Y,Z is the
-direction from the surface towards a directional light (any length). Image
-coordinates are pixels, x right and y down, pixel centres at (column + 0.5,
-row + 0.5); a sphere CX,CY,R is its outline's centre and radius in those units.
-Colours are linear radiance.
+Conventions: eye space as in OpenGL (+x right, +y up, +z towards the viewer). The
+camera is orthographic (the view direction is (0, 0, 1)) unless --fov DEG makes it
+a pinhole: at the eye-space origin looking along -z, DEG the horizontal field of
+view, lengths in sphere radii. A light X,Y,Z is the direction from the surface
+towards a directional light (any length); --light-position X,Y,Z is a point light
+(no falloff), relative to the sphere's centre for the orthographic camera and to
+the camera for the pinhole. Image coordinates are pixels, x right and y down,
+pixel centres at (column + 0.5, row + 0.5); a sphere CX,CY,R is its outline's
+centre and radius in those units, --sphere-centre X,Y,Z the pinhole camera's
+sphere in eye space. Colours are linear radiance.
 """
 
 _EPILOG = """\
@@ -143,6 +156,19 @@ OpenEXR (linear float). With --colorspace auto a PNG's sRGB or gAMA chunk decide
 is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped at
 the top code value (any channel) and pixels on the sphere's outline do not either.
 The sphere must lie wholly inside the image, on a uniform background.
+
+pinhole camera (--fov DEG): the camera sits at the eye-space origin looking along
+-z, with the principal point at the image centre and square pixels; lengths are
+in sphere radii. Pixel (x, y) is the ray ((x - W/2)/f, -(y - H/2)/f, -1) with
+f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
+radius from the camera); off the axis its outline is an ellipse. A point light,
+--light-position X,Y,Z, is relative to the camera (with the orthographic camera,
+to the sphere's centre) and must lie outside the sphere.
+
+With --fov, --sphere auto finds the sphere's eye-space centre from its outline
+and --light auto estimates a directional light (give --light-position for a point
+light: its position is held fixed). --sphere CX,CY,R is the orthographic camera's
+and an error with --fov.
 """
 
 _FIT_EPILOG = """\
@@ -151,9 +177,13 @@ Lines) with the fields image, model, alpha, alpha_stderr, specular [r,g,b],
 diffuse [r,g,b], ambient [r,g,b], light [x,y,z] (unit), sphere [cx,cy,r],
 colorspace, rms, converged, identifiable, solver, steps, seconds, supersample
 (the K used), noise (the image's noise sigma, linear), misfit (rms over the
-noise), adequate, and also specular_stderr, diffuse_stderr, ambient_stderr,
-pixels, clipped, light_auto, sphere_auto. -o writes the same JSON Lines to a
-file (whatever --json says).
+noise), adequate, camera ({"kind": "orthographic"} or {"kind": "pinhole",
+"fov": DEG}), and also specular_stderr, diffuse_stderr, ambient_stderr, pixels,
+clipped, light_auto, sphere_auto. With --fov, sphere_centre [x,y,z] is the
+sphere's eye-space centre (given or found) and sphere is the smallest circle
+around its outline in pixels. With --light-position, light_position [x,y,z] is
+the point light and light the unit direction from the sphere's centre towards
+it. -o writes the same JSON Lines to a file (whatever --json says).
 
 flags: identifiable: the image determines alpha (a highlight stands above the
 noise); converged: alpha can be trusted (the solver settled, 3 standard errors
@@ -173,15 +203,26 @@ examples:
   fitshade fit shots/*.png --json > fits.jsonl
   fitshade fit ball.png --model blinn --light -0.3,0.4,1 --sphere 128,128,115
   fitshade fit render.exr --solver dogleg -o results.jsonl
+  fitshade fit photo.png --fov 40 --light-position 3,4,2
+  fitshade fit photo.png --fov 40 --sphere-centre 0.8,-0.5,-7 --light -0.3,0.4,1
 """
 
 _RENDER_DESCRIPTION = """\
-Render one sphere under a directional light with the orthographic camera:
+Render one sphere under a directional or point light, with the orthographic or
+(--fov) the pinhole camera:
   pixel = ambient*diffuse + light_colour*(diffuse*max(N.L, 0) + specular*lobe)
 on the sphere and the background colour elsewhere, averaged over K x K samples per
 pixel (anti-aliased edges). The file type follows OUT's extension: .png (8 or 16
 bit, sRGB or linear) or .exr (linear float; --bits and --colorspace do not apply).
 PNG values are clipped to [0, 1].
+
+pinhole camera (--fov DEG): the camera sits at the eye-space origin looking along
+-z, with the principal point at the image centre and square pixels; lengths are
+in sphere radii. Pixel (x, y) is the ray ((x - W/2)/f, -(y - H/2)/f, -1) with
+f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
+radius from the camera); off the axis its outline is an ellipse. A point light,
+--light-position X,Y,Z, is relative to the camera (with the orthographic camera,
+to the sphere's centre) and must lie outside the sphere.
 """
 
 _RENDER_EPILOG = """\
@@ -190,12 +231,17 @@ examples:
   fitshade render -o ball16.png --bits 16 --colorspace linear --alpha 200
   fitshade render -o blinn.exr --model blinn --alpha 80 --light 0.5,0.5,1
   fitshade render -o wide.png --size 320x200 --sphere 200,90,70 --background 0.2
+  fitshade render -o pinhole.png --fov 40 --sphere-centre 0.8,-0.5,-7 \\
+      --light-position 3,4,2
 """
 
 _CONVERT_DESCRIPTION = """\
 The exponent of one model whose lobe best matches the other's, for a light at
 --light-angle degrees from the viewer: a least-squares fit of the target lobe (with
-a free brightness) to the source lobe over a sphere. Shown beside the folklore rule
+a free brightness) to the source lobe over a sphere. It assumes a directional
+light and a distant (orthographic) viewer, so that the angle is the same over the
+whole sphere; a point light or a pinhole camera near the sphere changes it from
+pixel to pixel. Shown beside the folklore rule
 (Blinn alpha = 4 x Phong alpha) and the large-alpha law 4*cos(theta/2), with the
 rms mismatch of the two lobes (for a lobe peak of 1).
 """
@@ -255,10 +301,14 @@ def build_parser(bench=False):
     render.add("--ambient", type=arguments.non_negative, default=0.05, metavar="A",
                help="ambient light level; the ambient radiance is A*kd "
                "(default: 0.05)")
-    render.add("--light", type=arguments.direction, default=(-0.3, 0.4, 1.0),
+    render.add("--light", type=arguments.direction, default=None,
                metavar="X,Y,Z",
                help="direction towards the light, eye space (default: -0.3,0.4,1: "
                "upper left, in front)")
+    render.add("--light-position", type=arguments.position, default=None,
+               metavar="X,Y,Z",
+               help="a point light instead (no falloff), sphere radii: relative to "
+               "the sphere's centre, or with --fov to the camera")
     render.add("--light-colour", type=arguments.colour, default=(1.0, 1.0, 1.0),
                metavar="R,G,B", help="multiplies diffuse and specular (default: 1,1,1)")
     render.add("--size", type=arguments.size, default=(256, 256),
@@ -270,6 +320,14 @@ def build_parser(bench=False):
     render.add("--sphere", type=arguments.sphere_values, default=None,
                metavar="CX,CY,R",
                help="outline centre and radius in pixels (default: centred, radius "
+               "0.45 x the shorter side); orthographic camera only")
+    render.add("--fov", type=arguments.fov, default=None, metavar="DEG",
+               help="a pinhole camera of this horizontal field of view, degrees in "
+               "(0, 180) (default: the orthographic camera)")
+    render.add("--sphere-centre", type=arguments.sphere_centre, default=None,
+               metavar="X,Y,Z",
+               help="with --fov: the sphere's centre in eye space, sphere radii "
+               "(default: on the axis, at the distance where its outline's radius is "
                "0.45 x the shorter side)")
     render.add("--background", type=arguments.colour, default=(0.0, 0.0, 0.0),
                metavar="R,G,B", help="linear colour around the sphere (default: 0,0,0)")
@@ -300,12 +358,25 @@ def build_parser(bench=False):
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "
             "specular and ambient free or zero, as the image supports, by BIC")
-    fit.add("--light", type=arguments.light, default="auto", metavar="X,Y,Z|auto",
+    fit.add("--light", type=arguments.light, default=None, metavar="X,Y,Z|auto",
             help="direction towards the light, held fixed; or auto (default): "
-            "estimated from the highlight or the shading, then fitted with the rest")
-    fit.add("--sphere", type=arguments.sphere, default="auto", metavar="CX,CY,R|auto",
+            "estimated from the highlight or the shading, then fitted with the rest "
+            "(a directional light, with --fov too)")
+    fit.add("--light-position", type=arguments.position, default=None,
+            metavar="X,Y,Z",
+            help="a point light instead, held fixed (no falloff), sphere radii: "
+            "relative to the sphere's centre, or with --fov to the camera")
+    fit.add("--sphere", type=arguments.sphere, default=None, metavar="CX,CY,R|auto",
             help="outline centre and radius in pixels; or auto (default): found "
-            "from the silhouette")
+            "from the silhouette (with --fov: the sphere's eye-space centre, found "
+            "from its outline)")
+    fit.add("--fov", type=arguments.fov, default=None, metavar="DEG",
+            help="the images are a pinhole camera's of this horizontal field of "
+            "view, degrees in (0, 180) (default: the orthographic camera)")
+    fit.add("--sphere-centre", type=arguments.sphere_centre, default=None,
+            metavar="X,Y,Z",
+            help="with --fov: the sphere's centre in eye space, sphere radii, held "
+            "fixed")
     fit.add("--colorspace", choices=("auto", "srgb", "linear"), default="auto",
             help="how to decode integer pixels (default: auto, from the file)")
     fit.add("--solver", choices=SOLVER_NAMES, default="dogleg",
@@ -348,6 +419,59 @@ def build_parser(bench=False):
     if bench:
         bench_module().add_arguments(bench_parser)
     return parser
+
+
+def check_scene_options(args) -> None:
+    """Refuse camera, sphere and light options that contradict each other, and
+    fill in the defaults that depend on them: `light` is "auto" (fit) or
+    -0.3,0.4,1 (render) unless a light is given, and fit's `sphere` is "auto"
+    unless a sphere is given.
+
+    **Raises:**
+
+    `Failure` naming the flag.
+    """
+    if args.command not in ("render", "fit"):
+        return
+    if args.light_position is not None and args.light is not None:
+        raise Failure("--light-position", "give either --light or --light-position, "
+                      "not both")
+    if args.sphere_centre is not None and args.fov is None:
+        raise Failure("--sphere-centre", "needs --fov (the pinhole camera); the "
+                      "orthographic camera's sphere is --sphere CX,CY,R")
+    if args.sphere_centre is not None and args.sphere is not None:
+        raise Failure("--sphere-centre", "give either --sphere or --sphere-centre, "
+                      "not both")
+    if args.fov is not None and args.sphere not in (None, "auto"):
+        raise Failure("--sphere", "CX,CY,R is the orthographic camera's outline; "
+                      "with --fov give --sphere-centre X,Y,Z or --sphere auto")
+    if args.command == "render" and args.fov is not None and args.sphere_centre is None:
+        args.sphere_centre = default_centre(*args.size, args.fov)
+    _check_light_outside(args)
+    if args.light is None and args.light_position is None:
+        args.light = "auto" if args.command == "fit" else _RENDER_LIGHT
+    if args.command == "fit" and args.sphere is None and args.sphere_centre is None:
+        args.sphere = "auto"
+
+
+_RENDER_LIGHT = (-0.3, 0.4, 1.0)
+
+
+def _check_light_outside(args) -> None:
+    """A point light inside the sphere lights nothing that the camera sees."""
+    if args.light_position is None:
+        return
+    if args.fov is None:
+        centre = (0.0, 0.0, 0.0)
+    elif args.sphere_centre is not None:
+        centre = args.sphere_centre
+    else:
+        return  # found from each image; prepare checks it there
+    if math.dist(args.light_position, centre) <= 1:
+        where = ("the sphere's centre" if args.fov is None
+                 else "the sphere (--sphere-centre)")
+        raise Failure("--light-position", f"{fmt(args.light_position, 3)} lies "
+                      f"inside the sphere (within 1 radius of {where})")
 
 
 def bench_module():

@@ -1,5 +1,7 @@
 """`fitshade render`: one sphere to a PNG or OpenEXR file."""
 
+import math
+
 from ..images import SUPPORTED_WRITE, ImageError, write_image
 from .errors import EXIT_OK, Failure
 from .jax_setup import configure_jax
@@ -24,11 +26,18 @@ def check_render_size(width: int, height: int, supersample: int) -> None:
                       "use a smaller --size or --supersample")
 
 
+def default_centre(width: int, height: int, fov: float) -> tuple[float, float, float]:
+    """The pinhole camera's default sphere: on the axis, as far away as makes its
+    outline's radius 0.45 x the shorter side (`tan β = 0.45·side/f`)."""
+    f = (width / 2) / math.tan(math.radians(fov) / 2)
+    beta = math.atan(0.45 * min(width, height) / f)
+    return 0.0, 0.0, -1 / math.sin(beta)
+
+
 def render_command(args) -> int:
     check_output(args.out, "-o", SUPPORTED_WRITE)
     width, height = args.size
     check_render_size(width, height, args.supersample)
-    sphere = args.sphere or (width / 2, height / 2, 0.45 * min(width, height))
     configure_jax(args.no_cache)
     import numpy as np
 
@@ -38,8 +47,8 @@ def render_command(args) -> int:
 
     kd = np.asarray(args.diffuse)
     scene = fs.Scene(
-        width, height, fs.Sphere(*sphere), light=fs.Directional(args.light),
-        light_colour=args.light_colour, background=args.background,
+        width, height, **_geometry(fs, args), light_colour=args.light_colour,
+        background=args.background,
     )
     material = fs.Material(args.alpha, specular=args.specular, diffuse=kd,
                            ambient=args.ambient * kd)
@@ -61,5 +70,33 @@ def render_command(args) -> int:
         if clipped:
             kind += f", {clipped} pixels clipped at 1"
     print(f"wrote {args.out} ({width}x{height} {kind}; {args.model} alpha "
-          f"{args.alpha:g}, sphere {fmt(sphere, 1)}, light {fmt(args.light, 2)})")
+          f"{args.alpha:g}, {_described(args)})")
     return EXIT_OK
+
+
+def _geometry(fs, args) -> dict:
+    """The scene's sphere, camera and light from the options."""
+    width, height = args.size
+    if args.light_position is not None:
+        light = fs.Point(args.light_position)
+    else:
+        light = fs.Directional(args.light)
+    if args.fov is None:
+        sphere = args.sphere or (width / 2, height / 2, 0.45 * min(width, height))
+        return dict(sphere=fs.Sphere(*sphere), light=light)
+    return dict(sphere=fs.SphereAt(args.sphere_centre), camera=fs.Pinhole(args.fov),
+                light=light)
+
+
+def _described(args) -> str:
+    """The camera, sphere and light, as the summary line names them."""
+    width, height = args.size
+    if args.fov is None:
+        sphere = args.sphere or (width / 2, height / 2, 0.45 * min(width, height))
+        where = f"orthographic camera, sphere {fmt(sphere, 1)}"
+    else:
+        where = (f"pinhole camera fov {args.fov:g} deg, sphere centre "
+                 f"{fmt(args.sphere_centre, 3)}")
+    if args.light_position is not None:
+        return f"{where}, point light at {fmt(args.light_position, 2)}"
+    return f"{where}, light {fmt(args.light, 2)}"

@@ -98,3 +98,18 @@ def bounding_circle(w, width: int, height: int, f: float) -> tuple[float, ...]:
             else np.zeros(2))
     middle = np.array([width / 2, height / 2]) + unit * f * (near + far) / 2
     return float(middle[0]), float(middle[1]), float(f * (far - near) / 2)
+
+
+def outline_depth(height: int, width: int, fov: float, centre) -> np.ndarray:
+    """`(H, W)`: how far (px) each pixel centre lies inside the outline of the unit
+    sphere at eye-space `centre` seen by a pinhole camera of `fov` degrees;
+    negative outside."""
+    f = focal_length(width, fov)
+    x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    return depth(x, y, width, height, f, cone_of(centre))
+
+
+def outline_circle(height: int, width: int, fov: float, centre) -> tuple[float, ...]:
+    """`(cx, cy, r)`, pixels: the smallest circle around that sphere's outline."""
+    f = focal_length(width, fov)
+    return bounding_circle(cone_of(centre), width, height, f)
