@@ -19,9 +19,11 @@ _EXPORTS = {
     "Directional": "scene",
     "Orthographic": "scene",
     "Perspective": "scene",
+    "Pinhole": "scene",
     "Point": "scene",
     "Scene": "scene",
     "Sphere": "scene",
+    "SphereAt": "scene",
     "Surface": "scene",
     "Free": "fitting",
     "FitResult": "fitting",
@@ -51,9 +53,11 @@ if TYPE_CHECKING:
     from .scene import Directional as Directional
     from .scene import Orthographic as Orthographic
     from .scene import Perspective as Perspective
+    from .scene import Pinhole as Pinhole
     from .scene import Point as Point
     from .scene import Scene as Scene
     from .scene import Sphere as Sphere
+    from .scene import SphereAt as SphereAt
     from .scene import Surface as Surface
     from .selection import Selection as Selection
     from .selection import select as select
