@@ -183,10 +183,14 @@ def _fit_context(args) -> dict:
     )
 
 
-def _scene(fs, prepared):
+def _scene(fs, prepared, fov):
     height, width = prepared.loaded.shape
-    return fs.Scene(width, height, fs.Sphere(*prepared.sphere),
-                    light=fs.Directional(prepared.light))
+    light = (fs.Directional(prepared.light) if prepared.light_position is None
+             else fs.Point(prepared.light_position))
+    if fov is None:
+        return fs.Scene(width, height, fs.Sphere(*prepared.sphere), light=light)
+    return fs.Scene(width, height, fs.SphereAt(prepared.centre), light=light,
+                    camera=fs.Pinhole(fov))
 
 
 def _records(group, args, context) -> list[dict]:
@@ -195,7 +199,7 @@ def _records(group, args, context) -> list[dict]:
     import numpy as np
 
     fs = context["fs"]
-    scene = _scene(fs, group[0])
+    scene = _scene(fs, group[0], args.fov)
     if "auto" in (args.model, args.free):
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],

@@ -11,7 +11,14 @@ import time
 
 import numpy as np
 
-from ..detect import DetectionError, estimate_light, find_sphere
+from ..detect import (
+    DetectionError,
+    estimate_light,
+    find_sphere,
+    find_sphere_centre,
+    outline_circle,
+    outline_depth,
+)
 from ..disc import centre_distance
 from ..images import ImageError, LoadedImage, read_image
 from .arguments import MIN_SIDE
@@ -30,11 +37,13 @@ class PreparedImage:
 
     path: str
     loaded: LoadedImage
-    sphere: tuple  # (cx, cy, r) in pixels
+    sphere: tuple  # (cx, cy, r) in pixels; the pinhole outline's bounding circle
     light: tuple  # unit (x, y, z): given, or the estimate the fit starts from
     exclude: np.ndarray  # (H, W) bool: clipped, partly covered, near a found outline
     clipped: int  # clipped pixels on the sphere
     seconds: float  # spent reading and preparing it
+    centre: tuple | None = None  # the pinhole camera's sphere, eye space (radii)
+    light_position: tuple | None = None  # a point light, as given
 
 
 def prepare_image(path, args) -> PreparedImage:
@@ -75,17 +84,20 @@ def _prepare(path, args) -> PreparedImage:
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
-    if args.sphere == "auto":
+    centre = None
+    if args.fov is not None:
+        centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
+    elif args.sphere == "auto":
         sphere = _find_sphere(path, image, loaded.coverage)
     else:
         sphere = args.sphere
         _check_inside(path, sphere, width, height)
-    distance = centre_distance(height, width, sphere)
-    cx, cy, r = sphere
+    if args.fov is None:
+        depth = sphere[2] - centre_distance(height, width, sphere)
     if args.sphere == "auto":
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
-        exclude |= distance > r - AUTO_MARGIN
-    on_sphere = distance < r - 1
+        exclude |= depth < AUTO_MARGIN
+    on_sphere = depth > 1
     usable = int(np.count_nonzero(on_sphere & ~exclude))
     clipped = int(np.count_nonzero(on_sphere & loaded.clipped))
     if usable < MIN_PIXELS:
@@ -93,13 +105,52 @@ def _prepare(path, args) -> PreparedImage:
         raise Failure(path, f"too few usable pixels on the sphere ({usable}{why})")
     if args.light == "auto":
         try:
-            light = estimate_light(image, sphere, clipped=loaded.clipped)
+            light = estimate_light(image, sphere if centre is None else centre,
+                                   clipped=loaded.clipped, fov=args.fov)
         except DetectionError as exc:
             raise Failure(path, str(exc)) from None
+    elif args.light_position is not None:
+        light = _towards(path, args.light_position, centre)
     else:
         norm = math.sqrt(sum(c * c for c in args.light))
         light = tuple(c / norm for c in args.light)
-    return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0)
+    return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0,
+                         centre, args.light_position)
+
+
+def _pinhole_sphere(path, image, loaded, args):
+    """`(centre, bounding circle, depth)` of the pinhole camera's sphere: given or
+    found, its outline wholly inside the image; `depth` (H, W) is how far (px)
+    each pixel centre lies inside the outline."""
+    height, width = loaded.shape
+    if args.sphere == "auto":
+        try:
+            centre = find_sphere_centre(image, args.fov, coverage=loaded.coverage)
+        except DetectionError as exc:
+            raise Failure(path, str(exc)) from None
+    else:
+        centre = tuple(args.sphere_centre)
+    depth = outline_depth(height, width, args.fov, centre)
+    border = max(depth[[0, -1]].max(), depth[:, [0, -1]].max())
+    if not np.any(depth > 0):
+        raise Failure(path, f"--sphere-centre {fmt(centre, 3)} lies outside the "
+                      f"{width}x{height} image (fov {args.fov:g} deg)")
+    if border > 0:  # the outline passes within half a pixel of the image's edge
+        raise Failure(path, f"the sphere at {fmt(centre, 3)} reaches outside the "
+                      f"{width}x{height} image (fov {args.fov:g} deg)")
+    return centre, outline_circle(height, width, args.fov, centre), depth
+
+
+def _towards(path, position, centre) -> tuple:
+    """The unit direction from the sphere's centre to a point light (relative to
+    the sphere's centre without `centre`); a light inside the sphere is an error."""
+    offset = np.asarray(position, float) - (0.0 if centre is None else
+                                            np.asarray(centre, float))
+    distance = float(np.linalg.norm(offset))
+    if distance <= 1:
+        raise Failure(path, f"--light-position {fmt(position, 3)} lies inside the "
+                      f"sphere found at {fmt(centre, 3)}")
+    return tuple(float(c) for c in offset / distance)
 
 
 def _find_sphere(path, image, coverage):

@@ -38,7 +38,10 @@ def fit_record(prepared, result, args, seconds) -> dict:
     def rgb(values):
         return [json_float(v) for v in np.asarray(values).reshape(3)]
 
-    light = np.asarray(result.light, dtype=np.float64)
+    # A point light's direction differs from pixel to pixel: the record gives it
+    # at the sphere's centre.
+    light = np.asarray(prepared.light if prepared.light_position is not None
+                       else result.light, dtype=np.float64)
     light = light / np.linalg.norm(light)
     return {
         "image": prepared.path,
@@ -68,7 +71,23 @@ def fit_record(prepared, result, args, seconds) -> dict:
         "clipped": prepared.clipped,
         "light_auto": args.light == "auto",
         "sphere_auto": args.sphere == "auto",
+        "camera": camera_record(args.fov),
+        "sphere_centre": vector_or_none(prepared.centre),
+        "light_position": vector_or_none(prepared.light_position),
     }
+
+
+def camera_record(fov) -> dict:
+    """The JSON record's `camera`: the orthographic camera, or the pinhole
+    camera's horizontal field of view in degrees."""
+    if fov is None:
+        return {"kind": "orthographic"}
+    return {"kind": "pinhole", "fov": json_float(fov)}
+
+
+def vector_or_none(values):
+    """`[x, y, z]` ready for JSON, or None."""
+    return None if values is None else [json_float(v) for v in values]
 
 
 def fitted(record) -> bool:
@@ -99,13 +118,28 @@ def summary(record) -> str:
         f"{status} ({record['steps']} steps, {record['seconds']:.2f} s)\n"
         f"  specular {fmt(record['specular'])}  diffuse {fmt(record['diffuse'])}  "
         f"ambient {fmt(record['ambient'])}\n"
-        f"  light {fmt(record['light'])} ({light})  sphere "
-        f"{fmt(record['sphere'], 2)} ({sphere})  rms {num(record['rms'], '.3g')}  "
+        f"  {_lighting(record, light)}  {_placing(record, sphere)}  "
+        f"rms {num(record['rms'], '.3g')}  "
         f"{record['colorspace']}, {record['pixels']} pixels"
         + (f", {record['clipped']} clipped" if record["clipped"] else "")
         + _inadequate(record)
         + chosen
     )
+
+
+def _lighting(record, how) -> str:
+    if record.get("light_position") is not None:
+        return f"point light at {fmt(record['light_position'], 2)} (given)"
+    return f"light {fmt(record['light'])} ({how})"
+
+
+def _placing(record, how) -> str:
+    """The camera and where the sphere is."""
+    camera = record.get("camera") or {"kind": "orthographic"}
+    if camera["kind"] == "pinhole":
+        return (f"pinhole camera fov {num(camera['fov'], 'g')} deg, sphere centre "
+                f"{fmt(record['sphere_centre'], 3)} ({how})")
+    return f"orthographic camera, sphere {fmt(record['sphere'], 2)} ({how})"
 
 
 def _inadequate(record) -> str:
