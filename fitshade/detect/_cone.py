@@ -41,14 +41,33 @@ def centre_of(w) -> np.ndarray:
 
 def depth(x, y, width: int, height: int, f: float, w) -> np.ndarray:
     """How far (px) image points lie inside the outline of cone `w`; negative
-    outside. First order in the distance: `(d·w − 1)/|∇(d·w)|`."""
+    outside. `depth_and_normal`'s first half."""
+    return depth_and_normal(x, y, width, height, f, w)[0]
+
+
+def depth_and_normal(x, y, width: int, height: int, f: float, w):
+    """`(depth, normal)`: how far (px) image points lie inside the outline of cone
+    `w` (negative outside) and the outward unit normal `(..., 2)` of the outline
+    through them.
+
+    The depth is the angle off the cone over its rate of change in the image,
+    `(β − γ)/|∇γ|` with `γ` a ray's angle from the axis: that rate changes over the
+    scale of the image, not of the sphere, so the depth holds several pixels in.
+    """
+    norm = np.linalg.norm(w)
+    axis = w / norm
     d = rays(x, y, width, height, f)
-    g = d @ w
+    cos_gamma = np.clip(d @ axis, -1.0, 1.0)
     # d = r/|r| with ∂r/∂x = (1/f, 0, 0) and ∂r/∂y = (0, −1/f, 0).
     r_norm = np.sqrt(((x - width / 2) / f) ** 2 + ((y - height / 2) / f) ** 2 + 1)
-    gx = (w[0] - g * d[..., 0]) / (f * r_norm)
-    gy = -(w[1] - g * d[..., 1]) / (f * r_norm)
-    return (g - 1) / np.maximum(np.hypot(gx, gy), 1e-30)
+    gx = (axis[0] - cos_gamma * d[..., 0]) / (f * r_norm)
+    gy = -(axis[1] - cos_gamma * d[..., 1]) / (f * r_norm)
+    rate = np.maximum(np.hypot(gx, gy), 1e-30)  # |∇cos γ| = sin γ |∇γ|
+    sin_gamma = np.sqrt(np.maximum(1 - cos_gamma**2, 1e-30))
+    inside = (np.arccos(1 / norm) - np.arccos(cos_gamma)) * sin_gamma / rate
+    # cos γ falls outwards.
+    normal = -np.stack([gx, gy], axis=-1) / rate[..., None]
+    return inside, normal
 
 
 def outline(w, width: int, height: int, f: float):

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _outline
 from ._input import DetectionError, check_image
 
 _CANDIDATES = (1, 2, 3, 4)  # what a fit may use; a box filter fits as the last
@@ -34,7 +35,8 @@ _CLIPPED_SHARE = 0.2  # this share of zeros outside: the noise was clipped at bl
 _CLIP = 16.0  # squared-residual cap: one odd pixel cannot outvote the outline
 
 
-def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
+def estimate_supersample(linear, sphere, *, coverage=None, fov=None
+                         ) -> tuple[int, bool]:
     """The `K×K` pixel sampling to fit an image with, from its silhouette's edge.
 
     Along the outline each pixel's value is compared with what `K×K` point samples
@@ -46,7 +48,7 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
     rim: along a radius at depth `t` px, `N·L = a + b·t + c·√(t(2 − t/r))`, fitted
     per short arc to the pixels one to five pixels inside, each sampling allowing
     for how much its own pixels average that curve. Noise that a file clipped at
-    black is modelled as such. The given circle is first refined by fitting the
+    black is modelled as such. The given outline is first refined by fitting the
     box model (to a few hundredths of a pixel where the outline stands out all
     round). Only a band about ten pixels wide along the outline is read.
 
@@ -54,9 +56,13 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
 
     - `linear`: `(H, W, 3)` linear image (or `(H, W)` grey).
     - `sphere`: `(cx, cy, r)` in pixels, as `find_sphere` gives it (a few tenths
-      of a pixel off is fine).
+      of a pixel off is fine); with `fov`, the sphere's eye-space centre
+      `(x, y, z)` in sphere radii, as `find_sphere_centre` gives it.
     - `coverage`: optional `(H, W)` alpha in [0, 1]; when it shows a silhouette it
       is used instead of the colours.
+    - `fov`: the pinhole camera's horizontal field of view in degrees; None for
+      the orthographic camera. The pinhole camera's elliptical outline is read
+      the same way, its depths measured across the ellipse.
 
     **Returns:**
 
@@ -73,23 +79,26 @@ def estimate_supersample(linear, sphere, *, coverage=None) -> tuple[int, bool]:
     """
     image = check_image(linear)
     signal = _signal(image, coverage)
-    circle = _check_sphere(sphere)
-    band = None if circle[2] < _MIN_RADIUS else _gather(signal, circle)
+    if fov is None:
+        outline = _outline.circle(_check_sphere(sphere))
+    else:
+        outline = _outline.pinhole(*image.shape[1::-1], *_check_pinhole(fov, sphere))
+    band = None if outline.radius < _MIN_RADIUS else _gather(signal, outline)
     if band is None:
         return _DEFAULT, False
-    # The shading model is refitted each time the circle moves: depths read off a
-    # circle 0.2 px off skew it, and it would hold the circle there.
+    # The shading model is refitted each time the outline moves: depths read off a
+    # an outline 0.2 px off skew it, and it would hold the outline there.
     sigma = None
     for error, steps in _PLACING:
-        edge = _fit_edge(band, circle, _EDGE + error, _PLACER_SPREAD, sigma)
+        edge = _fit_edge(band, outline, _EDGE + error, _PLACER_SPREAD, sigma)
         if edge is None:
             return _DEFAULT, False
         sigma = edge.sigma
-        circle = _refine(edge, circle, steps)
-    edge = _fit_edge(band, circle, _EDGE, _SCORED_SPREADS, sigma)
+        outline = _refine(edge, outline, steps)
+    edge = _fit_edge(band, outline, _EDGE, _SCORED_SPREADS, sigma)
     if edge is None:
         return _DEFAULT, False
-    scores, informative = _scores(edge, circle)
+    scores, informative = _scores(edge, outline)
     if informative < _MIN_INFORMATIVE:
         return _DEFAULT, False
     # The last score is the box filter's, which fits as the finest candidate.
@@ -119,6 +128,21 @@ def _check_sphere(sphere):
             f"sphere must be finite (cx, cy, r) with r > 0, got {sphere!r}"
         )
     return circle
+
+
+def _check_pinhole(fov, centre):
+    try:
+        fov = float(fov)
+        centre = np.array([float(value) for value in centre])
+    except (TypeError, ValueError):
+        centre = np.zeros(0)
+    if not (np.isfinite(fov) and 0 < fov < 180):
+        raise DetectionError(f"fov must be between 0 and 180 degrees, got {fov!r}")
+    if (centre.shape != (3,) or not np.all(np.isfinite(centre))
+            or not centre[2] < 0 or not np.linalg.norm(centre) > 1):
+        raise DetectionError(f"sphere centre must be finite (x, y, z) in front of "
+                             f"the camera and outside the sphere, got {centre!r}")
+    return fov, centre
 
 
 def _sampling_layout(samplings):
@@ -184,25 +208,25 @@ class _Edge(NamedTuple):
     clipped: bool  # as `_Band.clipped`
 
 
-def _gather(signal, circle) -> _Band | None:
+def _gather(signal, outline) -> _Band | None:
     """The pixels whose centres lie within the band of depths the model reads, for
-    any circle up to `_SEARCH` px from this one, inside the image; None when the
+    any outline up to `_SEARCH` px from this one, inside the image; None when the
     background ring outside is (nearly) missing."""
-    cx, cy, r = circle
+    (cx, cy), r = outline.centre, outline.radius
     height, width = signal.shape[:2]
     outer = r - _OUTER[0] + _SEARCH
-    inner = max(r - _INNER[1] - _SEARCH, 0.0)
     top, bottom = max(0, int(cy - outer)), min(height, int(np.ceil(cy + outer)) + 1)
     left, right = max(0, int(cx - outer)), min(width, int(np.ceil(cx + outer)) + 1)
     if top >= bottom or left >= right:
         return None
     y = np.arange(top, bottom) + 0.5
     x = np.arange(left, right) + 0.5
-    distance2 = (x[None, :] - cx) ** 2 + (y[:, None] - cy) ** 2
-    rows, cols = np.nonzero((distance2 <= outer**2) & (distance2 >= inner**2))
+    depth = outline.depth(x[None, :], y[:, None])
+    rows, cols = np.nonzero((depth >= _OUTER[0] - _SEARCH)
+                            & (depth <= _INNER[1] + _SEARCH))
     x, y = x[cols], y[rows]
     values = signal[rows + top, cols + left]
-    depth = r - np.hypot(x - cx, y - cy)
+    depth = depth[rows, cols]
     outside = values[(depth <= _OUTER[1] - _SEARCH)]
     if len(outside) < _MIN_BACKGROUND:
         return None
@@ -210,7 +234,7 @@ def _gather(signal, circle) -> _Band | None:
     spread = 1.4826 * np.median(np.abs(outside - background), axis=0)
     # A file cannot hold the negative half of the noise on a black background.
     clipped = bool(np.mean(outside <= 0.0) > _CLIPPED_SHARE)
-    # Sectors and arcs are fixed by the given circle: they only group pixels.
+    # Sectors and arcs are fixed by the given outline: they only group pixels.
     sectors = max(8, int(round(2 * np.pi * r / _SECTOR_PX)))
     angle = np.arctan2(y - cy, x - cx) + np.pi  # in [0, 2π]
     sector = np.minimum((angle * (sectors / (2 * np.pi))).astype(int), sectors - 1)
@@ -234,13 +258,13 @@ def _rim_curvature(depth, r):
     return (-4.0 * g / r - slope**2) / (8.0 * g**1.5)
 
 
-def _fit_edge(band: _Band, circle, reach, spreads, sigma=None) -> _Edge | None:
-    """The pixels within `reach` px of `circle`, with the shading model fitted to
+def _fit_edge(band: _Band, outline, reach, spreads, sigma=None) -> _Edge | None:
+    """The pixels within `reach` px of `outline`, with the shading model fitted to
     the ring just inside it for samplings of the given `spreads` (see `_spread`);
     None when there are too few. Without `sigma`, the noise is estimated from the
     fit's residual."""
-    cx, cy, r = circle
-    depth = r - np.hypot(band.x - cx, band.y - cy)
+    r = outline.radius
+    depth = outline.depth(band.x, band.y)
     inner = np.flatnonzero((depth >= _INNER[0]) & (depth <= _INNER[1]))
     edge = _spaced(np.flatnonzero(np.abs(depth) < reach), _MAX_EDGE)
     if len(edge) < 16 or len(inner) < 32:
@@ -286,14 +310,14 @@ def _at_pixels(coef, sector, arc):
                     axis=1)
 
 
-def _predict(edge: _Edge, circle, layout, shading, derivative=False):
+def _predict(edge: _Edge, outline, layout, shading, derivative=False):
     """The edge pixels' values `(m, samplings, channels)` for each sampling of a
     `_sampling_layout`, with its `shading` `(m, samplings, 3, channels)`; with
     `derivative`, also their derivative as the outline moves out, for the shading
     held fixed (soft samplings only)."""
     offset_x, offset_y, mean, soft, per_side = layout
-    cx, cy, r = circle
-    t = r - np.hypot(edge.x[:, None] - cx + offset_x, edge.y[:, None] - cy + offset_y)
+    r = outline.radius
+    t = outline.depth(edge.x[:, None] + offset_x, edge.y[:, None] + offset_y)
     hit = np.where(soft, np.clip(per_side * t + 0.5, 0.0, 1.0), t > 0)
     profile = _profile(t, r)
     # (m, samplings, 3): the mean of each profile function over the hits.
@@ -324,18 +348,16 @@ def _clipped_mean(value, sigma):
     return sigma * (z * below + density), below
 
 
-def _refine(edge: _Edge, circle, steps):
-    """The circle that best explains the edge pixels as box-filtered: Huber-weighted
-    Gauss-Newton on `(cx, cy, r)`, each pixel's depth moving by `n·δc + δr`
-    (n the outward normal at the pixel)."""
-    circle = np.array(circle, dtype=np.float64)
+def _refine(edge: _Edge, outline, steps):
+    """The outline that best explains the edge pixels as box-filtered:
+    Huber-weighted Gauss-Newton on its shift `(δx, δy, δr)`, each pixel's depth
+    moving by `n·δc + δr` (n the outward normal at the pixel)."""
     for _ in range(steps):
-        prediction, derivative = _predict(edge, circle, _PLACER,
+        prediction, derivative = _predict(edge, outline, _PLACER,
                                           edge.shading, derivative=True)
         residual = ((edge.values - prediction[:, 0]) / edge.sigma).ravel()
-        x, y = edge.x - circle[0], edge.y - circle[1]
-        distance = np.maximum(np.hypot(x, y), 1e-12)
-        geometry = np.stack([x / distance, y / distance, np.ones_like(x)], axis=-1)
+        outward = outline.normal(edge.x, edge.y)
+        geometry = np.concatenate([outward, np.ones((len(edge.x), 1))], axis=-1)
         jacobian = (derivative[:, 0] / edge.sigma)[:, :, None] * geometry[:, None, :]
         jacobian = jacobian.reshape(-1, 3)
         # Huber weights on the residuals' own scale: a least-squares step for the
@@ -346,15 +368,15 @@ def _refine(edge: _Edge, circle, steps):
         rhs = (jacobian * weight[:, None]).T @ residual
         ridge = 1e-9 * np.trace(normal) + 1e-30
         step = np.linalg.solve(normal + ridge * np.eye(3), rhs)
-        circle = circle + np.clip(step, -_SEARCH, _SEARCH)
-    return circle
+        outline = outline.moved(np.clip(step, -_SEARCH, _SEARCH))
+    return outline
 
 
-def _scores(edge: _Edge, circle):
+def _scores(edge: _Edge, outline):
     """Robust misfit of each sampling (`K = 1…4`, then box) over the pixels the
     outline crosses, and how many of them stand out from the background enough to
     tell the samplings apart."""
-    prediction, _ = _predict(edge, circle, _SCORED, edge.shading)
+    prediction, _ = _predict(edge, outline, _SCORED, edge.shading)
     residual = (edge.values[:, None, :] - prediction) / edge.sigma
     scores = np.sum(np.minimum(np.sum(residual**2, axis=2), _CLIP), axis=0)
     # A pixel half covered, at depth 0.25 px: what separates it from background.
