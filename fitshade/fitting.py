@@ -36,7 +36,7 @@ from ._fit.residual import (
 from ._fit.start import start
 from .models import AbstractSpecular
 from .rendering import Material
-from .scene import Directional, Scene
+from .scene import Directional, Pinhole, Scene
 from .solvers import TolerantDogleg
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
@@ -49,7 +49,8 @@ class Free(eqx.Module):
 
     Colours are `"rgb"` (three values), `"grey"` (one value for all channels),
     `"fixed"` (held at `init`'s value) or `"zero"`. `light=True` also fits the light
-    direction (a directional light only), starting from the scene's.
+    direction (a directional light only, with either camera), starting from the
+    scene's.
     """
 
     specular: ColourFreedom = eqx.field(static=True, default="rgb")
@@ -97,7 +98,8 @@ class FitResult(eqx.Module):
       radiance).
     - `stderr`: one standard error per field of `material` (NaN where not free),
       from the Jacobian at the solution and the residual variance.
-    - `light`: the unit light direction (fitted when `Free.light`).
+    - `light`: the unit light direction (fitted when `Free.light`); for a point
+      light, its direction from the sphere's centre.
     - `rms`: root-mean-square residual over the pixels used.
     - `noise`: the image's noise σ (linear units), measured on the residual's
       pixel-to-pixel variation, which no smooth misfit reaches.
@@ -258,10 +260,12 @@ def _default() -> optx.AbstractLeastSquaresSolver:
     return default_solver()
 
 
-def _arguments(scene: Scene, init: Material | None, solver):
+def _arguments(scene: Scene, init: Material | None, solver, free: Free):
     """The scene- and start-dependent arguments of a solve, as cheap host arrays."""
-    if not isinstance(scene.light, Directional):
-        raise ValueError("fit supports a directional light")
+    _pixels.check_supported(scene)
+    if free.light and not isinstance(scene.light, Directional):
+        raise ValueError("Free(light=True) fits a Directional light's direction; "
+                         "a Point light is held where it is")
     if init is None:
         colours, init_alpha = np.zeros(9), None
     else:
@@ -272,7 +276,13 @@ def _arguments(scene: Scene, init: Material | None, solver):
         init_alpha = np.asarray(init.alpha)
     if solver is None:
         solver = _default()
-    light0 = np.asarray(scene.light.vector)
+    if isinstance(scene.light, Directional):
+        light0 = np.asarray(scene.light.vector)
+    else:
+        # A point light is reported as its direction from the sphere's centre.
+        centre = (np.asarray(scene.sphere.centre) if isinstance(scene.camera, Pinhole)
+                  else np.zeros(3))
+        light0 = np.asarray(scene.light.position) - centre
     return light0, colours, init_alpha, solver
 
 
@@ -298,6 +308,9 @@ def _sampling(image, scene: Scene, supersample, batched: bool = False):
                              f"got {supersample!r}")
         from .detect import DetectionError, estimate_supersample
 
+        if isinstance(scene.camera, Pinhole):
+            raise ValueError("supersample='auto' reads a circular outline (the "
+                             "orthographic camera); give K for a pinhole scene")
         s = scene.sphere
         sphere = (float(s.cx), float(s.cy), float(s.radius))
         stack = np.asarray(image) if batched else np.asarray(image)[None]
@@ -363,8 +376,10 @@ def fit(
     **Arguments:**
 
     - `image`: linear radiance, shape `(height, width, 3)` matching the scene.
-    - `scene`: where the sphere is and where the light comes from (directional light,
-      orthographic camera).
+    - `scene`: where the sphere is and where the light comes from: the orthographic
+      camera (`Sphere`) or the pinhole (`SphereAt`), with a `Directional` or a
+      `Point` light. The light is held fixed unless `free.light` (directional
+      only).
     - `model`: `Phong()` or `Blinn()`; a Phong image fitted with `Blinn()` gives the
       best-matching Blinn exponent.
     - `solver`: any optimistix least-squares solver or minimiser; default
@@ -430,7 +445,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,
                                 free.light or every_row_lit)
-    light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
     if _exported.enabled():
         return _exported.solve(_solve, _result_template(), arrays,
@@ -479,7 +494,7 @@ def fit_batch(
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
     geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
-    light0, colours, init_alpha, solver = _arguments(scene, init, solver)
+    light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     solver_arrays, solver_rest = _split(solver)
     result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
                                      init_alpha, sampling, solver_arrays, model,

@@ -18,11 +18,11 @@ from typing import Literal
 import numpy as np
 
 from . import _checks
-from ._fit.pixels import on_device
+from ._fit.pixels import check_supported, on_device
 from .fitting import FitResult, Free, _check_exclude, _check_image, _fit, _sampling
 from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
-from .scene import Directional, Orthographic, Scene
+from .scene import Scene
 
 Criterion = Literal["bic", "aicc"]
 
@@ -223,11 +223,7 @@ def select(
     models = tuple(models)
     if not frees or not models:
         raise ValueError("select needs at least one model and one Free")
-    if not isinstance(scene.light, Directional) or not isinstance(
-        scene.camera, Orthographic
-    ):
-        raise ValueError("select supports a directional light and the orthographic "
-                         "camera, as fit does")
+    check_supported(scene)
     needs_init = any(getattr(f, block) == "fixed" for f in frees for block in _BLOCKS)
     if needs_init and init is None:
         raise ValueError("a Free with a 'fixed' colour needs init= for its value")

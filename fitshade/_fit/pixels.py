@@ -1,10 +1,15 @@
 """The pixels a fit uses and their geometry, computed once per scene and cached.
 
-The fit supports the orthographic camera and a directional light, where `L` and `V`
-are one vector each: a pixel's geometry is its sub-sample normals, and for a light
-held fixed the whole per-pixel part of the lobe (`log` of its cosine) is a constant
-that every solver step reuses.
+The fit supports the orthographic and the pinhole camera, each with a directional
+or a point light. A pixel's geometry is its sub-sample normals (and, for the
+pinhole, its sub-sample views; for a point light, its sub-sample light
+directions), computed on the host in float64. For a light held fixed the whole
+per-pixel part of the lobe (`log` of its cosine) is a constant that every solver
+step reuses, whatever the camera and light. Only the orthographic camera with a
+directional light has `L` and `V` as one vector each.
 """
+
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -12,11 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from .. import disc
+from .. import disc, pinhole
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
-from ..scene import Directional, Orthographic, Scene
+from ..scene import Directional, Orthographic, Pinhole, Point, Scene
 from .cache import BoundedCache, value_key
 
 _PAD = 1024  # the smallest padded pixel count
@@ -55,6 +60,8 @@ class Geometry(eqx.Module):
     valid: Bool[Array, " P"]  # False for padding
     normal: Float[Array, "S P 3"]
     other_normal: Float[Array, "S2 P 3"]
+    view: Float[Array, "S P 3"] | None  # per sub-sample (pinhole); None: (0, 0, 1)
+    other_view: Float[Array, "S2 P 3"] | None
     lobe: Lobe  # cos_light (P,), log_cosine (S, L) for the first L rows
     other_lobe: Lobe
     start: Int[Array, " G"]  # ≤ _START_PIXELS rows for the starting grid
@@ -80,6 +87,42 @@ def orthographic_normals(scene: Scene, supersample: int):
     return index, disc.sample_normals(index, scene.width, sphere, supersample)
 
 
+class Samples(NamedTuple):
+    """A scene's interior pixels and the host-side geometry of their sub-samples
+    (NumPy, float64)."""
+
+    index: np.ndarray  # (P,) flat pixel indices
+    normal: np.ndarray  # (S, P, 3)
+    light: np.ndarray  # (3,) for a directional light, else (S, P, 3)
+    view: np.ndarray | None  # (S, P, 3) for the pinhole; None: V = (0, 0, 1)
+
+
+def scene_samples(scene: Scene, supersample: int) -> Samples:
+    """The interior pixels of `scene` and their sub-sample geometry, on the host."""
+    if isinstance(scene.camera, Pinhole):
+        camera = scene.camera
+        focal = pinhole.focal_length(scene.width, float(camera.fov))
+        principal = pinhole.principal_point(
+            scene.width, scene.height,
+            None if camera.principal is None else np.asarray(camera.principal))
+        centre = np.asarray(scene.sphere.centre, np.float64)
+        index = np.flatnonzero(pinhole.wholly_inside(scene.height, scene.width,
+                                                     focal, principal, centre))
+        point, normal, view = pinhole.sample_geometry(
+            index, scene.width, supersample, focal, principal, centre)
+    else:
+        index, normal = orthographic_normals(scene, supersample)
+        # On the unit sphere about the origin, the point is its normal.
+        point, view = normal, None
+    if isinstance(scene.light, Point):
+        to_light = np.asarray(scene.light.position, np.float64) - point
+        light = to_light / np.linalg.norm(to_light, axis=-1, keepdims=True)
+    else:
+        light = np.asarray(scene.light.vector, np.float64)
+        light = light / np.linalg.norm(light)
+    return Samples(index, normal, light, view)
+
+
 def on_device(x, dtype=None):
     """`x` as a JAX array: host arrays are cast by NumPy and copied over, as
     `jnp.asarray` of a NumPy array compiles a copy (or a cast) per new shape, which
@@ -98,9 +141,13 @@ def padded_size(count: int, least: int = _PAD) -> int:
     return size
 
 
-def lobe_for(normal: Array, light: Array, model: AbstractSpecular) -> Lobe:
-    """The per-pixel lobe for unit `normal`s `(S, P, 3)` and a unit light."""
-    view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
+def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
+             view: Array | None = None) -> Lobe:
+    """The per-pixel lobe for unit `normal`s `(S, P, 3)`, a unit light (`(3,)` or
+    per sub-sample) and unit views per sub-sample (None: the orthographic
+    `(0, 0, 1)`)."""
+    if view is None:
+        view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
     cos_light = dot(normal, light)
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
@@ -109,8 +156,9 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular) -> Lobe:
 
 
 @eqx.filter_jit
-def _lobes(normal, other_normal, light, model):
-    return lobe_for(normal, light, model), lobe_for(other_normal, light, model)
+def _lobes(normal, other_normal, light, other_light, view, other_view, model):
+    return (lobe_for(normal, light, model, view),
+            lobe_for(other_normal, other_light, model, other_view))
 
 
 def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
@@ -132,32 +180,42 @@ _GEOMETRY = BoundedCache(32)
 def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
              free_light: bool = False) -> Geometry:
     """The scene's `Geometry` for `model`, in `dtype`; cached per scene."""
-    if not isinstance(scene.camera, Orthographic) or not isinstance(
-        scene.light, Directional
-    ):
-        raise ValueError("fit supports a directional light and the orthographic camera")
+    check_supported(scene)
     key = (value_key(scene), type(model), supersample, np.dtype(dtype), free_light)
     return _GEOMETRY.get(
         key, lambda: _build(scene, model, supersample, dtype, free_light))
 
 
+def check_supported(scene: Scene) -> None:
+    """A one-line ValueError for a camera or light the fit does not model."""
+    if not isinstance(scene.camera, (Orthographic, Pinhole)) or not isinstance(
+            scene.light, (Directional, Point)):
+        raise ValueError("fit supports the Orthographic and Pinhole cameras with a "
+                         "Directional or Point light")
+
+
 def _build(scene, model, supersample, dtype, free_light) -> Geometry:
-    index, normal = orthographic_normals(scene, supersample)
-    _, other = orthographic_normals(scene, 2 if supersample == 1 else supersample // 2)
+    samples = scene_samples(scene, supersample)
+    others = scene_samples(scene, 2 if supersample == 1 else supersample // 2)
+    index, normal, other = samples.index, samples.normal, others.normal
     count = index.size
     if count == 0:
-        s = scene.sphere
-        raise ValueError(
-            f"no pixel lies wholly inside the sphere ({float(s.cx):g}, "
-            f"{float(s.cy):g}, radius {float(s.radius):g}) within the "
-            f"{scene.width}x{scene.height} image")
-    light = np.asarray(scene.light.vector, float)
-    light = on_device(light / np.linalg.norm(light), dtype)
+        raise ValueError(f"no pixel lies wholly inside the sphere "
+                         f"{_describe_sphere(scene)} within the "
+                         f"{scene.width}x{scene.height} image")
+
+    def per_sample(x, *order):
+        # A uniform stays one vector; per-sample vectors are laid out as the normals.
+        return on_device(x, dtype) if x.ndim == 1 else _arrange(x, *order, dtype)
+
     # The lobes in pixel order, padded so that the compiled code is shared.
     natural = np.arange(padded_size(count))
     in_order = np.minimum(natural, count - 1), natural < count
-    lobe, other_lobe = _lobes(_arrange(normal, *in_order, dtype),
-                              _arrange(other, *in_order, dtype), light, model)
+    lobe, other_lobe = _lobes(
+        _arrange(normal, *in_order, dtype), _arrange(other, *in_order, dtype),
+        per_sample(samples.light, *in_order), per_sample(others.light, *in_order),
+        None if samples.view is None else per_sample(samples.view, *in_order),
+        None if others.view is None else per_sample(others.view, *in_order), model)
     lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
                         for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
@@ -198,6 +256,10 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         valid=on_device(valid),
         normal=_arrange(normal, source, valid, dtype),
         other_normal=_arrange(other, source, valid, dtype),
+        view=None if samples.view is None else _arrange(samples.view, source, valid,
+                                                        dtype),
+        other_view=None if others.view is None else _arrange(others.view, source,
+                                                             valid, dtype),
         lobe=lobe_rows(lobe),
         other_lobe=lobe_rows(other_lobe),
         start=on_device(start, np.int32),
@@ -210,14 +272,35 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
 def _clusters(flat: np.ndarray, scene: Scene) -> np.ndarray:
     """Each row's tile: squares of about a twelfth of the sphere's diameter over its
     bounding box, numbered below `CLUSTERS`."""
-    s = scene.sphere
-    cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
-    side = max(2 * r / _TILES_ACROSS, 1.0)
+    left, top, diameter = _outline_box(flat, scene)
+    side = max(diameter / _TILES_ACROSS, 1.0)
     rows, columns = np.divmod(flat, scene.width)
-    tx = np.clip(((columns + 0.5 - (cx - r)) // side).astype(int), 0,
+    tx = np.clip(((columns + 0.5 - left) // side).astype(int), 0,
                  _TILES_ACROSS)
-    ty = np.clip(((rows + 0.5 - (cy - r)) // side).astype(int), 0, _TILES_ACROSS)
+    ty = np.clip(((rows + 0.5 - top) // side).astype(int), 0, _TILES_ACROSS)
     return ty * (_TILES_ACROSS + 1) + tx
+
+
+def _outline_box(flat: np.ndarray, scene: Scene) -> tuple[float, float, float]:
+    """`(left, top, side)` of a square about the outline, in pixels: the circle's
+    for the orthographic camera; for the pinhole, about the pixels `flat` (the
+    interior of the ellipse), one pixel wider all round."""
+    if not isinstance(scene.camera, Pinhole):
+        s = scene.sphere
+        cx, cy, r = (float(v) for v in (s.cx, s.cy, s.radius))
+        return cx - r, cy - r, 2 * r
+    rows, columns = np.divmod(flat, scene.width)
+    left, top = columns.min() - 1.0, rows.min() - 1.0
+    side = max(columns.max() + 2.0 - left, rows.max() + 2.0 - top)
+    return float(left), float(top), float(side)
+
+
+def _describe_sphere(scene: Scene) -> str:
+    s = scene.sphere
+    if isinstance(scene.camera, Pinhole):
+        centre = ", ".join(f"{float(v):g}" for v in np.asarray(s.centre))
+        return f"at ({centre}) seen by the pinhole camera"
+    return f"({float(s.cx):g}, {float(s.cy):g}, radius {float(s.radius):g})"
 
 
 def _triples(flat: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
@@ -237,8 +320,8 @@ def _triples(flat: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
 
 
 def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
-    """Sub-sample normals `(S, N, 3)` in the row order `source`; padding rows (not
-    `valid`) get the benign normal (0, 0, 1)."""
+    """Sub-sample unit vectors `(S, N, 3)` (normals, views or lights) in the row
+    order `source`; padding rows (not `valid`) get the benign (0, 0, 1)."""
     arranged = np.where(valid[:, None], normals[:, source], 0)
     arranged[..., 2] += ~valid
     return on_device(arranged, dtype)

@@ -26,6 +26,8 @@ class Problem(eqx.Module):
     other_lobe: Lobe  # the same for another pixel sampling (see `Geometry`)
     normal: Float[Array, "S P 3"]  # for a free light
     other_normal: Float[Array, "S2 P 3"]
+    view: Float[Array, "S P 3"] | None  # for a free light: per sample (pinhole)
+    other_view: Float[Array, "S2 P 3"] | None  # None: the orthographic (0, 0, 1)
     constant_sums: Array | None  # see `constant_sums`; None for a free light
     dark: "Dark | None"  # the rows without a lobe, summed once
     lit: "LitRows | None"  # the lit rows as every evaluation uses them; fixed light
@@ -67,9 +69,9 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
             dark = dark_part(pixels, g, reference)
             sums = sums + dark.sums
         const = _absolute_sums(sums, reference)
-    return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, const,
-                   dark, lit_rows, light0, tangents, colours, g.cluster, g.triples,
-                   model, free, separable)
+    return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, g.view,
+                   g.other_view, const, dark, lit_rows, light0, tangents, colours,
+                   g.cluster, g.triples, model, free, separable)
 
 
 def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:
@@ -198,7 +200,8 @@ def lobe_at(problem: Problem, offset: Array, other: bool = False) -> Lobe:
     if not problem.free.light:
         return problem.other_lobe if other else problem.lobe
     normal = problem.other_normal if other else problem.normal
-    return lobe_for(normal, light(problem, offset), problem.model)
+    view = problem.other_view if other else problem.view
+    return lobe_for(normal, light(problem, offset), problem.model, view)
 
 
 def colour_map(free, dtype):

@@ -1,0 +1,89 @@
+"""The pinhole camera's pixel-to-surface mapping on the host, without JAX.
+
+`shared/DESIGN.md`: the camera sits at the eye-space origin looking along −z; with
+focal length `f = (W/2)/tan(fov/2)` pixels and principal point `(px, py)` (the image
+centre by default) pixel coordinates `(x, y)` are the ray `((x − px)/f, −(y − py)/f,
+−1)`; the unit sphere's centre `c` is in eye space, sphere radii. The fit's pixel
+selection uses these in float64, as `fitshade.disc` does for the orthographic
+camera; `fitshade.scene.Pinhole` is the same mapping for traced code (rendering).
+"""
+
+import math
+
+import numpy as np
+
+
+def focal_length(width: int, fov: float) -> float:
+    """`f` in pixels for a horizontal field of view of `fov` degrees."""
+    return (width / 2) / math.tan(math.radians(fov) / 2)
+
+
+def principal_point(width: int, height: int, principal=None) -> tuple[float, float]:
+    """`(px, py)` in pixel coordinates: `principal`, or the image centre."""
+    if principal is None:
+        return width / 2, height / 2
+    px, py = (float(value) for value in principal)
+    return px, py
+
+
+def rays(x: np.ndarray, y: np.ndarray, focal: float, principal) -> np.ndarray:
+    """The unnormalised ray directions `(..., 3)` through pixel coordinates `x`, `y`."""
+    px, py = principal
+    u, v = np.broadcast_arrays((x - px) / focal, (py - y) / focal)
+    return np.stack([u, v, -np.ones_like(u)], axis=-1)
+
+
+def intersect(directions: np.ndarray, centre) -> tuple[np.ndarray, np.ndarray]:
+    """`(hit, point)`: whether each ray from the origin meets the unit sphere at
+    `centre`, and the nearer meeting point (0 where it misses).
+
+    The nearer root of `a t² − 2 b t + c = 0` is taken as `c / (b + √(b² − a c))`,
+    which does not cancel.
+    """
+    centre = np.asarray(centre, np.float64)
+    a = np.sum(directions * directions, axis=-1)
+    b = directions @ centre
+    c = centre @ centre - 1
+    discriminant = b * b - a * c
+    hit = (discriminant > 0) & (b > 0)
+    root = np.sqrt(np.maximum(discriminant, 0))
+    t = np.where(hit, c / np.where(hit, b + root, 1), 0)
+    return hit, t[..., None] * directions
+
+
+def wholly_inside(height: int, width: int, focal: float, principal, centre
+                  ) -> np.ndarray:
+    """`(H, W)`: the pixels whose centre and four corners' rays meet the sphere.
+
+    The outline (the tangent cone's section) is convex, so such a pixel's whole
+    square is inside; these are the only pixels a fit uses.
+    """
+    x = np.arange(width) + 0.5
+    y = np.arange(height)[:, None] + 0.5
+    inside = intersect(rays(x, y, focal, principal), centre)[0]
+    for dx in (-0.5, 0.5):
+        for dy in (-0.5, 0.5):
+            inside &= intersect(rays(x + dx, y + dy, focal, principal), centre)[0]
+    return inside
+
+
+def sample_geometry(index: np.ndarray, width: int, supersample: int, focal: float,
+                    principal, centre) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`(point, normal, view)`, each `(K², P, 3)` in float64, at the `K×K`
+    sub-samples of the pixels with flat indices `index` (which must lie inside the
+    outline): the surface point (eye space), the unit normal and the unit
+    direction towards the camera."""
+    rows, columns = np.divmod(index, width)
+    k = supersample
+    offsets = (np.arange(k) + 0.5) / k
+    sub_x = columns[None, None, :] + offsets[None, :, None]  # one row of K offsets
+    sub_y = rows[None, None, :] + offsets[:, None, None]  # one column of K offsets
+    directions = rays(sub_x, sub_y, focal, principal)
+    _, point = intersect(directions, centre)
+    normal = _normalise(point - np.asarray(centre, np.float64))
+    view = -_normalise(directions)
+    return tuple(x.reshape(k * k, index.size, 3) for x in (point, normal, view))
+
+
+def _normalise(vectors: np.ndarray) -> np.ndarray:
+    return vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
