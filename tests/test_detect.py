@@ -9,6 +9,7 @@ from fitshade.detect import (
     estimate_light,
     estimate_supersample,
     find_sphere,
+    find_sphere_centre,
 )
 from fitshade.images import srgb_decode
 
@@ -248,3 +249,108 @@ def test_supersample_of_a_tiny_sphere_is_not_known():
 def test_supersample_rejects_a_bad_sphere(sphere):
     with pytest.raises(DetectionError, match="sphere"):
         estimate_supersample(np.zeros((32, 32, 3)), sphere)
+
+
+# --- the pinhole camera ---------------------------------------------------------------
+
+PINHOLE_SIZE = (160, 120)
+PINHOLE_RADIUS_PX = 30.0  # about the outline's radius, whatever the field of view
+
+
+def _pinhole_centre(fov, offset):
+    """A sphere whose outline is about `PINHOLE_RADIUS_PX` across, its direction
+    `offset` (fractions of the half-width and half-height) off the axis."""
+    width, height = PINHOLE_SIZE
+    tan_half = np.tan(np.radians(fov) / 2)
+    f = (width / 2) / tan_half
+    distance = 1 / np.sin(np.arctan(PINHOLE_RADIUS_PX / f))
+    direction = np.array([offset[0] * tan_half, offset[1] * tan_half * height / width,
+                          -1.0])
+    return tuple(distance * direction / np.linalg.norm(direction))
+
+
+def _pinhole(fov, centre, supersample=1, background=0.0, **shading):
+    scene = dict(light=(-0.3, 0.4, 1), alpha=30.0, specular=0.5,
+                 diffuse=(0.5, 0.3, 0.2)) | shading
+    return ds.render_sphere(*PINHOLE_SIZE, camera="pinhole", fov=fov,
+                            sphere_centre=centre, background=background,
+                            supersample=supersample, **scene)
+
+
+# Off the axis by up to a third of the view: the outline is then an ellipse.
+OFFSETS = [(0.0, 0.0), (0.33, 0.2), (-0.3, -0.33)]
+CENTRE_CASES = [
+    *((fov, offset, 1, background) for fov in (30, 45, 60) for offset in OFFSETS
+      for background in (0.0, 0.3)),
+    *((fov, OFFSETS[1], "box", background) for fov in (30, 60)
+      for background in (0.0, 0.3)),
+]
+
+
+@pytest.mark.parametrize("fov, offset, supersample, background", CENTRE_CASES)
+def test_finds_the_pinhole_sphere_centre(fov, offset, supersample, background):
+    centre = _pinhole_centre(fov, offset)
+    image = _pinhole(fov, centre, supersample, background)
+    found = find_sphere_centre(image, fov)
+    # The distance (about 5 to 10 radii here) hangs on the outline's angular size.
+    assert np.linalg.norm(np.subtract(found, centre)) < 0.02
+
+
+def test_pinhole_sphere_from_the_alpha_channel():
+    fov, centre = 45.0, _pinhole_centre(45.0, OFFSETS[2])
+    cover = ds.coverage(*PINHOLE_SIZE, supersample=4, camera="pinhole", fov=fov,
+                        sphere_centre=centre)
+    flat = np.full(PINHOLE_SIZE[::-1] + (3,), 0.5)
+    found = find_sphere_centre(flat, fov, coverage=cover)
+    assert np.linalg.norm(np.subtract(found, centre)) < 0.02
+
+
+def test_a_pinhole_sphere_partly_outside_is_an_error():
+    fov = 45.0
+    image = _pinhole(fov, _pinhole_centre(fov, (0.95, 0.0)))
+    with pytest.raises(DetectionError, match="not wholly inside"):
+        find_sphere_centre(image, fov)
+
+
+@pytest.mark.parametrize("fov", [0.0, 180.0, float("nan")])
+def test_pinhole_detection_rejects_a_bad_fov(fov):
+    with pytest.raises(DetectionError, match="fov"):
+        find_sphere_centre(np.zeros((40, 40, 3)), fov)
+
+
+def test_no_pinhole_sphere_is_an_error():
+    with pytest.raises(DetectionError, match="no sphere"):
+        find_sphere_centre(np.full((40, 40, 3), 0.2), 45.0)
+
+
+@pytest.mark.parametrize("light", LIGHTS)
+@pytest.mark.parametrize("model", ["phong", "blinn"])
+def test_light_from_a_pinhole_highlight(light, model):
+    fov, centre = 45.0, _pinhole_centre(45.0, OFFSETS[1])
+    image = _pinhole(fov, centre, light=light, alpha=60.0, model=model)
+    # The highlight's view is the direction back to the camera, not (0, 0, 1).
+    estimate = estimate_light(image, find_sphere_centre(image, fov), fov=fov)
+    assert _angle(estimate, light) < 1.0
+
+
+def test_light_from_pinhole_diffuse_shading_alone():
+    fov, centre, light = 45.0, _pinhole_centre(45.0, OFFSETS[2]), (0.5, 0.3, 1)
+    image = _pinhole(fov, centre, light=light, specular=0.0, ambient=0.02)
+    assert _angle(estimate_light(image, centre, fov=fov), light) < 1.0
+
+
+@pytest.mark.parametrize("supersample", SAMPLINGS)
+@pytest.mark.parametrize("background", BACKGROUNDS)
+def test_supersample_of_a_pinhole_render(supersample, background):
+    fov = 45.0
+    centre = _pinhole_centre(fov, OFFSETS[1])
+    image = _pinhole(fov, centre, supersample, background)
+    want = 4 if supersample == "box" else supersample
+    found = find_sphere_centre(image, fov)
+    assert estimate_supersample(image, found, fov=fov) == (want, True)
+
+
+@pytest.mark.parametrize("centre", [(0, 0, 5), (0, 0, -0.5), (0, np.nan, -5), (1, 2)])
+def test_supersample_rejects_a_bad_pinhole_sphere(centre):
+    with pytest.raises(DetectionError, match="sphere centre"):
+        estimate_supersample(np.zeros((32, 32, 3)), centre, fov=45.0)
