@@ -58,13 +58,27 @@ def wholly_inside(height: int, width: int, focal: float, principal, centre
     The outline (the tangent cone's section) is convex, so such a pixel's whole
     square is inside; these are the only pixels a fit uses.
     """
-    x = np.arange(width) + 0.5
-    y = np.arange(height)[:, None] + 0.5
-    inside = intersect(rays(x, y, focal, principal), centre)[0]
-    for dx in (-0.5, 0.5):
-        for dy in (-0.5, 0.5):
-            inside &= intersect(rays(x + dx, y + dy, focal, principal), centre)[0]
+    corners = _hits(np.arange(width + 1.0), np.arange(height + 1.0)[:, None], focal,
+                    principal, centre)
+    inside = _hits(np.arange(width) + 0.5, np.arange(height)[:, None] + 0.5, focal,
+                   principal, centre)
+    # Neighbouring pixels share corners: the (H + 1) × (W + 1) grid is tested once.
+    for rows in (slice(None, -1), slice(1, None)):
+        for columns in (slice(None, -1), slice(1, None)):
+            inside &= corners[rows, columns]
     return inside
+
+
+def _hits(x: np.ndarray, y: np.ndarray, focal: float, principal, centre
+          ) -> np.ndarray:
+    """Whether the rays through pixel coordinates `x`, `y` (broadcasting) meet the
+    sphere: `(D·C)² > |D|² (|C|² − 1)` with `D·C > 0`, as `intersect` decides."""
+    px, py = principal
+    cx, cy, cz = (float(value) for value in centre)
+    u, v = (x - px) / focal, (py - y) / focal
+    b = u * cx + v * cy - cz
+    a = u * u + v * v + 1
+    return (b * b - a * (cx * cx + cy * cy + cz * cz - 1) > 0) & (b > 0)
 
 
 def sample_geometry(index: np.ndarray, width: int, supersample: int, focal: float,

@@ -75,15 +75,18 @@ class Geometry(eqx.Module):
         return self.lobe.log_cosine.shape[1]
 
 
-def orthographic_normals(scene: Scene, supersample: int):
-    """Interior pixel indices and their sub-sample normals, in NumPy (float64).
+def orthographic_normals(scene: Scene, supersample: int,
+                         index: np.ndarray | None = None):
+    """Interior pixel indices (unless given) and their sub-sample normals, in NumPy
+    (float64).
 
     The orthographic geometry is a closed form (`fitshade.disc`): computing it on
     the host, once, avoids dozens of small JAX dispatches at start-up.
     """
     s = scene.sphere
     sphere = (float(s.cx), float(s.cy), float(s.radius))
-    index = np.flatnonzero(disc.wholly_inside(scene.height, scene.width, sphere))
+    if index is None:
+        index = np.flatnonzero(disc.wholly_inside(scene.height, scene.width, sphere))
     return index, disc.sample_normals(index, scene.width, sphere, supersample)
 
 
@@ -97,8 +100,10 @@ class Samples(NamedTuple):
     view: np.ndarray | None  # (S, P, 3) for the pinhole; None: V = (0, 0, 1)
 
 
-def scene_samples(scene: Scene, supersample: int) -> Samples:
-    """The interior pixels of `scene` and their sub-sample geometry, on the host."""
+def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = None
+                  ) -> Samples:
+    """The interior pixels of `scene` (or those of `index`, as an earlier call
+    found them) and their sub-sample geometry, on the host."""
     if isinstance(scene.camera, Pinhole):
         camera = scene.camera
         focal = pinhole.focal_length(scene.width, float(camera.fov))
@@ -106,12 +111,13 @@ def scene_samples(scene: Scene, supersample: int) -> Samples:
             scene.width, scene.height,
             None if camera.principal is None else np.asarray(camera.principal))
         centre = np.asarray(scene.sphere.centre, np.float64)
-        index = np.flatnonzero(pinhole.wholly_inside(scene.height, scene.width,
-                                                     focal, principal, centre))
+        if index is None:
+            index = np.flatnonzero(pinhole.wholly_inside(
+                scene.height, scene.width, focal, principal, centre))
         point, normal, view = pinhole.sample_geometry(
             index, scene.width, supersample, focal, principal, centre)
     else:
-        index, normal = orthographic_normals(scene, supersample)
+        index, normal = orthographic_normals(scene, supersample, index)
         # On the unit sphere about the origin, the point is its normal.
         point, view = normal, None
     if isinstance(scene.light, Point):
@@ -196,7 +202,8 @@ def check_supported(scene: Scene) -> None:
 
 def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     samples = scene_samples(scene, supersample)
-    others = scene_samples(scene, 2 if supersample == 1 else supersample // 2)
+    others = scene_samples(scene, 2 if supersample == 1 else supersample // 2,
+                           samples.index)
     index, normal, other = samples.index, samples.normal, others.normal
     count = index.size
     if count == 0:
