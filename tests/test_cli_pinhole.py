@@ -1,7 +1,8 @@
 """The command line with the pinhole camera: render -> fit round trips, --sphere
 auto with --fov, and the bad combinations of camera, sphere and light options.
 
-Fits are few (each compiles): one image, fitted with its sphere given and found.
+Fits are few (each compiles): one point-lit image, fitted with its sphere given and
+found, and one under a directional light fitted with everything found.
 """
 
 import json
@@ -88,6 +89,27 @@ def test_fit_round_trip(capsys, rendered, sphere):
     cx, cy, r = record["sphere"]
     assert np.all(np.hypot(cols + 0.5 - cx, rows + 0.5 - cy) < r + 0.1)
     assert r < 0.5 * (cols.max() - cols.min() + 2)
+
+
+def test_fit_finds_a_directional_light_and_the_sampling(capsys, tmp_path):
+    # --light auto with --fov: a directional light, estimated and then fitted;
+    # --supersample auto reads the 3x3 sampling off the elliptical outline.
+    light = np.array([-0.3, 0.4, 1.0])
+    path = tmp_path / "directional.png"
+    status, _, err = run_cli(
+        capsys, "render", "-o", path, "--fov", 50, "--sphere-centre", "-0.8,0.4,-6",
+        "--light", ",".join(map(str, light)), "--size", f"{SIZE[0]}x{SIZE[1]}",
+        "--bits", 16, "--colorspace", "linear", "--supersample", 3, "--alpha", 40)
+    assert status == 0, err
+    status, out, err = run_cli(capsys, "fit", path, "--fov", 50, "--json")
+    assert status == 0, err
+    record = json.loads(out)
+    assert record["converged"] and record["light_auto"] and record["sphere_auto"]
+    assert record["light_position"] is None and record["supersample"] == 3
+    assert abs(record["alpha"] - 40) < 0.005 * 40
+    cosine = np.dot(record["light"], light / np.linalg.norm(light))
+    assert np.degrees(np.arccos(min(cosine, 1.0))) < 0.5
+    np.testing.assert_allclose(record["sphere_centre"], (-0.8, 0.4, -6), atol=0.02)
 
 
 def test_a_given_sphere_outside_the_image_is_an_error(capsys, rendered):
