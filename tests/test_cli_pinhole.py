@@ -58,19 +58,19 @@ def test_render_matches_the_reference(rendered):
     assert np.max(np.abs(image - reference)) < 1e-4
 
 
-def _fit(capsys, path, *extra):
-    status, out, err = run_cli(capsys, "fit", path, "--fov", FOV, "--json",
-                               "--light-position", ",".join(map(str, LIGHT_POSITION)),
-                               *extra)
-    return status, json.loads(out.splitlines()[0]), err
-
-
 @pytest.mark.parametrize("sphere", ["given", "auto"])
-def test_fit_round_trip(capsys, rendered, sphere):
+def test_fit_round_trip(capsys, tmp_path, rendered, sphere):
     extra = (("--sphere-centre", ",".join(map(str, CENTRE))) if sphere == "given"
              else ("--sphere", "auto"))
-    status, record, err = _fit(capsys, rendered, *extra)
+    results = tmp_path / "results.jsonl"
+    status, out, err = run_cli(capsys, "fit", rendered, "--fov", FOV, "-o", results,
+                               "--light-position", ",".join(map(str, LIGHT_POSITION)),
+                               *extra)
     assert status == 0, err
+    # The summary names the camera and the light; -o has the JSON record.
+    assert "pinhole camera fov 40 deg" in out
+    assert "point light at 3.00,4.00,2.00" in out
+    (record,) = [json.loads(line) for line in results.read_text().splitlines()]
     assert record["converged"] and record["identifiable"]
     assert abs(record["alpha"] - ALPHA) < 0.005 * ALPHA
     assert record["camera"] == {"kind": "pinhole", "fov": FOV}
