@@ -183,7 +183,8 @@ clipped, light_auto, sphere_auto. With --fov, sphere_centre [x,y,z] is the
 sphere's eye-space centre (given or found) and sphere is the smallest circle
 around its outline in pixels. With --light-position, light_position [x,y,z] is
 the point light and light the unit direction from the sphere's centre towards
-it. -o writes the same JSON Lines to a file (whatever --json says).
+it. Both are null where they do not apply. -o writes the same JSON Lines to a
+file (whatever --json says).
 
 flags: identifiable: the image determines alpha (a highlight stands above the
 noise); converged: alpha can be trusted (the solver settled, 3 standard errors
@@ -238,12 +239,14 @@ examples:
 _CONVERT_DESCRIPTION = """\
 The exponent of one model whose lobe best matches the other's, for a light at
 --light-angle degrees from the viewer: a least-squares fit of the target lobe (with
-a free brightness) to the source lobe over a sphere. It assumes a directional
-light and a distant (orthographic) viewer, so that the angle is the same over the
-whole sphere; a point light or a pinhole camera near the sphere changes it from
-pixel to pixel. Shown beside the folklore rule
+a free brightness) to the source lobe over a sphere. Shown beside the folklore rule
 (Blinn alpha = 4 x Phong alpha) and the large-alpha law 4*cos(theta/2), with the
 rms mismatch of the two lobes (for a lobe peak of 1).
+
+It assumes a directional light and a distant (orthographic) viewer, so that the
+angle between them is the same over the whole sphere; a point light or a pinhole
+camera near the sphere changes it from pixel to pixel, and the matching exponent
+with it (fit such an image with both models instead).
 """
 
 _CONVERT_EPILOG = """\
