@@ -163,8 +163,9 @@ def _towards(path, position, centre) -> tuple:
                                             np.asarray(centre, float))
     distance = float(np.linalg.norm(offset))
     if distance <= 1:
+        where = "" if centre is None else f" found at {fmt(centre, 3)}"
         raise Failure(path, f"--light-position {fmt(position, 3)} lies inside the "
-                      f"sphere found at {fmt(centre, 3)}")
+                      f"sphere{where}")
     return tuple(float(c) for c in offset / distance)
 
 

@@ -10,6 +10,33 @@ is an ellipse. A cone is kept as `w = a / cos β`: a unit ray `d` lies on it whe
 
 import numpy as np
 
+from ._input import DetectionError
+
+
+def check_fov(fov) -> float:
+    """`fov` as a float, or a `DetectionError` unless it is in (0, 180) degrees."""
+    try:
+        value = float(fov)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not (np.isfinite(value) and 0 < value < 180):
+        raise DetectionError(f"fov must be between 0 and 180 degrees, got {fov!r}")
+    return value
+
+
+def check_centre(centre) -> np.ndarray:
+    """`centre` as a float64 `(3,)` array, or a `DetectionError` unless it is a
+    finite point in front of the camera (`z < 0`) more than 1 radius from it."""
+    try:
+        point = np.array([float(value) for value in centre])
+    except (TypeError, ValueError):
+        point = np.zeros(0)
+    if (point.shape != (3,) or not np.all(np.isfinite(point)) or not point[2] < 0
+            or not np.linalg.norm(point) > 1):
+        raise DetectionError(f"sphere centre must be finite (x, y, z) in front of "
+                             f"the camera and outside the sphere, got {centre!r}")
+    return point
+
 
 def focal_length(width: int, fov: float) -> float:
     """`f` in pixels for a horizontal field of view of `fov` degrees."""

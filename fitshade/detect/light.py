@@ -39,7 +39,8 @@ def estimate_light(linear, sphere, *, clipped=None, fov=None
     if fov is None:
         inside, normal, view = _orthographic_surface(image.shape[:2], sphere)
     else:
-        inside, normal, view = _pinhole_surface(image.shape[:2], fov, sphere)
+        inside, normal, view = _pinhole_surface(image.shape[:2], _cone.check_fov(fov),
+                                                _cone.check_centre(sphere))
     if np.count_nonzero(inside) < 16:
         raise DetectionError("the sphere is too small to estimate the light from")
     level = image.mean(axis=-1)
@@ -55,6 +56,9 @@ def estimate_light(linear, sphere, *, clipped=None, fov=None
             "sphere); give --light X,Y,Z"
         )
     return diffuse
+
+
+# ------------------------------------------------------------------------ helpers
 
 
 _RIM_MARGIN = 1.5  # px inside the outline left out: edge pixels mix in background
@@ -73,7 +77,6 @@ def _pinhole_surface(shape, fov, centre):
     """`(inside, normal, view)` per pixel, from each pixel's ray to the sphere."""
     height, width = shape
     f = _cone.focal_length(width, fov)
-    centre = np.asarray(centre, dtype=np.float64)
     x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     ray = _cone.rays(x, y, width, height, f)
     inside = _cone.depth(x, y, width, height, f, _cone.cone_of(centre)) > _RIM_MARGIN
@@ -82,9 +85,6 @@ def _pinhole_surface(shape, fov, centre):
     t = along - np.sqrt(np.maximum(along**2 - centre @ centre + 1, 0))
     normal = t[..., None] * ray - centre
     return inside, normal, -ray
-
-
-# ------------------------------------------------------------------------ helpers
 
 
 def _highlight_light(level, normal, view, inside, usable, clipped):

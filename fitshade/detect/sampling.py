@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _outline
+from . import _cone, _outline
 from ._input import DetectionError, check_image
 
 _CANDIDATES = (1, 2, 3, 4)  # what a fit may use; a box filter fits as the last
@@ -82,7 +82,8 @@ def estimate_supersample(linear, sphere, *, coverage=None, fov=None
     if fov is None:
         outline = _outline.circle(_check_sphere(sphere))
     else:
-        outline = _outline.pinhole(*image.shape[1::-1], *_check_pinhole(fov, sphere))
+        outline = _outline.pinhole(*image.shape[1::-1], _cone.check_fov(fov),
+                                   _cone.check_centre(sphere))
     band = None if outline.radius < _MIN_RADIUS else _gather(signal, outline)
     if band is None:
         return _DEFAULT, False
@@ -128,21 +129,6 @@ def _check_sphere(sphere):
             f"sphere must be finite (cx, cy, r) with r > 0, got {sphere!r}"
         )
     return circle
-
-
-def _check_pinhole(fov, centre):
-    try:
-        fov = float(fov)
-        centre = np.array([float(value) for value in centre])
-    except (TypeError, ValueError):
-        centre = np.zeros(0)
-    if not (np.isfinite(fov) and 0 < fov < 180):
-        raise DetectionError(f"fov must be between 0 and 180 degrees, got {fov!r}")
-    if (centre.shape != (3,) or not np.all(np.isfinite(centre))
-            or not centre[2] < 0 or not np.linalg.norm(centre) > 1):
-        raise DetectionError(f"sphere centre must be finite (x, y, z) in front of "
-                             f"the camera and outside the sphere, got {centre!r}")
-    return fov, centre
 
 
 def _sampling_layout(samplings):

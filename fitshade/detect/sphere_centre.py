@@ -50,9 +50,7 @@ def find_sphere_centre(linear, fov, *, coverage=None) -> tuple[float, float, flo
     """
     image = check_image(linear)
     height, width = image.shape[:2]
-    if not (np.isfinite(fov) and 0 < fov < 180):
-        raise DetectionError(f"fov must be between 0 and 180 degrees, got {fov!r}")
-    f = _cone.focal_length(width, fov)
+    f = _cone.focal_length(width, _cone.check_fov(fov))
     signal, background, sigma = _signal(image, coverage)
     contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
     threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
