@@ -119,10 +119,13 @@ def test_host_geometry_matches_the_traced_one():
 # --- fits -------------------------------------------------------------------------
 
 # FOV 30–60°, the sphere up to a third of the view off axis, the lamp 2–6 radii away.
+# The spheres' sizes are chosen so that fits share compiled code: both Phong fits
+# lay out their pixels alike, and so do every Blinn fit of the "wide" scene and
+# the candidates of `select` on it (where every pixel is lit).
 _FIT_CASES = {
-    "narrow": dict(fov=32.0, centre=(0.8, -0.5, -7.0), alpha=30.0,
+    "narrow": dict(fov=32.0, centre=(0.6, -0.375, -5.25), alpha=30.0,
                    light=((0.5, 0.6, 1.0), 2.5)),
-    "wide": dict(fov=58.0, centre=(-0.9, 0.55, -3.6), alpha=70.0,
+    "wide": dict(fov=58.0, centre=(-0.675, 0.4125, -2.7), alpha=70.0,
                  light=((0.2, -0.5, 1.0), 5.5)),
 }
 
@@ -159,7 +162,8 @@ def test_point_light_fit_recovers_alpha(point_light_images, case, model):
 
 
 def test_directional_light_fit_and_free_light():
-    fov, centre, light, alpha = 45.0, (0.6, 0.4, -4.5), (-0.3, 0.4, 1.0), 40.0
+    fov, centre = _FIT_CASES["wide"]["fov"], _FIT_CASES["wide"]["centre"]
+    light, alpha = (0.35, 0.0, 1.0), 40.0
     linear = _reference("blinn", alpha, fov, centre, light=light)
     image = _sixteen_bit(linear)
     scene = _scene(fov, centre, fs.Directional(light))
@@ -168,7 +172,7 @@ def test_directional_light_fit_and_free_light():
     assert bool(result.converged)
     # A free light starts off by a few degrees and comes back, with the per-sample
     # views of the pinhole in its lobe.
-    start = _scene(fov, centre, fs.Directional((-0.25, 0.45, 1.0)))
+    start = _scene(fov, centre, fs.Directional((0.3, 0.05, 1.0)))
     free = fs.fit(image, start, fs.Blinn(), supersample=1, free=fs.Free(light=True))
     truth = np.asarray(light) / np.linalg.norm(light)
     assert np.degrees(np.arccos(np.clip(np.dot(free.light, truth), -1, 1))) < 0.1
@@ -176,8 +180,6 @@ def test_directional_light_fit_and_free_light():
 
 
 def test_select_and_fit_batch_on_pinhole_scenes(point_light_images):
-    # The "wide" Blinn scene lights every pixel it fits, so the candidates' and the
-    # fits' compiled code is the same.
     image, scene = point_light_images["wide", "blinn"]
     selection = fs.select(image, scene, free=fs.Free(), supersample=1)
     assert selection.best.name == "blinn"
