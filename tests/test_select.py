@@ -260,9 +260,10 @@ def test_bad_arguments():
         select(image, scene, criterion="aic")
     with pytest.raises(ValueError, match="shape"):
         select(image[:-1], scene)
-    point = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Point((0, 0, 3)))
-    with pytest.raises(ValueError, match="directional"):
-        select(image, point)
+    perspective = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE),
+                           camera=fs.Perspective(4.0))
+    with pytest.raises(ValueError, match="Pinhole"):
+        select(image, perspective)
     with pytest.raises(ValueError, match="pixels"):
         select(image, scene, exclude=np.ones((SIZE, SIZE), bool))
 
