@@ -179,6 +179,18 @@ def test_directional_light_fit_and_free_light():
     assert abs(float(free.material.alpha) / alpha - 1) < 1e-2
 
 
+def test_orthographic_point_light_fit_recovers_alpha():
+    # The other pairing the fit now supports: the lamp relative to the sphere's
+    # centre, per-pixel light directions under the orthographic camera.
+    sphere, position, alpha = (31.0, 33.0, 24.0), (2.0, 2.5, 3.0), 25.0
+    linear = ds.render_sphere(_SIZE, _SIZE, sphere=sphere, model="phong", alpha=alpha,
+                              light_position=position, **_MATERIAL)
+    scene = fs.Scene(_SIZE, _SIZE, fs.Sphere(*sphere), light=fs.Point(position))
+    result = fs.fit(_sixteen_bit(linear), scene, fs.Phong(), supersample=1)
+    assert abs(float(result.material.alpha) / alpha - 1) < 5e-3
+    assert bool(result.converged)
+
+
 def test_select_and_fit_batch_on_pinhole_scenes(point_light_images):
     image, scene = point_light_images["wide", "blinn"]
     selection = fs.select(image, scene, free=fs.Free(), supersample=1)
