@@ -308,18 +308,23 @@ def _sampling(image, scene: Scene, supersample, batched: bool = False):
                              f"got {supersample!r}")
         from .detect import DetectionError, estimate_supersample
 
+        s, fov = scene.sphere, None
         if isinstance(scene.camera, Pinhole):
-            raise ValueError("supersample='auto' reads a circular outline (the "
-                             "orthographic camera); give K for a pinhole scene")
-        s = scene.sphere
-        sphere = (float(s.cx), float(s.cy), float(s.radius))
+            if scene.camera.principal is not None:
+                raise ValueError("supersample='auto' reads the outline of a pinhole "
+                                 "camera centred on the image; give K for one with "
+                                 "another principal point")
+            fov = float(scene.camera.fov)
+            sphere = tuple(float(c) for c in np.asarray(s.centre))
+        else:
+            sphere = (float(s.cx), float(s.cy), float(s.radius))
         stack = np.asarray(image) if batched else np.asarray(image)[None]
         picks = np.unique(np.linspace(0, stack.shape[0] - 1,
                                       _SAMPLED_IMAGES).astype(int))
         found = []
         for i in picks:
             try:
-                found.append(estimate_supersample(stack[i], sphere))
+                found.append(estimate_supersample(stack[i], sphere, fov=fov))
             except DetectionError:
                 found.append((2, False))  # no outline to read: 2×2, not known
         ks = [k for k, _ in found]

@@ -161,6 +161,18 @@ def test_point_light_fit_recovers_alpha(point_light_images, case, model):
                                atol=1e-6)
 
 
+def test_pixel_sampling_found_from_the_elliptical_outline(point_light_images):
+    # A point-sampled render: "auto" reads K = 1 off the ellipse, as known, and
+    # fits exactly what the given K fits.
+    image, scene = point_light_images["narrow", "phong"]
+    found = fs.fit(image, scene, fs.Phong(), supersample="auto")
+    given = fs.fit(image, scene, fs.Phong(), supersample=1)
+    assert int(found.supersample) == 1
+    assert float(found.material.alpha) == pytest.approx(
+        float(given.material.alpha), rel=1e-6)
+    assert bool(found.converged)
+
+
 def test_directional_light_fit_and_free_light():
     fov, centre = _FIT_CASES["wide"]["fov"], _FIT_CASES["wide"]["centre"]
     light, alpha = (0.35, 0.0, 1.0), 40.0
@@ -318,8 +330,10 @@ def test_fit_rejects_what_it_cannot_model():
     image = np.zeros((32, 32, 3), np.float32)
     with pytest.raises(ValueError, match="Point light"):
         fs.fit(image, scene, fs.Phong(), free=fs.Free(light=True), supersample=1)
-    with pytest.raises(ValueError, match="auto"):
-        fs.fit(image, scene, fs.Phong(), supersample="auto")
+    off_centre = fs.Scene(32, 32, fs.SphereAt((0.0, 0.0, -4.0)),
+                          camera=fs.Pinhole(40.0, principal=(15.0, 16.0)))
+    with pytest.raises(ValueError, match="principal point"):
+        fs.fit(image, off_centre, fs.Phong(), supersample="auto")
     far = _scene(40.0, (30.0, 0.0, -4.0), fs.Directional((0, 0, 1)), size=32)
     with pytest.raises(ValueError, match="no pixel"):
         fs.fit(image, far, fs.Phong(), supersample=1)

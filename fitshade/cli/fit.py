@@ -25,7 +25,7 @@ from .errors import (
 )
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
-from .prepare import PreparedImage, pixel_sampling, prepare_image
+from .prepare import PreparedImage, prepare_image
 from .progress import Progress
 from .records import fit_record, fitted, summary
 
@@ -204,7 +204,7 @@ def _records(group, args, context) -> list[dict]:
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],
                    max_steps=args.max_steps,
-                   supersample=pixel_sampling(group[0], args))
+                   supersample=args.supersample)
     started = time.perf_counter()
     if len(group) == 1:
         (prepared,) = group
@@ -237,7 +237,7 @@ def _selected(prepared, scene, args, context) -> dict:
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
                        max_steps=args.max_steps,
-                       supersample=pixel_sampling(prepared, args))
+                       supersample=args.supersample)
     seconds = prepared.seconds + time.perf_counter() - started
     record = fit_record(prepared, selection.fit, args, seconds)
     best = selection.best

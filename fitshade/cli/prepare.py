@@ -14,7 +14,6 @@ import numpy as np
 from ..detect import (
     DetectionError,
     estimate_light,
-    estimate_supersample,
     find_sphere,
     find_sphere_centre,
     outline_circle,
@@ -117,20 +116,6 @@ def _prepare(path, args) -> PreparedImage:
         light = tuple(c / norm for c in args.light)
     return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0,
                          centre, args.light_position)
-
-
-def pixel_sampling(prepared: PreparedImage, args):
-    """`--supersample` for the fit: as given, except that for the pinhole camera
-    "auto" is decided here, from the image's elliptical outline (the library's
-    own "auto" reads a circle); 2 when the outline does not tell."""
-    if args.fov is None or args.supersample != "auto":
-        return args.supersample
-    try:
-        k, _ = estimate_supersample(prepared.loaded.linear, prepared.centre,
-                                    coverage=prepared.loaded.coverage, fov=args.fov)
-    except DetectionError:
-        return 2
-    return k
 
 
 def _pinhole_sphere(path, image, loaded, args):
