@@ -202,20 +202,34 @@ def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
                   sampling, model, free, separable, solver, max_steps, robust)
 
 
-def _solve_stack(groups, excludes, *args):
+def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
+                 sampling, model, free, separable, solver, max_steps, robust):
     """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
-    group in turn: a vmapped solver loop runs until its slowest image is done, so
-    small groups waste fewer steps than one vmap over the whole stack."""
-    # `excludes` is None or a stack; closures keep `args` (scene, solver) unbatched.
+    group in turn, as one stack `(G * size, ...)`: a vmapped solver loop runs until
+    its slowest image is done, so small groups waste fewer steps than one vmap over
+    the whole stack."""
+    # Closures keep the scene and the solver unbatched.
+    def solve_one(image, exclude):
+        return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
+                      sampling, model, free, separable, solver, max_steps, robust)
+
     if excludes is None:
         def solve_group(images):
-            return jax.vmap(lambda image: _solve_split(image, None, *args))(images)
-        return jax.lax.map(solve_group, groups)
+            return jax.vmap(lambda image: solve_one(image, None))(images)
+        result = jax.lax.map(solve_group, groups)
+    else:
+        result = jax.lax.map(lambda pair: jax.vmap(solve_one)(*pair),
+                             (groups, excludes))
+    return jax.tree_util.tree_map(
+        lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), result)
 
-    def solve_group(pair):
-        return jax.vmap(lambda image, exclude: _solve_split(image, exclude, *args))(
-            *pair)
-    return jax.lax.map(solve_group, (groups, excludes))
+
+def _solve_stack_split(groups, excludes, geometry, light0, init_colours, init_alpha,
+                       sampling, solver_arrays, model, free, separable, solver_rest,
+                       max_steps, robust):
+    solver = eqx.combine(solver_arrays, solver_rest)
+    return _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
+                        sampling, model, free, separable, solver, max_steps, robust)
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
@@ -468,50 +482,77 @@ def fit_batch(
     """
     images = _checks.image_array(images, "images")
     _check_image(images, scene, batched=True)
-    excludes = _check_exclude(exclude, images.shape[:-1])
+    excludes = _check_exclude_stack(exclude, images.shape[:-1])
     supersample, sampling = _sampling(images, scene, supersample,
                                       batched=True)
-    images = _pixels.on_device(images)
     batch = images.shape[0]
     devices = jax.local_devices()
     groups, size = _grouping(batch, len(devices))
-    images, excludes = (_in_groups(x, groups, size) for x in (images, excludes))
+    # Padded and grouped where the stack is (NumPy on the host), then moved once.
+    images, excludes = (None if x is None else _pixels.on_device(
+        _in_groups(x, groups, size)) for x in (images, excludes))
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
     geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver)
-    solver_arrays, solver_rest = _split(solver)
-    result = _compiled(_solve_stack)(images, excludes, geometry, light0, colours,
-                                     init_alpha, sampling, solver_arrays, model,
-                                     free, separable, solver_rest, max_steps,
-                                     _robust(uncertainty))
-    return jax.tree_util.tree_map(
-        lambda leaf: leaf.reshape(groups * size, *leaf.shape[2:])[:batch], result)
+    robust = _robust(uncertainty)
+    arrays = (images, excludes, geometry, light0, colours, init_alpha, sampling)
+    if _exported.enabled() and len(devices) == 1:
+        result = _exported.solve(_solve_stack, _result_template(), arrays,
+                                 (model, free, separable, solver, max_steps, robust),
+                                 compiler_options())
+    else:
+        solver_arrays, solver_rest = _split(solver)
+        result = _compiled(_solve_stack_split)(*arrays, solver_arrays, model, free,
+                                               separable, solver_rest, max_steps,
+                                               robust)
+    return result if groups * size == batch else _first(result, batch)
 
 
 # Images per vmapped solve in `fit_batch`: a vmapped solver loop runs to its group's
 # slowest fit, so smaller groups waste fewer steps, larger ones fewer dispatches
 # (the README's bench section measures the choice).
 GROUP_SIZE = 128
+# Group sizes a stack is padded to: a few shapes serve every stack of one image
+# size (each compiled and traced once), and padding adds at most half.
+_GROUP_SIZES = (8, 12, 16, 24, 32, 48, 64, 96, GROUP_SIZE)
 
 
 def _grouping(batch: int, devices: int) -> tuple[int, int]:
-    """`(groups, size)`: at most `GROUP_SIZE` images per group, the size a multiple of
-    the device count, and as little padding as that allows."""
+    """`(groups, size)`: at most `GROUP_SIZE` images per group, the size one of
+    `_GROUP_SIZES` and a multiple of the device count."""
     groups = -(-batch // GROUP_SIZE)
-    size = -(-batch // groups)
+    least = -(-batch // groups)
+    size = next(s for s in _GROUP_SIZES if s >= least)
     return groups, -(-size // devices) * devices
 
 
 def _in_groups(x, groups: int, size: int):
     """A stack as `(groups, size, ...)`, padded by repeating its last entry (so the
-    extra fits are well posed)."""
-    if x is None:
-        return None
+    extra fits are well posed); NumPy for a host stack, JAX for a device one."""
+    xp = jnp if isinstance(x, jax.Array) else np
     extra = groups * size - x.shape[0]
     if extra:
-        x = jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+        x = xp.concatenate([x, xp.repeat(x[-1:], extra, axis=0)])
     return x.reshape(groups, size, *x.shape[1:])
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _first(tree, count: int):
+    """The first `count` entries of every leaf, in one dispatch."""
+    return jax.tree_util.tree_map(lambda leaf: leaf[:count], tree)
+
+
+def _check_exclude_stack(exclude, shape):
+    """`exclude` as a boolean stack of `shape` where it is (host or device), or
+    None."""
+    if exclude is None:
+        return None
+    mask = exclude if isinstance(exclude, jax.Array) else np.asarray(exclude)
+    if tuple(mask.shape) != tuple(shape):
+        raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
+                         f"{tuple(shape)} (one flag per pixel)")
+    return mask if mask.dtype == bool else mask.astype(bool)
 
 
 def _shard(images, excludes, devices):

@@ -1,10 +1,13 @@
 """`fitshade fit`: read the images, fit each, print and write the records.
 
-Images of one scene (the same size, with the sphere and the light given) go to
-`fitshade.fit_batch` together, which vmaps them in its own groups under one
-compilation; the batched result comes to the host once and is sliced there. Other
-images (a sphere or light to find, a model to choose) are fitted one by one. A bad
-file, one too large or one that runs out of memory is that file's error (exit
+The images (files, folders' images, `--files-from` lists; `inputs`) are prepared
+in threads ahead of the fits (`pipeline`), and the records come out in input
+order as the fits finish. Images of one scene (the same size, with the sphere and
+the light given) go to `fitshade.fit_batch` in chunks: a chunk's fit runs while
+the next chunk is read, and its result comes to the host once, as NumPy, before it
+is sliced image by image. Other images (a sphere or light to find, a model to
+choose, a photo-sized image fitted on its binned pixels) are fitted one by one. A
+bad file, one too large or one that runs out of memory is that file's error (exit
 status 2), reported in one line; the others are still fitted, and `-o` gets
 exactly this run's records.
 """
@@ -13,6 +16,7 @@ import json
 import sys
 import time
 
+from ..images.native_output import OUTPUT_LOCK
 from . import progress
 from .errors import (
     EXIT_BROKEN_PIPE,
@@ -23,24 +27,27 @@ from .errors import (
     exception_text,
     report,
 )
+from .inputs import image_paths
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
+from .pipeline import Prepared
 from .prepare import PreparedImage, prepare_image
 from .progress import Progress
 from .records import fit_record, fitted, summary
 
-# Images of one scene are read before they are fitted together; past this many
-# bytes of pixels the images read so far are fitted, to bound the memory held.
-BATCH_BYTES = 2**30
+# A batched fit takes at most this many images, and at most this many bytes of
+# pixels: it runs while the next chunk is read, and bounds the memory held.
+CHUNK_IMAGES = 128
+CHUNK_BYTES = 2**27
 
 
 class _Run:
     """One `fit` command's state: the records so far, the failures, the output."""
 
-    def __init__(self, args):
+    def __init__(self, args, total: int):
         self.args = args
         self.stdout = Stdout()
-        self.progress = Progress(len(args.images), progress.wanted(
+        self.progress = Progress(total, progress.wanted(
             args.json, sys.stdout.isatty(), sys.stderr.isatty()))
         self.records: list[dict] = []
         self.bad = 0
@@ -51,17 +58,26 @@ class _Run:
         """Nothing more to do for anyone: stdout's reader left and there is no -o."""
         return self.stdout.broken and self.args.output is None
 
+    # Output holds OUTPUT_LOCK: the threads reading images may be collecting what
+    # a decoder prints to the process's descriptors.
     def fail(self, message: str) -> None:
-        self.progress.clear()
-        report(message)
+        with OUTPUT_LOCK:
+            self.progress.clear()
+            report(message)
         self.bad += 1
         self.progress.advance()
 
     def emit(self, record: dict) -> None:
-        self.progress.clear()
         self.records.append(record)
-        self.stdout.line(json.dumps(record) if self.args.json else summary(record))
+        text = json.dumps(record) if self.args.json else summary(record)
+        with OUTPUT_LOCK:
+            self.progress.clear()
+            self.stdout.line(text)
         self.progress.advance()
+
+    def show_progress(self) -> None:
+        with OUTPUT_LOCK:
+            self.progress.show("")
 
     def fit_context(self) -> dict:
         if self.context is None:
@@ -77,15 +93,17 @@ class _Run:
 
 
 def fit_command(args) -> int:
+    paths = image_paths(args.images, args.files_from)
     if args.output is not None:
         check_output(args.output, "-o")
-        check_not_an_input(args.output, args.images, "-o")
-    run = _Run(args)
-    if batchable(args):
-        _fit_scenes(run)
-    else:
-        _fit_one_by_one(run)
-    run.progress.clear()
+        check_not_an_input(args.output, paths, "-o")
+    run = _Run(args, len(paths))
+    run.show_progress()
+    try:
+        _fit_all(run, paths)
+    finally:
+        with OUTPUT_LOCK:
+            run.progress.clear()
     if args.output is not None:
         write_text_atomic(args.output,
                           "".join(json.dumps(r) + "\n" for r in run.records))
@@ -99,66 +117,109 @@ def batchable(args) -> bool:
             and "auto" not in (args.model, args.free))
 
 
-def _prepared(run, path) -> PreparedImage | None:
-    run.progress.show(path)
-    try:
-        return prepare_image(path, run.args)
-    except Failure as failure:
-        run.fail(str(failure))
-        return None
+def _prepare(path, args) -> PreparedImage:
+    return prepare_image(path, args)
 
 
-def _fit_one_by_one(run) -> None:
-    for path in run.args.images:
-        if run.finished:
-            return
-        prepared = _prepared(run, path)
-        if prepared is not None:
-            _fit_scene(run, [prepared])
+def _fit_all(run, paths) -> None:
+    """Fit every image, chunk by chunk: a chunk's batched fit is dispatched, the
+    next chunk is read while it runs, and then its records are emitted."""
+    together = batchable(run.args)
+    chunk: list = []  # (path, PreparedImage or Failure), in input order
+    images = nbytes = 0  # the chunk's prepared images and their bytes
+    running = None  # the chunk whose fits were dispatched and not yet emitted
+    with Prepared(paths, lambda path: _prepare(path, run.args)) as prepared:
+        for path, item in prepared:
+            chunk.append((path, item))
+            if isinstance(item, PreparedImage):
+                images, nbytes = images + 1, nbytes + item.nbytes
+            if not together or images >= CHUNK_IMAGES or nbytes >= CHUNK_BYTES:
+                _finish(run, running)
+                running = _dispatch(run, chunk, together)
+                chunk, images, nbytes = [], 0, 0
+                if run.finished:
+                    return
+        _finish(run, running)
+        _finish(run, _dispatch(run, chunk, together))
 
 
-def _fit_scenes(run) -> None:
-    """Read every image, then fit those of each size together."""
-    scenes: dict[tuple, list[PreparedImage]] = {}
-    held = 0
-    for path in run.args.images:
-        prepared = _prepared(run, path)
-        if prepared is None:
+class _Dispatched:
+    """A chunk whose fits are running: per input, in order, a failure's message,
+    or where its record is among the results of `fits` (one `_Fit` per scene)."""
+
+    def __init__(self):
+        self.entries: list = []  # ("failure", message) or ("fit", scene key, index)
+        self.fits: dict = {}
+
+
+def _dispatch(run, chunk, together) -> _Dispatched:
+    """Start the fits of a chunk (JAX runs them while Python goes on)."""
+    dispatched = _Dispatched()
+    groups: dict = {}
+    for _, item in chunk:
+        if isinstance(item, Failure):
+            dispatched.entries.append(("failure", str(item)))
             continue
-        scenes.setdefault(prepared.loaded.shape, []).append(prepared)
-        held += prepared.loaded.linear.nbytes
-        if held > BATCH_BYTES:
-            for group in scenes.values():
-                _fit_scene(run, group)
-            scenes, held = {}, 0
-    for group in scenes.values():
+        key = (item.loaded.shape if together and item.factor == 1
+               else ("alone", len(groups)))
+        groups.setdefault(key, []).append(item)
+        dispatched.entries.append(("fit", key, len(groups[key]) - 1))
+    dispatched.fits = {key: _Fit(run, group) for key, group in groups.items()}
+    return dispatched
+
+
+def _finish(run, dispatched) -> None:
+    """Emit a dispatched chunk's records and failures in input order."""
+    if dispatched is None:
+        return
+    for entry in dispatched.entries:
         if run.finished:
             return
-        _fit_scene(run, group)
+        if entry[0] == "failure":
+            run.fail(entry[1])
+        else:
+            _, key, index = entry
+            outcome = dispatched.fits[key].outcome(index)
+            if isinstance(outcome, str):
+                run.fail(outcome)
+            else:
+                run.emit(outcome)
+        run.show_progress()
 
 
-def _fit_scene(run, group) -> None:
-    """Fit images of one scene; a group that runs out of memory is fitted again
-    image by image, so that only those that do not fit are errors."""
-    if len(group) > 1:
-        run.progress.show(f"fitting {len(group)} images")
-    try:
-        records = _records(group, run.args, run.fit_context())
-    except Exception as exc:  # noqa: BLE001 - sorted below; a bug is re-raised
-        if _out_of_memory(exc) and len(group) > 1:
-            for prepared in group:
-                _fit_scene(run, [prepared])
-            return
+class _Fit:
+    """The fits of a group of one scene, started at once; `outcome(k)` is image
+    `k`'s record or its failure's message. A group that runs out of memory is
+    fitted again image by image, so that only those that do not fit are errors."""
+
+    def __init__(self, run, group):
+        self.run, self.group = run, group
+        self.started = time.perf_counter()
+        self.outcomes = None
+        self.pending = None
+        try:
+            self.pending = _start(group, run.args, run.fit_context())
+        except Exception as exc:  # noqa: BLE001 - sorted in `_failed`
+            self.outcomes = self._failed(exc)
+
+    def outcome(self, index):
+        if self.outcomes is None:
+            try:
+                self.outcomes = _records(self.group, self.pending, self.run.args,
+                                         self.started)
+            except Exception as exc:  # noqa: BLE001 - sorted in `_failed`
+                self.outcomes = self._failed(exc)
+        return self.outcomes[index]
+
+    def _failed(self, exc) -> list:
+        if _out_of_memory(exc) and len(self.group) > 1:
+            return [_Fit(self.run, [prepared]).outcome(0) for prepared in self.group]
         if not (_out_of_memory(exc) or isinstance(exc, ValueError | TypeError
                                                   | RuntimeError)):
-            raise
+            raise exc
         problem = ("out of memory while fitting it" if _out_of_memory(exc)
                    else f"the fit failed ({exception_text(exc)})")
-        for prepared in group:
-            run.fail(f"{prepared.path}: {problem}")
-        return
-    for record in records:
-        run.emit(record)
+        return [f"{prepared.path}: {problem}" for prepared in self.group]
 
 
 def _out_of_memory(exc) -> bool:
@@ -185,13 +246,13 @@ def _fit_context(args) -> dict:
 
 def _scene(fs, prepared):
     height, width = prepared.loaded.shape
-    return fs.Scene(width, height, fs.Sphere(*prepared.sphere),
+    return fs.Scene(width, height, fs.Sphere(*prepared.fit_sphere),
                     light=fs.Directional(prepared.light))
 
 
-def _records(group, args, context) -> list[dict]:
-    """Fit images of one scene; one record per image, in order."""
-    import jax
+def _start(group, args, context):
+    """Dispatch the fits of one scene's images: a batched `FitResult` (on the
+    device, maybe still running), or finished records (model selection)."""
     import numpy as np
 
     fs = context["fs"]
@@ -199,24 +260,49 @@ def _records(group, args, context) -> list[dict]:
     if "auto" in (args.model, args.free):
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],
-                   max_steps=args.max_steps, supersample=args.supersample)
-    started = time.perf_counter()
+                   max_steps=args.max_steps)
     if len(group) == 1:
         (prepared,) = group
-        result = fs.fit(prepared.loaded.linear, scene, context["model"],
-                        exclude=prepared.exclude, **options)
-        results = [jax.tree_util.tree_map(np.asarray, result)]
+        if prepared.factor > 1:
+            from .reduce import fit_binned
+
+            return fit_binned(prepared, scene, context["model"], **options)
+        return fs.fit(prepared.loaded.linear, scene, context["model"],
+                      exclude=prepared.exclude, supersample=args.supersample,
+                      **options)
+    return fs.fit_batch(np.stack([p.loaded.linear for p in group]), scene,
+                        context["model"], exclude=np.stack([p.exclude for p in group]),
+                        supersample=args.supersample, **options)
+
+
+def _records(group, pending, args, started) -> list[dict]:
+    """One record per image of a group, in order, from `_start`'s result."""
+    import jax
+    import numpy as np
+
+    if isinstance(pending, list):
+        return pending
+    # One transfer to the host per field, then slices of NumPy arrays.
+    host = jax.tree_util.tree_map(np.asarray, pending)
+    if len(group) == 1:
+        results = [host]
     else:
-        batch = fs.fit_batch(np.stack([p.loaded.linear for p in group]), scene,
-                             context["model"],
-                             exclude=np.stack([p.exclude for p in group]), **options)
-        # One transfer to the host per field, then slices of NumPy arrays.
-        host = jax.tree_util.tree_map(np.asarray, batch)
         results = [jax.tree_util.tree_map(lambda leaf, k=k: leaf[k], host)
                    for k in range(len(group))]
     share = (time.perf_counter() - started) / len(group)
-    return [fit_record(prepared, result, args, prepared.seconds + share)
+    return [_record(prepared, result, args, prepared.seconds + share)
             for prepared, result in zip(group, results)]
+
+
+def _record(prepared, result, args, seconds) -> dict:
+    """`fit_record`, with the sphere in the file's pixels and the binning said
+    when the fit ran on binned pixels."""
+    record = fit_record(prepared, result, args, seconds)
+    if prepared.factor > 1:
+        from .reduce import describe_binning
+
+        record.update(describe_binning(prepared, record))
+    return record
 
 
 def _selected(prepared, scene, args, context) -> dict:
@@ -231,9 +317,10 @@ def _selected(prepared, scene, args, context) -> dict:
     started = time.perf_counter()
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, supersample=args.supersample)
+                       max_steps=args.max_steps, supersample=prepared.supersample
+                       or args.supersample)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = fit_record(prepared, selection.fit, args, seconds)
+    record = _record(prepared, selection.fit, args, seconds)
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

@@ -89,8 +89,10 @@ def _where(message):
     match = re.fullmatch(r"unrecognized arguments: (.*)", message)
     if match:
         first = match.group(1).split()[0]
-        kind = "unknown option" if first.startswith("-") else "unexpected argument"
-        return first, f"{kind} (see --help)"
+        if first.startswith("-"):
+            return first, ("unknown option (see --help; put a file whose name "
+                           "starts with '-' after --)")
+        return first, "unexpected argument (see --help)"
     return "", message
 
 
@@ -171,6 +173,8 @@ stderr; the other files are still fitted).
 examples:
   fitshade fit ball.png
   fitshade fit shots/*.png --json > fits.jsonl
+  fitshade fit shots/ --sphere 128,128,115 --light -0.3,0.4,1 -o fits.jsonl
+  find shots -name '*.png' | fitshade fit --files-from - --json
   fitshade fit ball.png --model blinn --light -0.3,0.4,1 --sphere 128,128,115
   fitshade fit render.exr --solver dogleg -o results.jsonl
 """
@@ -285,8 +289,13 @@ def build_parser(bench=False):
         commands, "fit", help="fit alpha and colours to images of spheres",
         description=_FIT_DESCRIPTION, epilog=_FIT_EPILOG,
     )
-    fit.add_argument("images", nargs="+", metavar="IMAGE",
-                     help="PNG or OpenEXR files")
+    fit.add_argument("images", nargs="*", metavar="IMAGE|DIR",
+                     help="image files (PNG, OpenEXR, JPEG, TIFF, WebP), or folders: "
+                     "their images, sorted by name")
+    fit.add("--files-from", metavar="FILE|-",
+            help="also fit the images listed in FILE, one path a line (blank lines "
+            "skipped; - reads the list from stdin), for more files than a command "
+            "line holds")
     fit.add("--model", choices=MODEL_NAMES + ("auto",), default="phong",
             help="specular lobe to fit (default: phong), or auto: the one the image "
             "supports, by BIC (see the selection field of --json)")
@@ -317,6 +326,12 @@ def build_parser(bench=False):
             default=DEFAULT_MAX_PIXELS, metavar="N",
             help="refuse images of more than N pixels, checked from the file's header "
             f"before decoding (default: {DEFAULT_MAX_PIXELS:,})")
+    fit.add("--bin", type=arguments.count_or_auto(1, 64), default="auto",
+            metavar="K|auto",
+            help="fit the means of KxK pixel blocks (an exact model of them, with "
+            "the pixel sampling scaled to match); auto (default): for a sphere of "
+            "radius 400 px or more, the K that leaves it about 200 px; 1: every "
+            "pixel as it is")
     fit.add("--json", action="store_true",
             help="print one JSON object per image per line")
     fit.add("-o", "--output", metavar="RESULTS",

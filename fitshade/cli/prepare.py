@@ -14,9 +14,11 @@ import numpy as np
 from ..detect import DetectionError, estimate_light, find_sphere
 from ..disc import centre_distance
 from ..images import ImageError, LoadedImage, read_image
+from ..images.native_output import OUTPUT_LOCK
 from .arguments import MIN_SIDE
 from .errors import Failure, report
 from .records import fmt
+from .reduce import bin_image, binned_sampling, binning_factor
 
 MIN_RADIUS = 3.0
 MIN_PIXELS = 20  # usable sphere pixels a fit needs
@@ -29,12 +31,23 @@ class PreparedImage:
     """One image, read and checked, with its sphere, light and excluded pixels."""
 
     path: str
-    loaded: LoadedImage
-    sphere: tuple  # (cx, cy, r) in pixels
+    loaded: LoadedImage  # binned by `factor` (see `reduce`)
+    sphere: tuple  # (cx, cy, r) in the file's pixels
     light: tuple  # unit (x, y, z): given, or the estimate the fit starts from
     exclude: np.ndarray  # (H, W) bool: clipped, partly covered, near a found outline
     clipped: int  # clipped pixels on the sphere
     seconds: float  # spent reading and preparing it
+    factor: int = 1  # `loaded` holds the means of factor x factor pixels of the file
+    supersample: tuple | None = None  # (K, known) for a binned image
+
+    @property
+    def fit_sphere(self) -> tuple:
+        """The sphere in `loaded`'s pixels."""
+        return tuple(value / self.factor for value in self.sphere)
+
+    @property
+    def nbytes(self) -> int:
+        return self.loaded.linear.nbytes + self.exclude.nbytes
 
 
 def prepare_image(path, args) -> PreparedImage:
@@ -63,23 +76,28 @@ def _read(path, args) -> LoadedImage:
 
 
 def _prepare(path, args) -> PreparedImage:
-    loaded = _read(path, args)
+    full = loaded = _read(path, args)
     height, width = loaded.shape
     if min(width, height) < MIN_SIDE:
         raise Failure(path, f"image is too small to hold a sphere ({width}x{height})")
-    image = loaded.linear
-    if float(image.max()) <= 0:
+    if float(loaded.linear.max()) <= 0:
         raise Failure(path, "image is all black")
     if np.all(loaded.clipped):
         raise Failure(path, "image is all white (every pixel is saturated)")
+    if args.sphere != "auto":
+        _check_inside(path, args.sphere, width, height)
+    factor = binning_factor(loaded, args.sphere, getattr(args, "bin", 1))
+    if factor > 1:
+        loaded = bin_image(loaded, factor)
+        height, width = loaded.shape
+    image = loaded.linear
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
     if args.sphere == "auto":
         sphere = _find_sphere(path, image, loaded.coverage)
     else:
-        sphere = args.sphere
-        _check_inside(path, sphere, width, height)
+        sphere = tuple(value / factor for value in args.sphere)
     distance = centre_distance(height, width, sphere)
     cx, cy, r = sphere
     if args.sphere == "auto":
@@ -99,7 +117,12 @@ def _prepare(path, args) -> PreparedImage:
     else:
         norm = math.sqrt(sum(c * c for c in args.light))
         light = tuple(c / norm for c in args.light)
-    return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0)
+    full_sphere = (tuple(value * factor for value in sphere) if args.sphere == "auto"
+                   else tuple(args.sphere))
+    supersample = None if factor == 1 else binned_sampling(
+        full, full_sphere, factor, args.supersample)
+    return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
+                         factor, supersample)
 
 
 def _find_sphere(path, image, coverage):
@@ -111,8 +134,9 @@ def _find_sphere(path, image, coverage):
     others = count_other_spheres(image, coverage, sphere)
     if others:
         more = "+" if others + 1 >= _MAX_SPHERES else ""
-        report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
-               f"the largest, {fmt(sphere, 1)}")
+        with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
+            report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
+                   f"the largest, {fmt(sphere, 1)}")
     return sphere
 
 

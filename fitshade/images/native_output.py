@@ -2,6 +2,10 @@
 
 The OpenEXR library prints its errors to stderr and a warning to stdout, where they
 would break the CLI's one-line messages and its JSON Lines output.
+
+Descriptors belong to the process, not to a thread: while one thread collects,
+whatever another writes would be collected too. So collecting holds `OUTPUT_LOCK`,
+and a program that reads images in threads holds it to write its own output.
 """
 
 import contextlib
@@ -9,6 +13,11 @@ import functools
 import io
 import os
 import sys
+import threading
+
+OUTPUT_LOCK = threading.RLock()
+"""Held while native output is collected; hold it to write to stdout or stderr
+while other threads may be reading images."""
 
 
 @functools.cache
@@ -52,6 +61,13 @@ def captured_output():
 
     Yields a list that holds the collected text once the block has ended.
     """
+    with OUTPUT_LOCK:
+        with _collected() as collected:
+            yield collected
+
+
+@contextlib.contextmanager
+def _collected():
     collected = []
     try:
         saved = [os.dup(1), os.dup(2)]

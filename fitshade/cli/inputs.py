@@ -1,0 +1,72 @@
+"""The images a `fit` run reads: files, folders and lists of paths.
+
+`fitshade fit a.png shots/ --files-from more.txt` fits `a.png`, then the images in
+`shots/` (sorted by name), then those listed in `more.txt`, in that order. A
+folder contributes its files with a readable image extension; a list gives one path
+per line (blank lines skipped, `-` reads the list from stdin), for sets larger than
+the command line can hold. A path that does not exist stays in the list: it is that
+file's error when it is read, like any other bad file.
+"""
+
+import os
+import sys
+
+from .errors import Failure
+
+READABLE_EXTENSIONS = (".png", ".exr", ".jpg", ".jpeg", ".tif", ".tiff", ".webp",
+                       ".bmp")
+"""The file name endings (any case) that a folder's images are picked by."""
+
+
+def image_paths(paths, files_from) -> list[str]:
+    """The images to fit, in order: `paths` with each folder replaced by its
+    images, then those listed in the file `files_from` (None: none; `"-"`: stdin).
+
+    **Raises:**
+
+    `Failure` when nothing is given, a folder holds no image or cannot be read, or
+    the list cannot be read.
+    """
+    images = []
+    for path in paths:
+        images.extend(folder_images(path) if os.path.isdir(path) else [path])
+    if files_from is not None:
+        images.extend(listed_paths(files_from))
+    if not images:
+        where = "--files-from" if files_from is not None else "IMAGE"
+        problem = ("lists no images" if files_from is not None
+                   else "is required (an image, a folder or --files-from FILE)")
+        raise Failure(where, problem)
+    return images
+
+
+def folder_images(folder: str) -> list[str]:
+    """The files in `folder` (not its subfolders) with a readable image extension,
+    sorted by name."""
+    try:
+        names = sorted(entry.name for entry in os.scandir(folder)
+                       if entry.name.lower().endswith(READABLE_EXTENSIONS)
+                       and entry.is_file())
+    except OSError as exc:
+        raise Failure(folder, f"cannot read the folder ({exc.strerror})") from None
+    if not names:
+        endings = ", ".join(READABLE_EXTENSIONS)
+        raise Failure(folder, f"no images in the folder (looked for {endings})")
+    return [os.path.join(folder, name) for name in names]
+
+
+def listed_paths(source: str) -> list[str]:
+    """The paths in the list file `source` (`"-"`: stdin), one a line; blank lines
+    are skipped and a line's own spaces are kept (a name may hold them)."""
+    try:
+        if source == "-":
+            text = sys.stdin.read()
+        else:
+            with open(source, encoding="utf-8", errors="surrogateescape") as file:
+                text = file.read()
+    except OSError as exc:
+        raise Failure(source, f"cannot read the list of files "
+                      f"({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise Failure(source, "the list of files is not text") from None
+    return [line.rstrip("\r") for line in text.split("\n") if line.strip()]
