@@ -13,6 +13,7 @@ exactly this run's records.
 """
 
 import json
+import os
 import sys
 import time
 
@@ -27,7 +28,7 @@ from .errors import (
     exception_text,
     report,
 )
-from .inputs import image_paths
+from .inputs import folder_failure, image_paths
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
@@ -118,6 +119,8 @@ def batchable(args) -> bool:
 
 
 def _prepare(path, args) -> PreparedImage:
+    if os.path.isdir(path):  # only a folder without images stays in the list
+        raise folder_failure(path)
     return prepare_image(path, args)
 
 

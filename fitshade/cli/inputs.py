@@ -4,8 +4,8 @@
 `shots/` (sorted by name), then those listed in `more.txt`, in that order. A
 folder contributes its files with a readable image extension; a list gives one path
 per line (blank lines skipped, `-` reads the list from stdin), for sets larger than
-the command line can hold. A path that does not exist stays in the list: it is that
-file's error when it is read, like any other bad file.
+the command line can hold. A path that does not exist, or a folder without images,
+stays in the list: it is that input's error when it is read, like a bad file.
 """
 
 import os
@@ -24,12 +24,12 @@ def image_paths(paths, files_from) -> list[str]:
 
     **Raises:**
 
-    `Failure` when nothing is given, a folder holds no image or cannot be read, or
-    the list cannot be read.
+    `Failure` when nothing is given or the list cannot be read.
     """
     images = []
     for path in paths:
-        images.extend(folder_images(path) if os.path.isdir(path) else [path])
+        images.extend((folder_images(path) or [path]) if os.path.isdir(path)
+                      else [path])
     if files_from is not None:
         images.extend(listed_paths(files_from))
     if not images:
@@ -42,17 +42,20 @@ def image_paths(paths, files_from) -> list[str]:
 
 def folder_images(folder: str) -> list[str]:
     """The files in `folder` (not its subfolders) with a readable image extension,
-    sorted by name."""
+    sorted by name; none for a folder that cannot be listed."""
     try:
         names = sorted(entry.name for entry in os.scandir(folder)
                        if entry.name.lower().endswith(READABLE_EXTENSIONS)
                        and entry.is_file())
-    except OSError as exc:
-        raise Failure(folder, f"cannot read the folder ({exc.strerror})") from None
-    if not names:
-        endings = ", ".join(READABLE_EXTENSIONS)
-        raise Failure(folder, f"no images in the folder (looked for {endings})")
+    except OSError:
+        return []
     return [os.path.join(folder, name) for name in names]
+
+
+def folder_failure(folder: str) -> Failure:
+    """The error of a folder given as an input that holds no image."""
+    endings = ", ".join(READABLE_EXTENSIONS)
+    return Failure(folder, f"is a folder with no images (looked for {endings})")
 
 
 def listed_paths(source: str) -> list[str]:

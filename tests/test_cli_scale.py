@@ -1,0 +1,232 @@
+"""The command at scale: folders and lists of files, input order, a bad file among
+good ones, batched fits equal to single ones, photo-sized images fitted binned.
+
+Fits run in this process on one small image shape (one compilation for the
+module), apart from the binned image and its full-resolution reference.
+"""
+
+import contextlib
+import io
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from helpers import run_cli
+
+import data_synth as ds
+from fitshade.cli import inputs, pipeline, progress, reduce
+from fitshade.cli.errors import Failure
+from fitshade.images import LoadedImage
+
+SIZE = 64
+SPHERE = (32.0, 32.0, 27.0)
+LIGHT = (-0.3, 0.4, 1.0)
+GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LIGHT))]
+ALPHAS = (12.0, 25.0, 50.0, 100.0, 18.0)
+
+
+@pytest.fixture(autouse=True)
+def _no_cache(monkeypatch):
+    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
+
+
+@pytest.fixture(scope="module")
+def shots(tmp_path_factory):
+    """A folder of point-sampled 16-bit balls (names not in alpha order), with a
+    text file and a subfolder that are not images."""
+    folder = tmp_path_factory.mktemp("shots")
+    for k, alpha in enumerate(ALPHAS):
+        case = ds.make_case(f"ball{k}", size=SIZE, alpha=alpha, sphere=SPHERE,
+                            light=LIGHT, ambient=0.02, supersample=1, noise=0.003,
+                            seed=k, bits=16)
+        ds.write_png(folder / f"ball{k}.png", case.codes)
+    (folder / "notes.txt").write_text("not an image")
+    (folder / "sub.png").mkdir()
+    return folder
+
+
+def _paths(folder):
+    return [str(folder / f"ball{k}.png") for k in range(len(ALPHAS))]
+
+
+def _records(out):
+    return [json.loads(line) for line in out.splitlines()]
+
+
+# ------------------------------------------------------------------ the inputs
+
+
+def test_a_folder_is_its_images_sorted(shots):
+    assert inputs.image_paths([str(shots)], None) == _paths(shots)
+
+
+def test_a_list_skips_blank_lines_and_keeps_order(shots, tmp_path):
+    listed = list(reversed(_paths(shots)))
+    listing = tmp_path / "list.txt"
+    listing.write_text("\n" + "\n\n".join(listed) + "\n  \n")
+    first = _paths(shots)[0]
+    assert inputs.image_paths([first], str(listing)) == [first, *listed]
+
+
+def test_inputs_that_name_nothing_are_one_line_errors(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    results = tmp_path / "r.jsonl"
+    for argv, words in (
+        (["fit", str(tmp_path / "empty"), "-o", str(results)],
+         ["empty", "folder with no images"]),
+        (["fit", "--files-from", str(tmp_path / "missing.txt")],
+         ["missing.txt", "cannot read"]),
+        (["fit"], ["IMAGE", "required"]),
+    ):
+        status, out, err = run_cli(capsys, *argv)
+        assert status == 2 and out == ""
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err
+        assert all(word in lines[0] for word in words), lines[0]
+    assert results.read_text() == ""  # the folder was this run's only input
+
+
+def test_prepared_comes_back_in_input_order():
+    """Threads that finish out of order still hand the results back in order,
+    and a Failure is that path's result."""
+    def prepare(delay):
+        time.sleep(delay)
+        if delay == 0.0:
+            raise Failure("x", "bad")
+        return threading.get_ident()
+
+    delays = [0.03, 0.0, 0.02, 0.01, 0.0, 0.005]
+    with pipeline.Prepared(delays, prepare, workers=3) as prepared:
+        results = list(prepared)
+    assert [path for path, _ in results] == delays
+    assert [isinstance(r, Failure) for _, r in results] == [d == 0 for d in delays]
+
+
+# ---------------------------------------------------------- the fits, in order
+
+
+@pytest.fixture(scope="module")
+def one_by_one(shots):
+    """Each image fitted in a run of its own (no batch)."""
+    from fitshade import cli
+
+    records = []
+    for path in _paths(shots):
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            assert cli.main(["fit", path, *GIVEN, "--json"]) == 0
+        records.extend(_records(out.getvalue()))
+    return records
+
+
+def test_folder_and_list_give_the_batched_fits_in_input_order(
+        shots, one_by_one, tmp_path, capsys, monkeypatch):
+    listing = tmp_path / "list.txt"
+    listing.write_text("\n".join(reversed(_paths(shots))) + "\n")
+    monkeypatch.setattr("sys.stdin", io.StringIO(listing.read_text()))
+    results = tmp_path / "r.jsonl"
+    status, out, err = run_cli(capsys, "fit", shots, "--files-from", "-", *GIVEN,
+                               "--json", "-o", results)
+    assert status == 0, err
+    records = _records(out)
+    expected = one_by_one + list(reversed(one_by_one))
+    assert [r["image"] for r in records] == [r["image"] for r in expected]
+    assert _records(results.read_text()) == records
+    for batched, single in zip(records, expected):
+        for field in ("alpha", "alpha_stderr", "rms", "noise"):
+            assert batched[field] == pytest.approx(single[field], rel=1e-5), field
+        for field in ("specular", "diffuse", "ambient"):
+            # float32 rounding differs between a vmapped and a single solve: the
+            # colours agree to a hundredth of their standard error.
+            gap = np.abs(np.subtract(batched[field], single[field]))
+            assert np.all(gap <= 0.01 * np.asarray(single[field + "_stderr"])), field
+        for field in ("converged", "identifiable", "supersample", "pixels",
+                      "steps"):
+            assert batched[field] == single[field], field
+    for record, alpha in zip(records, ALPHAS):
+        assert abs(record["alpha"] - alpha) < 4 * record["alpha_stderr"] + 0.01 * alpha
+
+
+def test_a_bad_file_among_good_ones_is_its_own_error(shots, one_by_one, tmp_path,
+                                                     capsys):
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 40)
+    good = _paths(shots)
+    results = tmp_path / "r.jsonl"
+    status, out, err = run_cli(capsys, "fit", good[0], broken, tmp_path / "gone.png",
+                               *good[1:], *GIVEN, "--json", "-o", results)
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in err
+    assert str(broken) in lines[0] and "gone.png" in lines[1]
+    records = _records(out)
+    assert [r["image"] for r in records] == good
+    assert _records(results.read_text()) == records
+    assert [r["alpha"] for r in records] == pytest.approx(
+        [r["alpha"] for r in one_by_one], rel=1e-5)
+
+
+def test_progress_shows_rate_and_eta_once_images_are_done(capsys):
+    bar = progress.Progress(40, enabled=True)
+    bar.show("")
+    assert "0/40" in capsys.readouterr().err
+    bar.advance(10)
+    bar.show("")
+    err = capsys.readouterr().err
+    assert "10/40" in err and "images/s" in err and "ETA" in err
+    bar.clear()
+    assert progress.wanted(True, False, True) is False  # --json to a pipe
+
+
+# ------------------------------------------------------------ binned images
+
+
+@pytest.mark.parametrize("sampling, k", [(1, 3), (2, 2)])
+def test_binning_is_exact_in_the_model(sampling, k):
+    """A K-sampled render binned by k is the render of the binned size with K·k
+    samples per side (data_synth, float64, on its own sample grid)."""
+    width, height, sphere = 48, 36, (23.0, 17.5, 15.0)
+    params = dict(alpha=20.0, specular=0.5, diffuse=(0.5, 0.3, 0.2), ambient=0.02,
+                  light=LIGHT)
+    fine = ds.render_sphere(width, height, sphere=sphere, supersample=sampling,
+                            **params)
+    loaded = LoadedImage(fine.astype(np.float32), np.zeros((height, width), bool),
+                         None, 16, "linear", "x")
+    binned = reduce.bin_image(loaded, k)
+    coarse = ds.render_sphere(width // k, height // k,
+                              sphere=tuple(v / k for v in sphere),
+                              supersample=sampling * k, **params)
+    assert np.allclose(binned.linear, coarse, atol=2e-6)
+
+
+def test_sampling_is_capped_and_then_assumed():
+    assert reduce.binned_sampling(None, None, 2, 1) == (2, True)
+    assert reduce.binned_sampling(None, None, 3, 2) == (
+        reduce.MOST_SAMPLES_PER_SIDE, False)
+
+
+def test_a_binned_large_image_gives_alpha_within_its_stderr(tmp_path, capsys):
+    """1000x800, radius 400: fitted on 2x2 bins by default, alpha within the
+    standard error of the fit of every pixel (--bin 1); the sphere is found on the
+    binned image, and the record says so."""
+    width, height, sphere = 1000, 800, (500.0, 400.0, 400.0)
+    case = ds.make_case("large", size=(width, height), alpha=40.0, sphere=sphere,
+                        light=LIGHT, ambient=0.02, supersample=1, noise=0.01,
+                        seed=3)
+    path = tmp_path / "large.png"
+    ds.write_png(path, case.codes)
+    light = ["--light", ",".join(map(str, LIGHT))]
+    status, out, err = run_cli(capsys, "fit", path, *light, "--json")
+    assert status == 0, err
+    (binned,) = _records(out)
+    status, out, err = run_cli(capsys, "fit", path, *light, "--bin", "1", "--json")
+    assert status == 0, err
+    (full,) = _records(out)
+    assert binned["binned"] == 2 and "binned" not in full
+    assert binned["supersample"] == 2 and full["supersample"] == 1
+    assert np.allclose(binned["sphere"], sphere, atol=0.3)
+    assert abs(binned["alpha"] - full["alpha"]) < full["alpha_stderr"]
+    assert binned["alpha_stderr"] == pytest.approx(full["alpha_stderr"], rel=0.3)
+    assert abs(full["alpha"] - 40.0) < 4 * full["alpha_stderr"]
