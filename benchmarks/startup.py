@@ -6,7 +6,8 @@ the already traced and compiled fit with nothing of fitshade imported.
 
 Each figure is the median of `--runs` fresh processes; the `fitshade fit` runs use a
 fresh `XDG_CACHE_HOME` (first run: nothing cached; later runs: JAX's compilation
-cache and fitshade's traced fits from the first).
+cache and fitshade's traced fits from the first). Every figure is also printed as a
+multiple of `python -c "import jax"`, measured in the same run, against the goals.
 """
 
 import argparse
@@ -17,6 +18,10 @@ import subprocess
 import sys
 import tempfile
 import time
+
+# The start-up goals, as multiples of importing JAX alone.
+WARM_GOAL = 1.4
+FIRST_GOAL = 3.0
 
 # Imports JAX only, then calls the traced fit that `fitshade fit` stored: the part
 # of a cached run that no change to fitshade can remove.
@@ -79,9 +84,14 @@ def main():
         floor = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _FLOOR
         figures["import jax + load and run the cached fit"] = [
             _seconds([python, "-c", floor, cache]) for _ in range(runs)]
-    print(f"median of {runs} processes each")
-    for name, values in figures.items():
-        print(f"  {name:42s} {statistics.median(values):6.2f} s")
+    medians = {name: statistics.median(values) for name, values in figures.items()}
+    jax_alone = medians["import jax"]
+    print(f"median of {runs} processes each; ratio to `python -c 'import jax'`")
+    for name, value in medians.items():
+        print(f"  {name:42s} {value:6.2f} s  {value / jax_alone:5.2f}x")
+    print(f"goals: second run <= {WARM_GOAL}x, first run <= {FIRST_GOAL}x: "
+          f"{medians['fitshade fit, second run'] / jax_alone:.2f}x, "
+          f"{medians['fitshade fit, first run'] / jax_alone:.2f}x")
 
 
 if __name__ == "__main__":
