@@ -244,6 +244,7 @@ def _fit_context(args) -> dict:
         fs=fs, solver=solver_named(args.solver),
         model=None if args.model == "auto" else model_named(args.model),
         free=fs.Free(specular=specular, light=args.light == "auto"),
+        sampling={},  # per scene: the pixel sampling found on its first chunk
     )
 
 
@@ -273,9 +274,28 @@ def _start(group, args, context):
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude, supersample=args.supersample,
                       **options)
-    return fs.fit_batch(np.stack([p.loaded.linear for p in group]), scene,
-                        context["model"], exclude=np.stack([p.exclude for p in group]),
-                        supersample=args.supersample, **options)
+    images = np.stack([p.loaded.linear for p in group])
+    return fs.fit_batch(images, scene, context["model"],
+                        exclude=np.stack([p.exclude for p in group]),
+                        supersample=_scene_sampling(images, scene, args, context),
+                        **options)
+
+
+def _scene_sampling(images, scene, args, context):
+    """`--supersample` for a chunk of one scene's images: with `auto`, the
+    sampling found on the scene's first chunk, once it is known (the outlines
+    of a few images decide it, and reading them again for every chunk would cost
+    more than their fits), else `auto` again."""
+    if args.supersample != "auto":
+        return args.supersample
+    from ..fitting import _sampling
+
+    key = (images.shape[1:], scene.sphere.cx, scene.sphere.cy, scene.sphere.radius)
+    found = context["sampling"]
+    if key not in found:
+        per_side, (_, known) = _sampling(images, scene, "auto", batched=True)
+        found[key] = per_side if known else "auto"
+    return found[key]
 
 
 def _records(group, pending, args, started) -> list[dict]:

@@ -18,7 +18,7 @@ from ..images.native_output import OUTPUT_LOCK
 from .arguments import MIN_SIDE
 from .errors import Failure, report
 from .records import fmt
-from .reduce import bin_image, binned_sampling, binning_factor
+from .reduce import binned_sampling, reduced
 
 MIN_RADIUS = 3.0
 MIN_PIXELS = 20  # usable sphere pixels a fit needs
@@ -86,10 +86,8 @@ def _prepare(path, args) -> PreparedImage:
         raise Failure(path, "image is all white (every pixel is saturated)")
     if args.sphere != "auto":
         _check_inside(path, args.sphere, width, height)
-    factor = binning_factor(loaded, args.sphere, getattr(args, "bin", 1))
-    if factor > 1:
-        loaded = bin_image(loaded, factor)
-        height, width = loaded.shape
+    loaded, factor = reduced(loaded, args.sphere, getattr(args, "bin", 1))
+    height, width = loaded.shape
     image = loaded.linear
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:

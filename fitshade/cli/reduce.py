@@ -25,34 +25,40 @@ from ..detect import DetectionError, estimate_supersample, find_sphere
 from ..images import LoadedImage
 
 MIN_BINNED_RADIUS = 200.0  # px: enough pixels for alpha and the sampling check
-MOST_SAMPLES_PER_SIDE = 4  # the fit's cost grows as the square of this
+MOST_SAMPLES_PER_SIDE = 3  # the fit's cost grows as the square of this
 _DETECTION_SIDE = 500  # px: the shorter side of the copy the sphere is first found on
 _CROP_MARGIN = 16  # px around the outline arc that the sampling is read from
 _DEFAULT_SAMPLES = 2  # the sampling of an outline that does not tell
 
 
-def binning_factor(loaded: LoadedImage, sphere, requested) -> int:
-    """`k`: 1 (no binning) unless the sphere's radius is at least twice
-    `MIN_BINNED_RADIUS`; `requested` (`--bin`) is `"auto"` or a given `k`.
+def reduced(loaded: LoadedImage, sphere, requested) -> tuple[LoadedImage, int]:
+    """`(image, k)`: `loaded` binned by `k`, where `k` is 1 (`loaded` itself)
+    unless the sphere's radius is at least twice `MIN_BINNED_RADIUS`;
+    `requested` (`--bin`) is `"auto"` or a given `k`.
 
     `sphere` is `(cx, cy, r)` in the file's pixels, or `"auto"`: then it is first
     found on a binned copy of the image, well enough to choose `k`.
     """
     if requested != "auto":
-        return int(requested)
+        k = int(requested)
+        return (loaded if k == 1 else bin_image(loaded, k)), k
+    copy, coarse = loaded, 1
     if sphere == "auto":
         height, width = loaded.shape
         coarse = max(1, min(height, width) // _DETECTION_SIDE)
         if coarse == 1:
-            return 1  # small enough to find the sphere on the full image
+            return loaded, 1  # small enough to find the sphere on the full image
         copy = bin_image(loaded, coarse)
         try:
             radius = find_sphere(copy.linear, coverage=copy.coverage)[2] * coarse
         except DetectionError:
-            return 1  # reported when the sphere is looked for in earnest
+            return loaded, 1  # reported when the sphere is looked for in earnest
     else:
         radius = float(sphere[2])
-    return max(1, math.floor(radius / MIN_BINNED_RADIUS))
+    k = max(1, math.floor(radius / MIN_BINNED_RADIUS))
+    if k == coarse:
+        return copy, k
+    return (loaded if k == 1 else bin_image(loaded, k)), k
 
 
 def bin_image(loaded: LoadedImage, k: int) -> LoadedImage:
