@@ -277,11 +277,12 @@ def _start(group, args, context):
     images = np.stack([p.loaded.linear for p in group])
     return fs.fit_batch(images, scene, context["model"],
                         exclude=np.stack([p.exclude for p in group]),
-                        supersample=_scene_sampling(images, scene, args, context),
+                        supersample=_scene_sampling(images, scene, group[0].fit_sphere,
+                                                    args, context),
                         **options)
 
 
-def _scene_sampling(images, scene, args, context):
+def _scene_sampling(images, scene, sphere, args, context):
     """`--supersample` for a chunk of one scene's images: with `auto`, the
     sampling found on the scene's first chunk, once it is known (the outlines
     of a few images decide it, and reading them again for every chunk would cost
@@ -290,7 +291,7 @@ def _scene_sampling(images, scene, args, context):
         return args.supersample
     from ..fitting import _sampling
 
-    key = (images.shape[1:], scene.sphere.cx, scene.sphere.cy, scene.sphere.radius)
+    key = (images.shape[1:], sphere)
     found = context["sampling"]
     if key not in found:
         per_side, (_, known) = _sampling(images, scene, "auto", batched=True)
