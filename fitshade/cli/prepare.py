@@ -6,6 +6,7 @@ the file, so that `fit` reports it in one line and goes on with the other files.
 """
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -96,7 +97,7 @@ def _prepare(path, args) -> PreparedImage:
         sphere = _find_sphere(path, image, loaded.coverage)
     else:
         sphere = tuple(value / factor for value in args.sphere)
-    distance = centre_distance(height, width, sphere)
+    distance = _centre_distance(height, width, tuple(sphere))
     cx, cy, r = sphere
     if args.sphere == "auto":
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
@@ -121,6 +122,15 @@ def _prepare(path, args) -> PreparedImage:
         full, full_sphere, factor, args.supersample)
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
                          factor, supersample)
+
+
+@functools.lru_cache(maxsize=4)
+def _centre_distance(height, width, sphere) -> np.ndarray:
+    """`centre_distance`, kept for a given sphere: every image of a batch has it
+    (read-only, as it is shared)."""
+    distance = centre_distance(height, width, sphere)
+    distance.flags.writeable = False
+    return distance
 
 
 def _find_sphere(path, image, coverage):

@@ -55,6 +55,13 @@ def _sink():
     return tempfile.TemporaryFile()
 
 
+@functools.cache
+def _shared_sink():
+    """One sink for every collection (they take turns under `OUTPUT_LOCK`):
+    making a file per decoded image would cost more than decoding a small one."""
+    return _sink()
+
+
 @contextlib.contextmanager
 def captured_output():
     """Collect what native code writes to file descriptors 1 and 2 meanwhile.
@@ -74,7 +81,9 @@ def _collected():
     except OSError:  # no such descriptors (a detached process): nothing to guard
         yield collected
         return
-    sink = _sink()
+    sink = _shared_sink()
+    sink.seek(0)
+    sink.truncate()
     python_level = io.StringIO()
     _flush_output()
     try:
@@ -95,4 +104,3 @@ def _collected():
         sink.seek(0)
         collected.append(sink.read().decode(errors="replace"))
         collected.append(python_level.getvalue())
-        sink.close()
