@@ -338,11 +338,14 @@ def _selected(prepared, scene, args, context) -> dict:
               else (context["model"],))
     free = (freedoms(light=args.light == "auto") if args.free == "auto"
             else context["free"])
+    # A binned image is selected with its sampling's K as if it were known (select
+    # takes no assumed one); the chosen model's own fit is what is reported.
+    supersample = (args.supersample if prepared.factor == 1
+                   else prepared.supersample[0])
     started = time.perf_counter()
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, supersample=prepared.supersample
-                       or args.supersample)
+                       max_steps=args.max_steps, supersample=supersample)
     seconds = prepared.seconds + time.perf_counter() - started
     record = _record(prepared, selection.fit, args, seconds)
     best = selection.best
