@@ -338,8 +338,7 @@ def _selected(prepared, scene, args, context) -> dict:
               else (context["model"],))
     free = (freedoms(light=args.light == "auto") if args.free == "auto"
             else context["free"])
-    # A binned image is selected with its sampling's K as if it were known (select
-    # takes no assumed one); the chosen model's own fit is what is reported.
+    # `select` takes no assumed sampling: a binned image's K is given as known.
     supersample = (args.supersample if prepared.factor == 1
                    else prepared.supersample[0])
     started = time.perf_counter()
