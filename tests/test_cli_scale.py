@@ -230,3 +230,31 @@ def test_a_binned_large_image_gives_alpha_within_its_stderr(tmp_path, capsys):
     assert abs(binned["alpha"] - full["alpha"]) < full["alpha_stderr"]
     assert binned["alpha_stderr"] == pytest.approx(full["alpha_stderr"], rel=0.3)
     assert abs(full["alpha"] - 40.0) < 4 * full["alpha_stderr"]
+
+
+def test_a_stored_batched_fit_matches_the_direct_one(tmp_path):
+    """fit_batch keeps its traced program on disk as fit does: a new process
+    loads it (here: the store opened again) and fits as the direct path does."""
+    import fitshade as fs
+    from fitshade._fit import exported
+
+    images = np.stack([
+        ds.render_sphere(SIZE, SIZE, sphere=SPHERE, alpha=alpha, specular=0.5,
+                         diffuse=(0.5, 0.3, 0.2), ambient=0.02, light=LIGHT)
+        for alpha in ALPHAS[:3]]).astype(np.float32)
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    direct = fs.fit_batch(images, scene, fs.Phong())
+    try:
+        exported.enable(str(tmp_path))
+        stored = fs.fit_batch(images, scene, fs.Phong())
+        assert len(list(tmp_path.glob("fit-*.jaxexport"))) == 1
+        exported.enable(str(tmp_path))  # as a new process: load it from the file
+        loaded = fs.fit_batch(images, scene, fs.Phong())
+    finally:
+        exported.enable(None)
+    assert np.allclose(direct.material.alpha, ALPHAS[:3], rtol=1e-3)
+    for result in (stored, loaded):
+        assert result.material.alpha.shape == (3,)
+        assert np.allclose(result.material.alpha, direct.material.alpha, rtol=1e-6)
+        assert np.array_equal(result.steps, direct.steps)
+        assert np.array_equal(result.converged, direct.converged)
