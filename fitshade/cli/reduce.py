@@ -45,10 +45,10 @@ def reduced(loaded: LoadedImage, sphere, requested) -> tuple[LoadedImage, int]:
     copy, coarse = loaded, 1
     if sphere == "auto":
         height, width = loaded.shape
+        if min(height, width) < 2 * MIN_BINNED_RADIUS:
+            return loaded, 1  # too small to hold a sphere worth binning
         coarse = max(1, min(height, width) // _DETECTION_SIDE)
-        if coarse == 1:
-            return loaded, 1  # small enough to find the sphere on the full image
-        copy = bin_image(loaded, coarse)
+        copy = loaded if coarse == 1 else bin_image(loaded, coarse)
         try:
             radius = find_sphere(copy.linear, coverage=copy.coverage)[2] * coarse
         except DetectionError:
