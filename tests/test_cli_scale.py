@@ -211,11 +211,12 @@ def test_sampling_is_capped_and_then_assumed():
 def test_a_binned_large_image_gives_alpha_within_its_stderr(tmp_path, capsys):
     """1000x800, radius 400: fitted on 2x2 bins by default, alpha within the
     standard error of the fit of every pixel (--bin 1); the sphere is found on the
-    binned image, and the record says so."""
+    binned image, and the record says so. Nothing is clipped (a binned pixel with
+    one clipped pixel is left out whole, so the two fits would see other data)."""
     width, height, sphere = 1000, 800, (500.0, 400.0, 400.0)
     case = ds.make_case("large", size=(width, height), alpha=40.0, sphere=sphere,
-                        light=LIGHT, ambient=0.02, supersample=1, noise=0.01,
-                        seed=3)
+                        light=LIGHT, specular=0.3, diffuse=(0.4, 0.25, 0.15),
+                        ambient=0.02, supersample=1, noise=0.01, seed=3)
     path = tmp_path / "large.png"
     ds.write_png(path, case.codes)
     light = ["--light", ",".join(map(str, LIGHT))]
@@ -226,6 +227,7 @@ def test_a_binned_large_image_gives_alpha_within_its_stderr(tmp_path, capsys):
     assert status == 0, err
     (full,) = _records(out)
     assert binned["binned"] == 2 and "binned" not in full
+    assert binned["clipped"] == full["clipped"] == 0
     assert binned["supersample"] == 2 and full["supersample"] == 1
     assert np.allclose(binned["sphere"], sphere, atol=0.3)
     assert abs(binned["alpha"] - full["alpha"]) < full["alpha_stderr"]
