@@ -473,12 +473,14 @@ def fit_batch(
 
     One compilation serves the whole stack: it is fitted in groups of up to 128
     images, `vmap` within a group and one group after another, as a vmapped solver
-    runs until the group's slowest fit is done (stacks that split into groups of the
-    same size share the compiled code). With more than one local device each group
-    is split across them (`jax.sharding`), padding it to a multiple of the device
-    count; results come back in order. `exclude` is
-    `None` or a `(batch, height, width)` mask. Every field of the returned
-    `FitResult` has a leading batch axis.
+    runs until the group's slowest fit is done. A group is padded (with copies of
+    the last image) to one of a few sizes, 8 to 128, so that stacks of any length
+    share a few compiled programs; where `fitshade._fit.exported` is enabled (the
+    command line) their traces are kept on disk as `fit`'s are. With more than one
+    local device each group is split across them (`jax.sharding`), padding it to a
+    multiple of the device count; results come back in order. `exclude` is `None`
+    or a `(batch, height, width)` mask. Every field of the returned `FitResult` has
+    a leading batch axis.
     """
     images = _checks.image_array(images, "images")
     _check_image(images, scene, batched=True)
