@@ -169,14 +169,20 @@ def test_a_bad_file_among_good_ones_is_its_own_error(shots, one_by_one, tmp_path
         [r["alpha"] for r in one_by_one], rel=1e-5)
 
 
-def test_progress_shows_rate_and_eta_once_images_are_done(capsys):
+def test_progress_shows_rate_and_eta_and_is_redrawn_sparingly(capsys):
     bar = progress.Progress(40, enabled=True)
     bar.show("")
     assert "0/40" in capsys.readouterr().err
     bar.advance(10)
+    bar.show("")  # within INTERVAL of the last drawing: not drawn
+    assert capsys.readouterr().err == ""
+    bar.drawn -= bar.INTERVAL
     bar.show("")
     err = capsys.readouterr().err
     assert "10/40" in err and "images/s" in err and "ETA" in err
+    bar.advance(30)
+    bar.show("")  # the last one is always drawn
+    assert "40/40" in capsys.readouterr().err
     bar.clear()
     assert progress.wanted(True, False, True) is False  # --json to a pipe
 

@@ -48,8 +48,10 @@ class _Run:
     def __init__(self, args, total: int):
         self.args = args
         self.stdout = Stdout()
+        # The bar is cleared for a record only where the record goes to its terminal.
+        self.shares_terminal = sys.stdout.isatty()
         self.progress = Progress(total, progress.wanted(
-            args.json, sys.stdout.isatty(), sys.stderr.isatty()))
+            args.json, self.shares_terminal, sys.stderr.isatty()))
         self.records: list[dict] = []
         self.bad = 0
         self.context = None  # the JAX objects, made when the first image is ready
@@ -72,7 +74,8 @@ class _Run:
         self.records.append(record)
         text = json.dumps(record) if self.args.json else summary(record)
         with OUTPUT_LOCK:
-            self.progress.clear()
+            if self.shares_terminal:
+                self.progress.clear()
             self.stdout.line(text)
         self.progress.advance()
 

@@ -17,11 +17,14 @@ def wanted(json_output: bool, stdout_is_terminal: bool,
 class Progress:
     """`[#####.....] 12/40  3.1 images/s  ETA 9 s  name.png` on stderr.
 
-    Shown only when `enabled` (see `wanted`) and for more than one image. `clear` before
-    writing anything else to the terminal.
+    Shown only when `enabled` (see `wanted`) and for more than one image, redrawn
+    at most every `INTERVAL` seconds (thousands of small images a second would
+    otherwise spend their time on the terminal). `clear` before writing anything
+    else to the terminal.
     """
 
     WIDTH = 24
+    INTERVAL = 0.1
 
     def __init__(self, total: int, enabled: bool):
         self.total = total
@@ -29,16 +32,20 @@ class Progress:
         self.done = 0
         self.shown = False
         self.started = time.perf_counter()
+        self.drawn = -float("inf")  # when the bar was last drawn
 
     def advance(self, count: int = 1) -> None:
         self.done += count
 
     def show(self, label: str) -> None:
-        if not self.enabled:
+        now = time.perf_counter()
+        if not self.enabled or (self.shown and now - self.drawn < self.INTERVAL
+                                and self.done < self.total):
             return
+        self.drawn = now
         filled = round(self.WIDTH * self.done / self.total)
         bar = "#" * filled + "." * (self.WIDTH - filled)
-        elapsed = time.perf_counter() - self.started
+        elapsed = now - self.started
         rate = ""
         if self.done and elapsed > 0:
             per_second = self.done / elapsed
