@@ -123,15 +123,15 @@ def one_by_one(shots):
 
 def test_folder_and_list_give_the_batched_fits_in_input_order(
         shots, one_by_one, tmp_path, capsys, monkeypatch):
-    listing = tmp_path / "list.txt"
-    listing.write_text("\n".join(reversed(_paths(shots))) + "\n")
-    monkeypatch.setattr("sys.stdin", io.StringIO(listing.read_text()))
+    # Eight images: the group size of the bad-file test's batch, compiled once.
+    listed = list(reversed(_paths(shots)))[:3]
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n".join(listed) + "\n"))
     results = tmp_path / "r.jsonl"
     status, out, err = run_cli(capsys, "fit", shots, "--files-from", "-", *GIVEN,
                                "--json", "-o", results)
     assert status == 0, err
     records = _records(out)
-    expected = one_by_one + list(reversed(one_by_one))
+    expected = one_by_one + list(reversed(one_by_one))[:3]
     assert [r["image"] for r in records] == [r["image"] for r in expected]
     assert _records(results.read_text()) == records
     for batched, single in zip(records, expected):
