@@ -33,7 +33,7 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 (path,) = glob.glob(sys.argv[1] + "/traced/*.jaxexport")
 with open(path, "rb") as file:
-    exported = jax.export.deserialize(bytearray(file.read()))
+    exported = jax.export.deserialize(bytearray(file.read()[int(sys.argv[2]):]))
 args = [np.zeros(a.shape, a.dtype) for a in exported.in_avals]
 jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
 """
@@ -54,6 +54,14 @@ def _fit_compiler_options(python) -> dict:
     out = subprocess.run([python, "-c", ask], check=True, capture_output=True,
                          text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def _trace_header() -> int:
+    """Bytes before the serialised trace in a stored file (its magic line and
+    checksum), which the floor's process skips without importing fitshade."""
+    from fitshade._fit import exported
+
+    return len(exported._MAGIC) + 32
 
 
 def main():
@@ -82,8 +90,9 @@ def main():
         figures["fitshade fit, second run"] = later
         cache = os.path.join(folder, "cache0", "fitshade")
         floor = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _FLOOR
+        header = str(_trace_header())
         figures["import jax + load and run the cached fit"] = [
-            _seconds([python, "-c", floor, cache]) for _ in range(runs)]
+            _seconds([python, "-c", floor, cache, header]) for _ in range(runs)]
     medians = {name: statistics.median(values) for name, values in figures.items()}
     jax_alone = medians["import jax"]
     print(f"median of {runs} processes each; ratio to `python -c 'import jax'`")
