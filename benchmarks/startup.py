@@ -6,7 +6,8 @@ the already traced and compiled fit with nothing of fitshade imported.
 
 Each figure is the median of `--runs` fresh processes; the `fitshade fit` runs use a
 fresh `XDG_CACHE_HOME` (first run: nothing cached; later runs: JAX's compilation
-cache and fitshade's traced fits from the first).
+cache and fitshade's traced fits from the first). Every figure is also printed as a
+multiple of `python -c "import jax"`, measured in the same run, against the goals.
 """
 
 import argparse
@@ -18,6 +19,10 @@ import sys
 import tempfile
 import time
 
+# The start-up goals, as multiples of importing JAX alone.
+WARM_GOAL = 1.4
+FIRST_GOAL = 3.0
+
 # Imports JAX only, then calls the traced fit that `fitshade fit` stored: the part
 # of a cached run that no change to fitshade can remove.
 _FLOOR = """
@@ -28,7 +33,7 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 (path,) = glob.glob(sys.argv[1] + "/traced/*.jaxexport")
 with open(path, "rb") as file:
-    exported = jax.export.deserialize(bytearray(file.read()))
+    exported = jax.export.deserialize(bytearray(file.read()[int(sys.argv[2]):]))
 args = [np.zeros(a.shape, a.dtype) for a in exported.in_avals]
 jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
 """
@@ -49,6 +54,14 @@ def _fit_compiler_options(python) -> dict:
     out = subprocess.run([python, "-c", ask], check=True, capture_output=True,
                          text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
+
+
+def _trace_header() -> int:
+    """Bytes before the serialised trace in a stored file (its magic line and
+    checksum), which the floor's process skips without importing fitshade."""
+    from fitshade._fit import exported
+
+    return len(exported._MAGIC) + 32
 
 
 def main():
@@ -77,11 +90,17 @@ def main():
         figures["fitshade fit, second run"] = later
         cache = os.path.join(folder, "cache0", "fitshade")
         floor = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _FLOOR
+        header = str(_trace_header())
         figures["import jax + load and run the cached fit"] = [
-            _seconds([python, "-c", floor, cache]) for _ in range(runs)]
-    print(f"median of {runs} processes each")
-    for name, values in figures.items():
-        print(f"  {name:42s} {statistics.median(values):6.2f} s")
+            _seconds([python, "-c", floor, cache, header]) for _ in range(runs)]
+    medians = {name: statistics.median(values) for name, values in figures.items()}
+    jax_alone = medians["import jax"]
+    print(f"median of {runs} processes each; ratio to `python -c 'import jax'`")
+    for name, value in medians.items():
+        print(f"  {name:42s} {value:6.2f} s  {value / jax_alone:5.2f}x")
+    print(f"goals: second run <= {WARM_GOAL}x, first run <= {FIRST_GOAL}x: "
+          f"{medians['fitshade fit, second run'] / jax_alone:.2f}x, "
+          f"{medians['fitshade fit, first run'] / jax_alone:.2f}x")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ the file, so that `fit` reports it in one line and goes on with the other files.
 """
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -21,9 +22,11 @@ from ..detect import (
 )
 from ..disc import centre_distance
 from ..images import ImageError, LoadedImage, read_image
+from ..images.native_output import OUTPUT_LOCK
 from .arguments import MIN_SIDE
 from .errors import Failure, report
 from .records import fmt
+from .reduce import binned_sampling, reduced
 
 MIN_RADIUS = 3.0
 MIN_PIXELS = 20  # usable sphere pixels a fit needs
@@ -36,14 +39,25 @@ class PreparedImage:
     """One image, read and checked, with its sphere, light and excluded pixels."""
 
     path: str
-    loaded: LoadedImage
-    sphere: tuple  # (cx, cy, r) in pixels; the pinhole outline's bounding circle
+    loaded: LoadedImage  # binned by `factor` (see `reduce`)
+    sphere: tuple  # (cx, cy, r), file pixels; the pinhole outline's bounding circle
     light: tuple  # unit (x, y, z): given, or the estimate the fit starts from
     exclude: np.ndarray  # (H, W) bool: clipped, partly covered, near a found outline
     clipped: int  # clipped pixels on the sphere
     seconds: float  # spent reading and preparing it
     centre: tuple | None = None  # the pinhole camera's sphere, eye space (radii)
     light_position: tuple | None = None  # a point light, as given
+    factor: int = 1  # `loaded` holds the means of factor x factor pixels of the file
+    supersample: tuple | None = None  # (K, known) for a binned image
+
+    @property
+    def fit_sphere(self) -> tuple:
+        """The sphere in `loaded`'s pixels."""
+        return tuple(value / self.factor for value in self.sphere)
+
+    @property
+    def nbytes(self) -> int:
+        return self.loaded.linear.nbytes + self.exclude.nbytes
 
 
 def prepare_image(path, args) -> PreparedImage:
@@ -72,15 +86,21 @@ def _read(path, args) -> LoadedImage:
 
 
 def _prepare(path, args) -> PreparedImage:
-    loaded = _read(path, args)
+    full = loaded = _read(path, args)
     height, width = loaded.shape
     if min(width, height) < MIN_SIDE:
         raise Failure(path, f"image is too small to hold a sphere ({width}x{height})")
-    image = loaded.linear
-    if float(image.max()) <= 0:
+    if float(loaded.linear.max()) <= 0:
         raise Failure(path, "image is all black")
     if np.all(loaded.clipped):
         raise Failure(path, "image is all white (every pixel is saturated)")
+    if args.fov is None and args.sphere != "auto":
+        _check_inside(path, args.sphere, width, height)
+    # The pinhole camera's geometry is fitted at the file's own pixels.
+    requested = 1 if args.fov is not None else getattr(args, "bin", 1)
+    loaded, factor = reduced(loaded, args.sphere, requested)
+    height, width = loaded.shape
+    image = loaded.linear
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
@@ -90,10 +110,9 @@ def _prepare(path, args) -> PreparedImage:
     elif args.sphere == "auto":
         sphere = _find_sphere(path, image, loaded.coverage)
     else:
-        sphere = args.sphere
-        _check_inside(path, sphere, width, height)
+        sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
-        depth = sphere[2] - centre_distance(height, width, sphere)
+        depth = sphere[2] - _centre_distance(height, width, tuple(sphere))
     if args.sphere == "auto":
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
         exclude |= depth < AUTO_MARGIN
@@ -114,8 +133,23 @@ def _prepare(path, args) -> PreparedImage:
     else:
         norm = math.sqrt(sum(c * c for c in args.light))
         light = tuple(c / norm for c in args.light)
-    return PreparedImage(path, loaded, tuple(sphere), light, exclude, clipped, 0.0,
-                         centre, args.light_position)
+    if args.fov is None and args.sphere != "auto":
+        full_sphere = tuple(args.sphere)
+    else:
+        full_sphere = tuple(value * factor for value in sphere)
+    supersample = None if factor == 1 else binned_sampling(
+        full, full_sphere, factor, args.supersample)
+    return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
+                         centre, args.light_position, factor, supersample)
+
+
+@functools.lru_cache(maxsize=4)
+def _centre_distance(height, width, sphere) -> np.ndarray:
+    """`centre_distance`, kept for a given sphere: every image of a batch has it
+    (read-only, as it is shared)."""
+    distance = centre_distance(height, width, sphere)
+    distance.flags.writeable = False
+    return distance
 
 
 def _pinhole_sphere(path, image, loaded, args):
@@ -163,8 +197,9 @@ def _find_sphere(path, image, coverage):
     others = count_other_spheres(image, coverage, sphere)
     if others:
         more = "+" if others + 1 >= _MAX_SPHERES else ""
-        report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
-               f"the largest, {fmt(sphere, 1)}")
+        with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
+            report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
+                   f"the largest, {fmt(sphere, 1)}")
     return sphere
 
 

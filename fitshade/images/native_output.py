@@ -2,6 +2,10 @@
 
 The OpenEXR library prints its errors to stderr and a warning to stdout, where they
 would break the CLI's one-line messages and its JSON Lines output.
+
+Descriptors belong to the process, not to a thread: while one thread collects,
+whatever another writes would be collected too. So collecting holds `OUTPUT_LOCK`,
+and a program that reads images in threads holds it to write its own output.
 """
 
 import contextlib
@@ -9,6 +13,11 @@ import functools
 import io
 import os
 import sys
+import threading
+
+OUTPUT_LOCK = threading.RLock()
+"""Held while native output is collected; hold it to write to stdout or stderr
+while other threads may be reading images."""
 
 
 @functools.cache
@@ -46,19 +55,35 @@ def _sink():
     return tempfile.TemporaryFile()
 
 
+@functools.cache
+def _shared_sink():
+    """One sink for every collection (they take turns under `OUTPUT_LOCK`):
+    making a file per decoded image would cost more than decoding a small one."""
+    return _sink()
+
+
 @contextlib.contextmanager
 def captured_output():
     """Collect what native code writes to file descriptors 1 and 2 meanwhile.
 
     Yields a list that holds the collected text once the block has ended.
     """
+    with OUTPUT_LOCK:
+        with _collected() as collected:
+            yield collected
+
+
+@contextlib.contextmanager
+def _collected():
     collected = []
     try:
         saved = [os.dup(1), os.dup(2)]
     except OSError:  # no such descriptors (a detached process): nothing to guard
         yield collected
         return
-    sink = _sink()
+    sink = _shared_sink()
+    sink.seek(0)
+    sink.truncate()
     python_level = io.StringIO()
     _flush_output()
     try:
@@ -79,4 +104,3 @@ def captured_output():
         sink.seek(0)
         collected.append(sink.read().decode(errors="replace"))
         collected.append(python_level.getvalue())
-        sink.close()
