@@ -189,7 +189,8 @@ def _solve(
     steps = solution.stats["num_steps"]
     supersample, known = sampling[0], sampling[1] > 0
     (material, stderr, light, rms, pixels, identifiable, converged, noise, misfit,
-     adequate) = assess(problem, params, result, at_solution, known, robust)
+     adequate) = assess(problem, params, result, at_solution, known, robust,
+                        geometry.tiles)
     return FitResult(material, stderr, light, rms, pixels, steps, result,
                      identifiable, converged, noise, misfit, adequate, supersample)
 

@@ -30,10 +30,11 @@ import optimistix as optx
 from .._vectors import tiny
 from ..rendering import Material
 from .evaluation import evaluate, features
-from .pixels import CLUSTERS
+from .pixels import Tiles
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
-from .sums import pixel_sums
+from .small_linalg import spd_solve
+from .sums import blocked_sums, tile_sums
 
 # The largest change of log alpha with another pixel sampling. The estimate is one
 # Gauss-Newton step, which falls short of the change on narrow highlights, hence a
@@ -55,14 +56,15 @@ _CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
-           sampling_known=False, robust=True):
+           sampling_known=False, robust=True, tiles: Tiles | None = None):
     """`(material, stderr, light, rms, pixels, identifiable, converged, noise,
     misfit, adequate)`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
     `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
     sampling is the fit's (given, or found from the image), so `alpha` cannot hang
-    on it. `robust`: also the cluster sandwich error (else the classical alone).
+    on it. `robust`: also the cluster sandwich error (else the classical alone),
+    over the image tiles `tiles` (`Geometry.tiles`).
 
     The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
     the light offsets, the free colours), whatever the solver saw: its colour block is
@@ -99,7 +101,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         if f.d_diffuse is not None:
             against += [*f.d_diffuse]
         against += [jnp.ones_like(f.spec), f.diffuse, f.spec]
-        sums = pixel_sums([x * b for x in against for b in base]).reshape(-1, 2)
+        # One pass for all of them (the lit rows are padded to a multiple of 256).
+        sums = blocked_sums([x * b for x in against for b in base]).reshape(-1, 2)
         per_channel = kd * sums[:, :1] + ks * sums[:, 1:]  # (rows x, 3)
         d_r = per_channel[:n] @ ks
         if f.d_diffuse is not None:
@@ -117,8 +120,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
     alpha = jnp.exp(log_alpha)
     residual = _residual_rows(problem, colours, f)
-    robust_var = (_robust_variance(problem, e, f, colours, residual)[0, 0] if robust
-                  else 0.0)
+    robust_var = (_robust_variance(problem, e, f, colours, residual, tiles)[0, 0]
+                  if robust else 0.0)
     alpha_se = alpha * jnp.sqrt(jnp.maximum(free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
     colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
@@ -186,12 +189,13 @@ def _residual_rows(problem: Problem, colours, f) -> list:
              - data.target[c]) * data.weight for c in range(3)]
 
 
-def _robust_variance(problem: Problem, e, f, colours, residual):
+def _robust_variance(problem: Problem, e, f, colours, residual, tiles: Tiles):
     """The cluster sandwich covariance of the nonlinear parameters `(n, n)`.
 
     Per row, `u = Σ_c r_c·(D_c − X β_c)`: the residual against Kaufman's Jacobian,
     the derivative `D` with its projection on the colour bases `X` (per channel,
     on the bases in use) taken out. Summed per tile, centred, outer products summed.
+    The small systems are unrolled (`spd_solve`), as LAPACK calls cost more.
     """
     dtype = colours.dtype
     data = problem.pixels
@@ -204,15 +208,14 @@ def _robust_variance(problem: Problem, e, f, colours, residual):
     kinds = (problem.free.ambient, problem.free.diffuse, problem.free.specular)
     free_bases = jnp.array([k in ("rgb", "grey") for k in kinds])
     active = (colours.reshape(3, 3) > 0) & free_bases[:, None]  # (basis, channel)
-    right = e.x_d.reshape(n, 3, 3).transpose(2, 1, 0)  # (channel, basis, n)
-    active = active.T  # (channel, basis)
-    eye = jnp.eye(3, dtype=dtype)
-    gram = jnp.where(active[:, :, None] & active[:, None, :], e.gram, eye)
-    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diagonal(gram, axis1=1, axis2=2),
-                                     tiny(dtype)))  # (channel, basis)
-    scaled = gram * scale[:, :, None] * scale[:, None, :] + 1e-7 * eye
-    beta = scale[:, :, None] * jnp.linalg.solve(
-        scaled, jnp.where(active[:, :, None], right, 0) * scale[:, :, None])
+    right = e.x_d.reshape(n, 3, 3).transpose(1, 0, 2)  # (basis, n, channel)
+    eye = jnp.eye(3, dtype=dtype)[:, :, None]
+    gram = jnp.where(active[:, None] & active[None, :], e.gram[:, :, None], eye)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diagonal(gram).T, tiny(dtype)))  # (b, c)
+    scaled = gram * scale[:, None] * scale[None, :] + 1e-7 * eye
+    beta = scale[:, None] * spd_solve(
+        scaled, jnp.where(active[:, None], right, 0) * scale[:, None])
+    beta = beta.transpose(2, 0, 1)  # (channel, basis, n)
     u = []
     for k in range(n):
         total = 0
@@ -223,47 +226,55 @@ def _robust_variance(problem: Problem, e, f, colours, residual):
             jac = jac - beta[c, 0, k] - beta[c, 1, k] * d - beta[c, 2, k] * spec
             total = total + residual[c] * jac
         u.append(total)
-    u = jnp.stack(u, axis=1)  # (rows, n)
-    cluster = problem.cluster
-    g = jax.ops.segment_sum(u, cluster, CLUSTERS)  # (CLUSTERS, n)
-    used = jax.ops.segment_sum(data.weight, cluster, CLUSTERS) > 0
+    sums = tile_sums([*u, data.weight], tiles.starts, tiles.ends)
+    g, used = sums[:n].T, sums[n] > 0  # (tiles, n), (tiles,)
     count = jnp.sum(used)
     mean = jnp.sum(g, 0) / jnp.maximum(count, 1)
     g = jnp.where(used[:, None], g - mean, 0)
     meat = g.T @ g * count / jnp.maximum(count - 1, 1)
     _, matrix = reduced(problem, e)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(matrix), tiny(dtype)))
-    inverse = jnp.linalg.solve(matrix * scale[:, None] * scale
-                               + 1e-7 * jnp.eye(n, dtype=dtype),
-                               jnp.eye(n, dtype=dtype)) * scale[:, None] * scale
+    eye = jnp.eye(n, dtype=dtype)
+    inverse = spd_solve(matrix * scale[:, None] * scale + 1e-7 * eye, eye)
+    inverse = inverse * scale[:, None] * scale
     return inverse @ meat @ inverse
 
 
 def _noise(problem: Problem, colours, f) -> jnp.ndarray:
     """The residual's pixel-to-pixel σ: the 3σ-clipped mean square of its horizontal
-    second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise),
-    the residual evaluated on those rows only."""
+    second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise).
+
+    The ambient colour cancels, so per channel the second difference is
+    `kd_c·Δ²d + ks_c·Δ²s − Δ²y_c`: the bases' and the target's second differences
+    are taken once, from one gather at the triples' rows, and the channels combine
+    them (gathering per channel would read every row again for each)."""
     data = problem.pixels
     rows = problem.triples  # (3, T): left, centre, right
     lit = f.spec.size
-    spec = jnp.where(rows < lit, f.spec[jnp.minimum(rows, lit - 1)], 0)
     d = (problem.lobe.cos_light if f.diffuse.size < data.weight.size
-         else f.diffuse)[rows]
+         else f.diffuse)
+    spec = jnp.where(rows < lit, f.spec[jnp.minimum(rows, lit - 1)], 0)
     w = data.weight[rows]
+    bases = [d[rows], spec, *(data.target[c][rows] for c in range(3))]
+    second = jnp.stack([x[0] - 2 * x[1] + x[2] for x in bases])  # (5, T)
     valid = (w[0] * w[1] * w[2]) > 0
-    squares = []
-    for c in range(3):
-        r = (colours[c] + colours[3 + c] * d + colours[6 + c] * spec
-             - data.target[c][rows])
-        squares.append(jnp.where(valid, (r[0] - 2 * r[1] + r[2]) ** 2, jnp.inf))
-    squares = jnp.concatenate(squares)
+    squares = jnp.concatenate([
+        jnp.where(valid, (colours[3 + c] * second[0] + colours[6 + c] * second[1]
+                          - second[2 + c]) ** 2, jnp.inf) for c in range(3)])
     finite = jnp.isfinite(squares)
     squares = jnp.where(finite, squares, 0)
     # Sigma clipping at 3σ, a few rounds, instead of a trimmed mean: a sort of a
     # few thousand values costs XLA on the CPU more than the rest of the fit.
-    mean = jnp.sum(squares) / jnp.maximum(jnp.sum(finite), 1)
+    mean = _kept_mean(squares, finite)
     for _ in range(_CLIP_ROUNDS):
-        kept = finite & (squares <= 9 * mean)
-        mean = jnp.sum(jnp.where(kept, squares, 0)) / jnp.maximum(jnp.sum(kept), 1)
-        mean = mean / _CLIPPED_GAUSSIAN
+        mean = _kept_mean(squares, finite & (squares <= 9 * mean)) / _CLIPPED_GAUSSIAN
     return jnp.sqrt(mean / 6)
+
+
+def _kept_mean(squares, kept):
+    """The mean of `squares` where `kept`, from one pass (sum and count together)."""
+    zero = jnp.zeros((), squares.dtype)
+    total, count = jax.lax.reduce(
+        (jnp.where(kept, squares, 0), kept.astype(squares.dtype)), (zero, zero),
+        lambda x, y: (x[0] + y[0], x[1] + y[1]), (0,))
+    return total / jnp.maximum(count, 1)

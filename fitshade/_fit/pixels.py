@@ -25,7 +25,7 @@ _REFERENCE_PIXELS = 256  # how many pixels the reference colours come from
 NO_LOBE = -1e30  # log of a zero lobe: exp(alpha * this) is exactly 0, gradients 0
 _NOISE_TRIPLES = 1024  # rows whose horizontal neighbours measure the noise
 _TILES_ACROSS = 12  # tiles over the sphere's diameter, for the robust standard error
-CLUSTERS = 256  # tile ids are below this (at most 13 × 13 tiles over the bounding box)
+CLUSTERS = (_TILES_ACROSS + 1) ** 2  # tile ids are below this (13 × 13 at most)
 
 
 class Lobe(eqx.Module):
@@ -34,6 +34,16 @@ class Lobe(eqx.Module):
 
     cos_light: Float[Array, " P"]  # averaged over the pixel's sub-samples
     log_cosine: Float[Array, "S P"]  # per sub-sample
+
+
+class Tiles(eqx.Module):
+    """Where each image tile's rows lie: the rows are ordered by tile within the lit
+    rows and within the dark ones, so tile `t` is rows `starts[g, t]:ends[g, t]` of
+    the two groups `g`, and sums per tile are a running sum read at those bounds
+    instead of a scatter (which XLA on the CPU runs as a loop over the rows)."""
+
+    starts: Int[Array, "2 C"]
+    ends: Int[Array, "2 C"]
 
 
 class Geometry(eqx.Module):
@@ -47,8 +57,9 @@ class Geometry(eqx.Module):
     sums them once. `start` picks the pixels the starting grid looks at, and
     `reference` those for the colours the fit's sums are centred on (dark rows,
     which spec does not touch, where there are some). `cluster` groups the rows by
-    square tiles of the image (about 12 across the sphere), and `triples` names rows
-    whose pixels are horizontal neighbours, where the noise is measured.
+    square tiles of the image (about 12 across the sphere), within each group the
+    rows are ordered by tile (`tiles` says where each lies), and `triples` names
+    rows whose pixels are horizontal neighbours, where the noise is measured.
     """
 
     take: Int[Array, " P"]  # flat pixel index of each row (0 for padding)
@@ -59,7 +70,8 @@ class Geometry(eqx.Module):
     other_lobe: Lobe
     start: Int[Array, " G"]  # ≤ _START_PIXELS rows for the starting grid
     reference: Int[Array, " R"]  # ≤ _REFERENCE_PIXELS rows, reference colours
-    cluster: Int[Array, " P"]  # each row's image tile, for the robust error
+    cluster: Int[Array, " P"]  # each row's image tile
+    tiles: Tiles  # where each tile's rows lie, for the robust error
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours (left, centre, right)
 
     @property
@@ -193,6 +205,17 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
     reference = first + np.unique(
         np.linspace(0, count - 1, min(count, _REFERENCE_PIXELS)).astype(int))
     flat = np.where(valid, index[source], 0)
+    triples = _triples(flat, valid, scene.width)
+    # Each group's rows ordered by image tile (in pixel order within one), so that a
+    # tile's rows are contiguous for the robust error's sums; the start grid, the
+    # reference colours and the noise keep their pixels.
+    cluster = _clusters(flat, scene)
+    order = np.lexsort((np.where(valid, cluster, CLUSTERS),
+                        np.arange(valid.size) >= lit_size))
+    moved = np.argsort(order)
+    valid, source, flat, cluster = (x[order] for x in (valid, source, flat, cluster))
+    start, reference = np.sort(moved[start]), np.sort(moved[reference])
+    triples = moved[triples]
     return Geometry(
         take=on_device(flat, np.int32),
         valid=on_device(valid),
@@ -202,8 +225,9 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         other_lobe=lobe_rows(other_lobe),
         start=on_device(start, np.int32),
         reference=on_device(reference, np.int32),
-        cluster=on_device(_clusters(flat, scene), np.int32),
-        triples=on_device(_triples(flat, valid, scene.width), np.int32),
+        cluster=on_device(cluster, np.int32),
+        tiles=_tiles(cluster, valid, lit_size),
+        triples=on_device(triples, np.int32),
     )
 
 
@@ -218,6 +242,21 @@ def _clusters(flat: np.ndarray, scene: Scene) -> np.ndarray:
                  _TILES_ACROSS)
     ty = np.clip(((rows + 0.5 - (cy - r)) // side).astype(int), 0, _TILES_ACROSS)
     return ty * (_TILES_ACROSS + 1) + tx
+
+
+def _tiles(cluster: np.ndarray, valid: np.ndarray, lit_size: int) -> Tiles:
+    """`Tiles` of rows ordered by tile id `cluster` within the lit rows (before
+    `lit_size`) and within the dark ones, padding rows (not `valid`) last in each."""
+    tile = np.where(valid, cluster, CLUSTERS)
+    starts, ends = [], []
+    for first, last in ((0, lit_size), (lit_size, tile.size)):
+        group = tile[first:last]
+        assert np.all(np.diff(group) >= 0), "rows not ordered by tile"
+        ids = np.arange(CLUSTERS)
+        starts.append(first + np.searchsorted(group, ids, side="left"))
+        ends.append(first + np.searchsorted(group, ids, side="right"))
+    return Tiles(on_device(np.stack(starts), np.int32),
+                 on_device(np.stack(ends), np.int32))
 
 
 def _triples(flat: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:

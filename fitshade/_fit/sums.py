@@ -35,3 +35,17 @@ def constant_sums(w: Array, y: Array, d: Array) -> Array:
     wd = w * d
     return pixel_sums([w, wd, wd * d, *(w * y[c] for c in range(3)),
                        *(wd * y[c] for c in range(3))])
+
+
+def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
+    """The sums of each row over the image tiles `(len(rows), C)`, where tile `t`
+    is the rows `starts[g, t]:ends[g, t]` of each group `g` (`pixels.Tiles`), from
+    the rows' running sums at those bounds. (A `segment_sum` is a scatter, which
+    XLA on the CPU runs as a loop over the rows.) The running sum's rounding is
+    float32's of the largest partial sum, a few tiles' sums at most over a residual
+    that sums to zero, and far below a tile's own."""
+    running = jnp.cumsum(jnp.stack(rows), axis=1)
+    bounds = jnp.stack([starts, ends])  # (2, groups, C)
+    # Read where it is needed only (a padded copy would be written out in full).
+    at = jnp.where(bounds > 0, running[:, jnp.maximum(bounds - 1, 0)], 0)
+    return jnp.sum(at[:, 1] - at[:, 0], axis=1)
