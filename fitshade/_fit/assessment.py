@@ -245,9 +245,9 @@ def _noise(problem: Problem, colours, f) -> jnp.ndarray:
     second differences `r[j−1] − 2r[j] + r[j+1]` (variance 6σ² for white noise).
 
     The ambient colour cancels, so per channel the second difference is
-    `kd_c·Δ²d + ks_c·Δ²s − Δ²y_c`: the bases' and the target's second differences
-    are taken once, from one gather at the triples' rows, and the channels combine
-    them (gathering per channel would read every row again for each)."""
+    `kd_c·Δ²d + ks_c·Δ²s − Δ²y_c`, from the bases and the target at the triples'
+    rows alone: no residual of the rows to difference (whose near-equal values
+    would cancel to float32's rounding of the image's level)."""
     data = problem.pixels
     rows = problem.triples  # (3, T): left, centre, right
     lit = f.spec.size
