@@ -2,7 +2,8 @@
 
 fitshade fits Phong or Blinn; these renders test what it does with a sphere that
 is neither: a rough diffuse surface (Oren-Nayar), a diffuse term weighted by
-Fresnel transmission, and a microfacet (Cook-Torrance with Beckmann) highlight. The
+Fresnel transmission, and microfacet (Cook-Torrance with Beckmann, or GGX with
+Smith's masking, as rough plastics in physically based renderers have) highlights. The
 camera is orthographic and the light directional, with the sphere, pixel and
 supersampling conventions of `render_sphere`.
 
@@ -18,7 +19,7 @@ from .pixel_filter import pixel_mean
 from .reference import _check_image, _colour, _surface, _unit
 
 _DIFFUSE_MODELS = ("lambert", "oren-nayar", "fresnel-lambert")
-_SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann")
+_SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann", "ggx")
 _FRESNELS = ("schlick", "exact")
 
 
@@ -61,6 +62,11 @@ def render_foreign(
       distribution `D(c) = exp(−tan²θh / m²) / (π m² c⁴)` (normalised:
       `∫ D(N·H) (N·H) dω_H = 1`) and the V-cavity geometry term
       `G = min(1, 2 (N·H) n_v / (V·H), 2 (N·H) n_l / (V·H))` of Cook and Torrance.
+    - `"ggx"`: the same microfacet form with the GGX (Trowbridge-Reitz)
+      distribution `D(c) = m² / (π (c² (m² − 1) + 1)²)` (normalised as Beckmann's)
+      and Smith's separable masking-shadowing for it, `G = G1(n_l) G1(n_v)`,
+      `G1(c) = 2c / (c + √(m² + (1 − m²) c²))` (Walter et al. 2007). Its tails
+      are far longer than Beckmann's, so no Phong or Blinn lobe has its shape.
 
     `F` is Schlick's `F0 + (1 − F0)(1 − cos)^5` with `F0 = ((n − 1)/(n + 1))²`, or
     the exact unpolarised dielectric Fresnel reflectance (`fresnel="exact"`).
@@ -72,9 +78,10 @@ def render_foreign(
     - `diffuse`, `specular`: kd and ks, a number (grey) or (r, g, b). `specular=0`
       (the default) or `specular_model="none"` gives a sphere with no highlight.
     - `diffuse_model`: `"lambert"`, `"oren-nayar"` or `"fresnel-lambert"`.
-    - `specular_model`: `"none"`, `"phong"`, `"blinn"` or `"beckmann"`.
+    - `specular_model`: `"none"`, `"phong"`, `"blinn"`, `"beckmann"` or `"ggx"`.
     - `diffuse_roughness`: Oren-Nayar's σ in radians, ≥ 0 (about 0.3 is chalky).
-    - `specular_roughness`: Beckmann's m (RMS microfacet slope), > 0.
+    - `specular_roughness`: the microfacet roughness m, > 0: Beckmann's RMS slope,
+      GGX's width (Mitsuba's and most renderers' `alpha` for both).
     - `alpha`: the Phong/Blinn exponent, needed by those two only.
     - `ior`: the refractive index n > 1 of the Fresnel terms.
     - `fresnel`: `"schlick"` or `"exact"`.
@@ -146,6 +153,23 @@ def beckmann_distribution(cos_half, roughness: float):
     return np.where(c > 0, np.exp(-tan2 / m2) / (np.pi * m2 * safe**4), 0.0)
 
 
+def ggx_distribution(cos_half, roughness: float):
+    """GGX's (Trowbridge-Reitz) `D(c) = m² / (π (c² (m² − 1) + 1)²)` for `c = N·H`;
+    0 where c ≤ 0. Normalised as `beckmann_distribution` is."""
+    c = np.asarray(cos_half, dtype=np.float64)
+    m2 = roughness * roughness
+    denominator = c * c * (m2 - 1) + 1
+    return np.where(c > 0, m2 / (np.pi * denominator * denominator), 0.0)
+
+
+def smith_ggx_masking(cosine, roughness: float):
+    """Smith's masking of GGX for one direction at `cosine = N·ω` in [0, 1]:
+    `G1(c) = 2c / (c + √(m² + (1 − m²) c²))`; 1 at normal incidence, 0 at grazing."""
+    c = np.clip(cosine, 0.0, 1.0)
+    m2 = roughness * roughness
+    return 2 * c / np.maximum(c + np.sqrt(m2 + (1 - m2) * c * c), 1e-300)
+
+
 def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness,
            specular_roughness, alpha, ior, fresnel):
     """The diffuse factor `d` and specular factor `s` of every sample."""
@@ -170,13 +194,18 @@ def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness
         s = np.maximum(reflected @ view, 0.0) ** alpha
     elif specular_model == "blinn":
         s = np.maximum(n_h, 0.0) ** alpha
-    else:
+    elif specular_model == "beckmann":
         # L = −V leaves no half vector, but then nothing is lit either.
         v_h = max(float(half @ view), 1e-300)
         distribution = beckmann_distribution(n_h, specular_roughness)
         s = np.pi * distribution * reflectance(v_h, ior) * _geometry_over_n_v(
             n_h, n_l, n_v, v_h
         ) / 4
+    else:
+        v_h = max(float(half @ view), 1e-300)
+        distribution = ggx_distribution(n_h, specular_roughness)
+        s = np.pi * distribution * reflectance(v_h, ior) * _smith_over_n_v(
+            n_l, n_v, specular_roughness) / 4
     return np.where(lit, d, 0.0), np.where(lit, s, 0.0)
 
 
@@ -196,6 +225,15 @@ def _geometry_over_n_v(n_h, n_l, n_v, v_h):
     masking = 2 * np.maximum(n_h, 0.0) / v_h
     geometry = np.minimum(np.minimum(1.0, masking * n_v), masking * n_l)
     return np.where(n_v > 0, geometry / np.where(n_v > 0, n_v, 1.0), masking)
+
+
+def _smith_over_n_v(n_l, n_v, roughness: float):
+    """`G / n_v` for Smith's GGX `G = G1(n_l) G1(n_v)`: `G1(n_v) / n_v` is written
+    out, finite at the silhouette (its limit there is `2 / m`)."""
+    c = np.clip(n_v, 0.0, 1.0)
+    m2 = roughness * roughness
+    masking_over_n_v = 2 / (c + np.sqrt(m2 + (1 - m2) * c * c))
+    return smith_ggx_masking(n_l, roughness) * masking_over_n_v
 
 
 def _check_models(diffuse_model, specular_model, fresnel):

@@ -21,6 +21,17 @@ robust error is the cluster sandwich `H⁻¹ (Σ_g g_g g_gᵀ) H⁻¹` over squa
 image (`g_g` the tile's share of the profiled gradient `Jᵀr`, `H` the profiled
 Gauss-Newton matrix): equivalently the delete-one-tile jackknife of `log alpha`. With
 white noise it agrees with the classical one; `alpha_stderr` is the larger of the two.
+
+**Misfit of the geometry or of the lobe's shape.** The robust error is large under
+two kinds of misfit that `converged` must tell apart. A wrong sphere or light makes
+`alpha` hang on the geometry: not converged. A highlight of another shape (a
+microfacet lobe fitted with Blinn) makes the tiles near the peak and on the tails
+support different exponents, yet the best-fitting `alpha` is well determined. So a
+fit that is precise by the classical error but not by the robust one asks which
+misfit it is (`geometry_check`): the part of the residual that a change of the
+sphere and light would explain, and its own cluster sandwich for `log alpha`. When
+the geometry accounts for at most half of the robust error, the misfit is the
+lobe's (or the diffuse term's), and precision is judged by the classical error.
 """
 
 import jax
@@ -30,6 +41,7 @@ import optimistix as optx
 from .._vectors import tiny
 from ..rendering import Material
 from .evaluation import evaluate, features
+from .geometry_check import geometry_explained
 from .pixels import CLUSTERS
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
@@ -50,6 +62,12 @@ ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the i
 # level: the σ of an 8-bit file's rounding, and about what a sphere found from its
 # outline (a few hundredths of a pixel off) lets a right model match.
 RESOLUTION = 1e-3
+# The largest share of the robust error of alpha that the geometry may explain for a
+# fit to be judged precise by the classical error. A wrong sphere or light explains
+# about all of it (a share near 1); a lobe of another shape over the right geometry
+# a third or less, the part where the geometry absorbs some of a diffuse term's
+# misfit (a Fresnel-weighted diffuse makes the sphere look a little smaller).
+GEOMETRY_SHARE = 0.5
 _CLIP_ROUNDS = 4  # rounds of 3σ clipping of the squared second differences
 _CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
@@ -165,7 +183,18 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     precise = 3 * alpha_se <= PRECISION * alpha
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
-    converged = converged & identifiable & precise & resolved
+    converged = converged & identifiable & resolved
+    if robust:
+        # Only a fit that the robust error alone keeps from converging asks whether
+        # its misfit is the geometry's (the check costs a pass over the pixels).
+        white_precise = 3 * alpha * free_se[0] <= PRECISION * alpha
+        asks = converged & white_precise & ~precise
+        share = GEOMETRY_SHARE * jnp.sqrt(jnp.maximum(robust_var, 0))
+        lobe_misfit = asks & jax.lax.cond(
+            asks, lambda: _geometry_stderr(problem, e, f, params[:n], colours)
+            <= share, lambda: jnp.array(False))
+        precise = precise | lobe_misfit
+    converged = converged & precise
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
     stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
     rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
@@ -173,6 +202,15 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     adequate = misfit <= ADEQUATE_MISFIT
     return (material, stderr, light(problem, offset), rms, pixels, identifiable,
             converged, noise, misfit, adequate)
+
+
+def _geometry_stderr(problem: Problem, e, f, theta, colours):
+    """The cluster sandwich standard error of `log alpha` from the part of the
+    residual that freeing the sphere and the light would explain
+    (`geometry_check.geometry_explained`)."""
+    _, explained = geometry_explained(problem, theta, colours)
+    variance = _robust_variance(problem, e, f, colours, explained)[0, 0]
+    return jnp.sqrt(jnp.maximum(variance, 0))
 
 
 def _residual_rows(problem: Problem, colours, f) -> list:
