@@ -28,10 +28,15 @@ two kinds of misfit that `converged` must tell apart. A wrong sphere or light ma
 microfacet lobe fitted with Blinn) makes the tiles near the peak and on the tails
 support different exponents, yet the best-fitting `alpha` is well determined. So a
 fit that is precise by the classical error but not by the robust one asks which
-misfit it is (`geometry_check`): the part of the residual that a change of the
-sphere and light would explain, and its own cluster sandwich for `log alpha`. When
-the geometry accounts for at most half of the robust error, the misfit is the
-lobe's (or the diffuse term's), and precision is judged by the classical error.
+misfit it is (`geometry_check`): one Gauss-Newton step with the sphere and the
+light also free, and the part of the residual that step explains. The misfit is
+the lobe's (or the diffuse term's), and precision is judged by the classical
+error, when the step moves `alpha` by less than the precision asked and the
+explained part accounts for at most half of the robust error (its own cluster
+sandwich). The step alone misses a sphere moved sideways: that shifts the
+highlight, which to first order leaves `alpha` where it is (the residual is odd
+about the peak, `alpha`'s derivative even), but the tiles on either side then
+support different exponents, which the sandwich of the explained part sees.
 """
 
 import jax
@@ -62,12 +67,17 @@ ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the i
 # level: the σ of an 8-bit file's rounding, and about what a sphere found from its
 # outline (a few hundredths of a pixel off) lets a right model match.
 RESOLUTION = 1e-3
-# The largest share of the robust error of alpha that the geometry may explain for a
-# fit to be judged precise by the classical error. A wrong sphere or light explains
-# about all of it (a share near 1); a lobe of another shape over the right geometry
-# a third or less, the part where the geometry absorbs some of a diffuse term's
-# misfit (a Fresnel-weighted diffuse makes the sphere look a little smaller).
+# For a fit to be judged precise by the classical error (see the module's docstring),
+# the largest share of alpha's robust error that the geometry may explain: a wrong
+# sphere or light explains about all of it (a share near 1 or above); a lobe of
+# another shape over the right geometry a third or less, the part where the
+# geometry takes up some of a diffuse term's misfit (a Fresnel-weighted diffuse
+# makes the sphere look a little smaller).
 GEOMETRY_SHARE = 0.5
+# And the largest change of log alpha the step with the geometry free may make: no
+# more than the precision a converged fit claims. A light 10° off that a broad
+# lobe makes up for moves it by tens of percent.
+GEOMETRY_STEP = PRECISION
 _CLIP_ROUNDS = 4  # rounds of 3σ clipping of the squared second differences
 _CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
@@ -189,10 +199,10 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         # its misfit is the geometry's (the check costs a pass over the pixels).
         white_precise = 3 * alpha * free_se[0] <= PRECISION * alpha
         asks = converged & white_precise & ~precise
-        share = GEOMETRY_SHARE * jnp.sqrt(jnp.maximum(robust_var, 0))
+        robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
         lobe_misfit = asks & jax.lax.cond(
-            asks, lambda: _geometry_stderr(problem, e, f, params[:n], colours)
-            <= share, lambda: jnp.array(False))
+            asks, lambda: _lobe_misfit(problem, e, f, params[:n], colours, robust_se),
+            lambda: jnp.array(False))
         precise = precise | lobe_misfit
     converged = converged & precise
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
@@ -204,11 +214,20 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
             converged, noise, misfit, adequate)
 
 
-def _geometry_stderr(problem: Problem, e, f, theta, colours):
-    """The cluster sandwich standard error of `log alpha` from the part of the
-    residual that freeing the sphere and the light would explain
-    (`geometry_check.geometry_explained`)."""
-    _, explained = geometry_explained(problem, theta, colours)
+def _lobe_misfit(problem: Problem, e, f, theta, colours, robust_se):
+    """Whether the misfit behind the robust error `robust_se` of `log alpha` is
+    not the geometry's: the step with the sphere and light free moves `log alpha`
+    by less than `GEOMETRY_STEP`, and the residual it explains gives `log alpha` a
+    cluster sandwich error of at most `GEOMETRY_SHARE` of `robust_se`."""
+    step, explained = geometry_explained(problem, theta, colours)
+    return ((jnp.abs(step[0]) < GEOMETRY_STEP)
+            & (_geometry_stderr(problem, e, f, colours, explained)
+               <= GEOMETRY_SHARE * robust_se))
+
+
+def _geometry_stderr(problem: Problem, e, f, colours, explained):
+    """The cluster sandwich standard error of `log alpha` from the `explained` part
+    of the residual (per channel, as `_residual_rows` gives the whole)."""
     variance = _robust_variance(problem, e, f, colours, explained)[0, 0]
     return jnp.sqrt(jnp.maximum(variance, 0))
 

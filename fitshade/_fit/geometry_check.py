@@ -11,13 +11,15 @@ stationary point, which the assessment checks apart), so `J·step` is the
 projection of the residual on the geometry's directions, with the fit's own
 directions projected out: the part of the misfit a change of geometry explains.
 
-The step's own change of `log alpha` is no test: a sphere moved sideways shifts
+Two things come of it (`assessment` judges them): the step's change of `log
+alpha`, how far `alpha` would move if the geometry were fitted too, and the
+explained residual. The change alone misses a sphere moved sideways: that shifts
 the highlight, which to first order leaves `alpha` where it is (the residual is
 odd about the peak, the lobe's derivative in `alpha` even), although the fitted
-`alpha` is far off. What the explained part does to `alpha` is measured instead
-by its cluster sandwich (`assessment`): odd about the peak, it makes the tiles on
-either side support different exponents. With the right geometry the explained
-part is small, or lies where the diffuse term misfits, away from the highlight.
+`alpha` is far off; but the tiles on either side of the peak then support
+different exponents, which the explained residual's cluster sandwich sees. With
+the right geometry the explained part is small, or lies where the diffuse term
+misfits rather than on the highlight.
 
 The normals of a moved sphere follow from the fit's own sub-sample normals: a
 sample at `(n_x, n_y)` radii from the centre is at `((n_x − u_x)/ρ, (n_y −
@@ -122,7 +124,7 @@ def _bases(problem: Problem, psi: Array) -> tuple[Array, Array]:
     log_alpha, sphere = psi[0], psi[n: n + SPHERE_COUNT]
     offset = psi[1:3] if problem.free.light else psi[n + SPHERE_COUNT:]
     to_light = normalise(problem.light0 + offset @ problem.tangents)
-    normal = _moved(problem.normal, sphere)
+    normal = moved_normals(problem.normal, sphere)
     dtype = normal.dtype
     view = jnp.array([0.0, 0.0, 1.0], dtype)
     cos_light = dot(normal, to_light)
@@ -133,7 +135,7 @@ def _bases(problem: Problem, psi: Array) -> tuple[Array, Array]:
     return mean_samples(jnp.maximum(cos_light, 0)), mean_samples(lobe)
 
 
-def _moved(normal: Array, sphere: Array) -> Array:
+def moved_normals(normal: Array, sphere: Array) -> Array:
     """The normals `(S, P, 3)` of the same sample points on a sphere whose centre is
     moved by `sphere[:2]` radii (eye space, y up) and whose radius is scaled by
     `exp(sphere[2])`."""
