@@ -19,7 +19,7 @@ from .pixel_filter import pixel_mean
 from .reference import _check_image, _colour, _surface, _unit
 
 _DIFFUSE_MODELS = ("lambert", "oren-nayar", "fresnel-lambert")
-_SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann", "ggx")
+_SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann", "trowbridge-reitz")
 _FRESNELS = ("schlick", "exact")
 
 
@@ -62,7 +62,7 @@ def render_foreign(
       distribution `D(c) = exp(−tan²θh / m²) / (π m² c⁴)` (normalised:
       `∫ D(N·H) (N·H) dω_H = 1`) and the V-cavity geometry term
       `G = min(1, 2 (N·H) n_v / (V·H), 2 (N·H) n_l / (V·H))` of Cook and Torrance.
-    - `"ggx"`: the same microfacet form with the GGX (Trowbridge-Reitz)
+    - `"trowbridge-reitz"` (GGX): the same microfacet form with the GGX
       distribution `D(c) = m² / (π (c² (m² − 1) + 1)²)` (normalised as Beckmann's)
       and Smith's separable masking-shadowing for it, `G = G1(n_l) G1(n_v)`,
       `G1(c) = 2c / (c + √(m² + (1 − m²) c²))` (Walter et al. 2007). Its tails
@@ -78,7 +78,8 @@ def render_foreign(
     - `diffuse`, `specular`: kd and ks, a number (grey) or (r, g, b). `specular=0`
       (the default) or `specular_model="none"` gives a sphere with no highlight.
     - `diffuse_model`: `"lambert"`, `"oren-nayar"` or `"fresnel-lambert"`.
-    - `specular_model`: `"none"`, `"phong"`, `"blinn"`, `"beckmann"` or `"ggx"`.
+    - `specular_model`: `"none"`, `"phong"`, `"blinn"`, `"beckmann"` or
+      `"trowbridge-reitz"`.
     - `diffuse_roughness`: Oren-Nayar's σ in radians, ≥ 0 (about 0.3 is chalky).
     - `specular_roughness`: the microfacet roughness m, > 0: Beckmann's RMS slope,
       GGX's width (Mitsuba's and most renderers' `alpha` for both).

@@ -30,7 +30,8 @@ def _sixteen_bit(linear):
 def ggx_image():
     return _sixteen_bit(ds.render_foreign(
         SIZE, SIZE, sphere=SPHERE, diffuse=DIFFUSE, specular=0.3,
-        specular_model="ggx", specular_roughness=0.15, ambient=0.02, light=LIGHT))
+        specular_model="trowbridge-reitz", specular_roughness=0.15, ambient=0.02,
+        light=LIGHT))
 
 
 def _fit(image, sphere=SPHERE, light=LIGHT, model=fs.Blinn(), **options):
