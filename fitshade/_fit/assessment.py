@@ -4,7 +4,8 @@
 The solver's own success flag is not enough: optimistix reports success on an image
 without a highlight, with `alpha` left where it started. Everything here comes from
 one evaluation at the solution, one pass over the residual and one pass with another
-pixel sampling.
+pixel sampling (and, for a fit that only the robust error keeps from converging,
+one pass with the geometry free).
 
 **Noise.** The image's noise is measured on the residual, not on the image: second
 differences of horizontally neighbouring residuals (3σ-clipped) cancel whatever
@@ -69,10 +70,10 @@ ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the i
 RESOLUTION = 1e-3
 # For a fit to be judged precise by the classical error (see the module's docstring),
 # the largest share of alpha's robust error that the geometry may explain: a wrong
-# sphere or light explains about all of it (a share near 1 or above); a lobe of
-# another shape over the right geometry a third or less, the part where the
-# geometry takes up some of a diffuse term's misfit (a Fresnel-weighted diffuse
-# makes the sphere look a little smaller).
+# sphere or light explains about all of it (a share near 1 or above); a long-tailed
+# lobe over the right geometry leaves most of it unexplained, the geometry taking
+# up only some of a diffuse term's misfit (a Fresnel-weighted diffuse makes the
+# sphere look a little smaller). Halfway between the two.
 GEOMETRY_SHARE = 0.5
 # And the largest change of log alpha the step with the geometry free may make: no
 # more than the precision a converged fit claims. A light 10° off that a broad
