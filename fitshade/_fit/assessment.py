@@ -201,9 +201,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         white_precise = 3 * alpha * free_se[0] <= PRECISION * alpha
         asks = converged & white_precise & ~precise
         robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
-        lobe_misfit = asks & jax.lax.cond(
-            asks, lambda: _lobe_misfit(problem, e, f, params[:n], colours, robust_se),
-            lambda: jnp.array(False))
+        lobe_misfit = asks & _only_if(asks, lambda: _lobe_misfit(
+            problem, e, f, params[:n], colours, robust_se))
         precise = precise | lobe_misfit
     converged = converged & precise
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
@@ -213,6 +212,17 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     adequate = misfit <= ADEQUATE_MISFIT
     return (material, stderr, light(problem, offset), rms, pixels, identifiable,
             converged, noise, misfit, adequate)
+
+
+def _only_if(asks, compute):
+    """`compute()` (a boolean) where `asks`, else False: a loop that runs at most
+    once. Under `vmap` (`fit_batch`) a `cond` computes both branches for every
+    image; the loop runs only while some image of the batch asks."""
+    def once(carry):
+        return jnp.zeros_like(asks), compute()
+
+    return jax.lax.while_loop(lambda carry: carry[0], once,
+                              (asks, jnp.zeros_like(asks)))[1]
 
 
 def _lobe_misfit(problem: Problem, e, f, theta, colours, robust_se):
