@@ -36,7 +36,7 @@ from ._fit.residual import (
 from ._fit.start import start
 from .models import AbstractSpecular
 from .rendering import Material
-from .scene import Directional, Pinhole, Scene
+from .scene import Directional, Orthographic, Pinhole, Scene
 from .solvers import TolerantDogleg
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
@@ -159,7 +159,7 @@ def default_solver() -> optx.AbstractLeastSquaresSolver:
 
 def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, sampling, model, free,
-    separable, solver, max_steps, robust=True,
+    separable, solver, max_steps, robust=True, geometry_check=False,
 ) -> FitResult:
     pixels = _pixels.gather(image, exclude, geometry)
     problem = make_problem(pixels, geometry, light0, init_colours, model,
@@ -192,21 +192,23 @@ def _solve(
     supersample, known = sampling[0], sampling[1] > 0
     (material, stderr, light, rms, pixels, identifiable, converged, noise, misfit,
      adequate) = assess(problem, params, result, at_solution, known, robust,
-                        geometry.tiles)
+                        geometry.tiles, geometry_check)
     return FitResult(material, stderr, light, rms, pixels, steps, result,
                      identifiable, converged, noise, misfit, adequate, supersample)
 
 
 def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
                  sampling, solver_arrays, model, free, separable, solver_rest,
-                 max_steps, robust):
+                 max_steps, robust, geometry_check):
     solver = eqx.combine(solver_arrays, solver_rest)
     return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                  sampling, model, free, separable, solver, max_steps, robust)
+                  sampling, model, free, separable, solver, max_steps, robust,
+                  geometry_check)
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
-                 sampling, model, free, separable, solver, max_steps, robust):
+                 sampling, model, free, separable, solver, max_steps, robust,
+                 geometry_check=False):
     """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
     group in turn, as one stack `(G * size, ...)`: a vmapped solver loop runs until
     its slowest image is done, so small groups waste fewer steps than one vmap over
@@ -214,7 +216,8 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
     # Closures keep the scene and the solver unbatched.
     def solve_one(image, exclude):
         return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                      sampling, model, free, separable, solver, max_steps, robust)
+                      sampling, model, free, separable, solver, max_steps, robust,
+                      geometry_check)
 
     if excludes is None:
         def solve_group(images):
@@ -229,16 +232,18 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
 
 def _solve_stack_split(groups, excludes, geometry, light0, init_colours, init_alpha,
                        sampling, solver_arrays, model, free, separable, solver_rest,
-                       max_steps, robust):
+                       max_steps, robust, geometry_check):
     solver = eqx.combine(solver_arrays, solver_rest)
     return _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
-                        sampling, model, free, separable, solver, max_steps, robust)
+                        sampling, model, free, separable, solver, max_steps, robust,
+                        geometry_check)
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-_STATIC = (8, 9, 10, 11, 12, 13)  # model, free, separable, solver, max_steps, robust
+# model, free, separable, solver, max_steps, robust (and geometry_check for `fit`)
+_STATIC = (8, 9, 10, 11, 12, 13, 14)
 
 
 def compiler_options() -> dict:
@@ -467,13 +472,23 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
                                 free.light or every_row_lit)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
+    checked = robust and _geometry_checked(scene)
     if _exported.enabled():
         return _exported.solve(_solve, _result_template(), arrays,
-                               (model, free, separable, solver, max_steps, robust),
+                               (model, free, separable, solver, max_steps, robust,
+                                checked),
                                compiler_options())
     solver_arrays, solver_rest = _split(solver)
     return _compiled(_solve_split)(*arrays, solver_arrays, model, free, separable,
-                                   solver_rest, max_steps, robust)
+                                   solver_rest, max_steps, robust, checked)
+
+
+def _geometry_checked(scene: Scene) -> bool:
+    """Whether a fit that only the robust error keeps from converging may ask if
+    its misfit is the geometry's: the check moves an orthographic sphere under a
+    directional light."""
+    return isinstance(scene.camera, Orthographic) and isinstance(scene.light,
+                                                                 Directional)
 
 
 def fit_batch(
@@ -508,6 +523,7 @@ def fit_batch(
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
     supersample, sampling = _sampling(images, scene, supersample,
                                       batched=True)
+    given = dict(images=images, excludes=excludes, solver=solver, init=init)
     batch = images.shape[0]
     devices = jax.local_devices()
     groups, size = _grouping(batch, len(devices))
@@ -520,16 +536,50 @@ def fit_batch(
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     robust = _robust(uncertainty)
     arrays = (images, excludes, geometry, light0, colours, init_alpha, sampling)
+    # The geometry check stays out of the vmapped program (both branches of its
+    # `cond` would run for every image); the images that may ask it are fitted
+    # one by one below.
     if _exported.enabled() and len(devices) == 1:
         result = _exported.solve(_solve_stack, _result_template(), arrays,
-                                 (model, free, separable, solver, max_steps, robust),
+                                 (model, free, separable, solver, max_steps, robust,
+                                  False),
                                  compiler_options())
     else:
         solver_arrays, solver_rest = _split(solver)
         result = _compiled(_solve_stack_split)(*arrays, solver_arrays, model, free,
                                                separable, solver_rest, max_steps,
-                                               robust)
-    return result if groups * size == batch else _first(result, batch)
+                                               robust, False)
+    result = result if groups * size == batch else _first(result, batch)
+    if not (robust and _geometry_checked(scene)):
+        return result
+    return _checked_one_by_one(result, scene, model, given, free=free,
+                               separable=separable, max_steps=max_steps,
+                               sampling=(supersample, sampling))
+
+
+def _checked_one_by_one(result: FitResult, scene, model, given, **options
+                        ) -> FitResult:
+    """`result` with the images that may ask the geometry check (identifiable, not
+    converged) fitted again by `fit`'s own program, which runs it: each image's
+    answer is then `fit`'s."""
+    asks = np.flatnonzero(np.asarray(result.identifiable)
+                          & ~np.asarray(result.converged))
+    if asks.size == 0:
+        return result
+    images, excludes = given["images"], given["excludes"]
+    host = jax.tree_util.tree_map(np.array, result)
+    for i in asks:
+        single = _fit(images[i], scene, model, solver=given["solver"],
+                      init=given["init"],
+                      exclude=None if excludes is None else excludes[i], **options)
+        host = jax.tree_util.tree_map(
+            lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
+    return jax.device_put(host)
+
+
+def _set(whole: np.ndarray, index: int, value: np.ndarray) -> np.ndarray:
+    whole[index] = value
+    return whole
 
 
 # Images per vmapped solve in `fit_batch`: a vmapped solver loop runs to its group's

@@ -4,7 +4,8 @@
 The solver's own success flag is not enough: optimistix reports success on an image
 without a highlight, with `alpha` left where it started. Everything here comes from
 one evaluation at the solution, one pass over the residual and one pass with another
-pixel sampling.
+pixel sampling (and, for a fit that only the robust error keeps from converging,
+one pass with the geometry free).
 
 **Noise.** The image's noise is measured on the residual, not on the image: second
 differences of horizontally neighbouring residuals (3σ-clipped) cancel whatever
@@ -21,6 +22,22 @@ robust error is the cluster sandwich `H⁻¹ (Σ_g g_g g_gᵀ) H⁻¹` over squa
 image (`g_g` the tile's share of the profiled gradient `Jᵀr`, `H` the profiled
 Gauss-Newton matrix): equivalently the delete-one-tile jackknife of `log alpha`. With
 white noise it agrees with the classical one; `alpha_stderr` is the larger of the two.
+
+**Misfit of the geometry or of the lobe's shape.** The robust error is large under
+two kinds of misfit that `converged` must tell apart. A wrong sphere or light makes
+`alpha` hang on the geometry: not converged. A highlight of another shape (a
+microfacet lobe fitted with Blinn) makes the tiles near the peak and on the tails
+support different exponents, yet the best-fitting `alpha` is well determined. So a
+fit that is precise by the classical error but not by the robust one asks which
+misfit it is (`geometry_check`): one Gauss-Newton step with the sphere and the
+light also free, and the part of the residual that step explains. The misfit is
+the lobe's (or the diffuse term's), and precision is judged by the classical
+error, when the step moves `alpha` by less than the precision asked and the
+explained part accounts for at most half of the robust error (its own cluster
+sandwich). The step alone misses a sphere moved sideways: that shifts the
+highlight, which to first order leaves `alpha` where it is (the residual is odd
+about the peak, `alpha`'s derivative even), but the tiles on either side then
+support different exponents, which the sandwich of the explained part sees.
 """
 
 import jax
@@ -30,6 +47,7 @@ import optimistix as optx
 from .._vectors import tiny
 from ..rendering import Material
 from .evaluation import evaluate, features
+from .geometry_check import geometry_explained
 from .pixels import Tiles
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
@@ -51,12 +69,24 @@ ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the i
 # level: the σ of an 8-bit file's rounding, and about what a sphere found from its
 # outline (a few hundredths of a pixel off) lets a right model match.
 RESOLUTION = 1e-3
+# For a fit to be judged precise by the classical error (see the module's docstring),
+# the largest share of alpha's robust error that the geometry may explain: a wrong
+# sphere or light explains about all of it (a share near 1 or above); a long-tailed
+# lobe over the right geometry leaves most of it unexplained, the geometry taking
+# up only some of a diffuse term's misfit (a Fresnel-weighted diffuse makes the
+# sphere look a little smaller). Halfway between the two.
+GEOMETRY_SHARE = 0.5
+# And the largest change of log alpha the step with the geometry free may make: no
+# more than the precision a converged fit claims. A light 10° off that a broad
+# lobe makes up for moves it by tens of percent.
+GEOMETRY_STEP = PRECISION
 _CLIP_ROUNDS = 4  # rounds of 3σ clipping of the squared second differences
 _CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
-           sampling_known=False, robust=True, tiles: Tiles | None = None):
+           sampling_known=False, robust=True, tiles: Tiles | None = None,
+           geometry_check=False):
     """`(material, stderr, light, rms, pixels, identifiable, converged, noise,
     misfit, adequate)`.
 
@@ -64,7 +94,10 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
     sampling is the fit's (given, or found from the image), so `alpha` cannot hang
     on it. `robust`: also the cluster sandwich error (else the classical alone),
-    over the image tiles `tiles` (`Geometry.tiles`).
+    over the image tiles `tiles` (`Geometry.tiles`). `geometry_check`: a fit that
+    only the robust error keeps from converging asks whether its misfit is the
+    geometry's (`geometry_check`; exact for the orthographic camera and a
+    directional light, the geometry it moves).
 
     The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
     the light offsets, the free colours), whatever the solver saw: its colour block is
@@ -168,7 +201,17 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     precise = 3 * alpha_se <= PRECISION * alpha
     finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     converged = (solver_result == optx.RESULTS.successful) & finite & stationary
-    converged = converged & identifiable & precise & resolved
+    converged = converged & identifiable & resolved
+    if robust and geometry_check:
+        # Only a fit that the robust error alone keeps from converging asks whether
+        # its misfit is the geometry's (the check costs a pass over the pixels).
+        white_precise = 3 * alpha * free_se[0] <= PRECISION * alpha
+        asks = converged & white_precise & ~precise
+        robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
+        lobe_misfit = asks & _only_if(asks, lambda: _lobe_misfit(
+            problem, e, f, params[:n], colours, robust_se, tiles))
+        precise = precise | lobe_misfit
+    converged = converged & precise
     material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
     stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
     rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
@@ -176,6 +219,31 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     adequate = misfit <= ADEQUATE_MISFIT
     return (material, stderr, light(problem, offset), rms, pixels, identifiable,
             converged, noise, misfit, adequate)
+
+
+def _only_if(asks, compute):
+    """`compute()` (a boolean) where `asks`, else False. (`fit_batch` leaves the
+    check out of its vmapped program, where both branches would run, and fits
+    the images that ask one by one.)"""
+    return jax.lax.cond(asks, compute, lambda: jnp.zeros_like(asks))
+
+
+def _lobe_misfit(problem: Problem, e, f, theta, colours, robust_se, tiles):
+    """Whether the misfit behind the robust error `robust_se` of `log alpha` is
+    not the geometry's: the step with the sphere and light free moves `log alpha`
+    by less than `GEOMETRY_STEP`, and the residual it explains gives `log alpha` a
+    cluster sandwich error of at most `GEOMETRY_SHARE` of `robust_se`."""
+    step, explained = geometry_explained(problem, theta, colours)
+    return ((jnp.abs(step[0]) < GEOMETRY_STEP)
+            & (_geometry_stderr(problem, e, f, colours, explained, tiles)
+               <= GEOMETRY_SHARE * robust_se))
+
+
+def _geometry_stderr(problem: Problem, e, f, colours, explained, tiles):
+    """The cluster sandwich standard error of `log alpha` from the `explained` part
+    of the residual (per channel, as `_residual_rows` gives the whole)."""
+    variance = _robust_variance(problem, e, f, colours, explained, tiles)[0, 0]
+    return jnp.sqrt(jnp.maximum(variance, 0))
 
 
 def _residual_rows(problem: Problem, colours, f) -> list:
