@@ -84,6 +84,23 @@ def test_ggx_highlight_is_converged_identifiable_and_not_adequate(ggx_image):
     assert 80 < float(result.material.alpha) < 130
 
 
+def test_fit_batch_gives_each_image_the_checked_answer_of_fit(ggx_image):
+    # The batched program leaves the check out; the images that may ask it are
+    # fitted one by one, so a batch mixing a GGX highlight (converged only through
+    # the check) and a wrong radius (not converged) has fit's flags and alphas.
+    wrong = (SPHERE[0], SPHERE[1], 0.95 * SPHERE[2])
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    small = fs.Scene(SIZE, SIZE, fs.Sphere(*wrong), light=fs.Directional(LIGHT))
+    for scene_, sphere in ((scene, SPHERE), (small, wrong)):
+        batch = fs.fit_batch(np.stack([ggx_image, ggx_image]), scene_, fs.Blinn(),
+                             supersample=1)
+        alone = _fit(ggx_image, sphere=sphere)
+        assert np.all(np.asarray(batch.converged) == bool(alone.converged))
+        np.testing.assert_allclose(np.asarray(batch.material.alpha),
+                                   float(alone.material.alpha), rtol=1e-5)
+    assert bool(_fit(ggx_image).converged)
+
+
 def test_ggx_highlight_with_a_free_light_is_converged(ggx_image):
     scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE),
                      light=fs.Directional((0.33, 0.37, 1.0)))
