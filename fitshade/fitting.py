@@ -116,12 +116,14 @@ class FitResult(eqx.Module):
     - `converged`: the solver succeeded; the solution is a stationary point (a last
       Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
       precise (three standard errors within 5 %, the standard error robust to a
-      misfit that is correlated over the sphere); and, unless the pixel sampling
-      was given or found from the image, it does not hang on it (another sampling of
-      each pixel would move it by < 2.5 %: a highlight a few pixels wide fails
-      this, see `supersample`). The solver's own
-      success flag is not enough: optimistix reports success on an image without a
-      highlight, with `alpha` left where it started.
+      misfit that is correlated over the sphere — or the classical one where
+      that misfit is not the geometry's: a highlight of another shape over the
+      right sphere and light, see `fitshade._fit.assessment`); and, unless the
+      pixel sampling was given or found from the image, it does not hang on it
+      (another sampling of each pixel would move it by < 2.5 %: a highlight a few
+      pixels wide fails this, see `supersample`). The solver's own success flag is
+      not enough: optimistix reports success on an image without a highlight, with
+      `alpha` left where it started.
     """
 
     material: Material

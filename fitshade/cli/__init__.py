@@ -8,7 +8,9 @@ ran but did not converge (or whose exponent the image does not determine) gives 
 
 Modules, one job each: `arguments` (argument types), `parser` (options and help),
 `errors` (one-line errors, exit codes), `jax_setup` (JAX and its caches),
-`prepare` (an image read and made ready to fit), `fit`, `render`, `convert`, `demo`
+`inputs` (files, folders and lists of them), `pipeline` (images read in threads,
+handed on in order), `prepare` (an image read and made ready to fit), `reduce`
+(photo-sized images binned), `fit`, `render`, `convert`, `demo`
 (the commands), `records` (JSON records and the text summary), `output` (stdout
 and atomic files), `progress` (the progress bar).
 """

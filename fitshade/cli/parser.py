@@ -191,7 +191,8 @@ file (whatever --json says).
 flags: identifiable: the image determines alpha (a highlight stands above the
 noise); converged: alpha can be trusted (the solver settled, 3 standard errors
 within 5 %, the standard error robust to a misfit that is correlated over the
-sphere, and alpha does not hang on an unknown pixel sampling); adequate: the
+sphere unless that misfit is a lobe of another shape rather than the sphere's
+or the light's, and alpha does not hang on an unknown pixel sampling); adequate: the
 model explains the image to within its noise (misfit <= 1.5; fitting Blinn to a
 Phong image is an approximation on purpose, so it does not change the exit
 status). A wrong --sphere or --light shows as a large misfit and a large
