@@ -155,7 +155,7 @@ kd times the light colour, ambient is the ambient radiance.
 Inputs: PNG (8 or 16 bit, read at full precision; greyscale as grey RGB),
 OpenEXR (linear float), and JPEG, TIFF, WebP and BMP. With --colorspace auto a
 PNG's sRGB or gAMA chunk decides (gAMA 1.0 means linear, no chunk means sRGB);
-OpenEXR is linear, the other formats sRGB. An alpha channel
+OpenEXR and float TIFF are linear, other integer files sRGB. An alpha channel
 is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped at
 the top code value (any channel) and pixels on the sphere's outline do not either.
 The sphere must lie wholly inside the image, on a uniform background.
