@@ -264,8 +264,9 @@ def test_bad_arguments():
                            camera=fs.Perspective(4.0))
     with pytest.raises(ValueError, match="Pinhole"):
         select(image, perspective)
+    # The other tests' sampling, so that the candidates' compiled code is shared.
     with pytest.raises(ValueError, match="pixels"):
-        select(image, scene, exclude=np.ones((SIZE, SIZE), bool))
+        select(image, scene, exclude=np.ones((SIZE, SIZE), bool), supersample=K)
 
 
 def test_every_candidate_is_the_fit_of_its_model_and_free():
