@@ -19,16 +19,8 @@ import sys
 # Prints `first_s steady_s`.
 CHILD = r"""
 import statistics, time
-import jax, jax.numpy as jnp
-import fitshade as fs
-from fitshade.bench import cases, headline
-case = headline.HEADLINE
-image, exclude = cases.target(case)
-image = jax.device_put(jnp.asarray(image, jnp.float32))
-exclude = jax.device_put(jnp.asarray(exclude))
-scene, model = cases.scene(case), cases.model(case.model)
-def fit():
-    return jax.block_until_ready(fs.fit(image, scene, model, exclude=exclude))
+from fitshade.bench import headline
+fit = headline.headline_fit()
 start = time.perf_counter(); fit(); first = time.perf_counter() - start
 times = []
 for _ in range(200):

@@ -13,35 +13,23 @@ the assessment at the end) plus that step.
 import statistics
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-import fitshade as fs
-from fitshade.bench import cases, headline
+from fitshade.bench import headline
 
 ROUNDS, PER_ROUND = 15, 10
 STEPS = (1, 2, 3, 256)
 
 
 def main():
-    case = headline.HEADLINE
-    image, exclude = cases.target(case)
-    image = jax.device_put(jnp.asarray(image, jnp.float32))
-    exclude = jax.device_put(jnp.asarray(exclude))
-    scene, model = cases.scene(case), cases.model(case.model)
-
-    def fit(max_steps):
-        return jax.block_until_ready(
-            fs.fit(image, scene, model, exclude=exclude, max_steps=max_steps))
-
-    steps_taken = {k: int(fit(k).steps) for k in STEPS}  # compiles each
+    fit = headline.headline_fit()
+    steps_taken = {k: int(fit(max_steps=k).steps) for k in STEPS}  # compiles each
     times = {k: [] for k in STEPS}
     for _ in range(ROUNDS):
         for k in STEPS:
             for _ in range(PER_ROUND):
                 start = time.perf_counter()
-                fit(k)
+                fit(max_steps=k)
                 times[k].append(time.perf_counter() - start)
     median = {k: 1e3 * statistics.median(v) for k, v in times.items()}
     for k in STEPS:

@@ -28,22 +28,9 @@ ROUNDS, PER_ROUND = 15, 20
 
 def _fit_function():
     """The headline fit as a function of nothing, compiled (the first call)."""
-    import jax
-    import jax.numpy as jnp
+    from fitshade.bench import headline
 
-    import fitshade as fs
-    from fitshade.bench import cases, headline
-
-    case = headline.HEADLINE
-    image, exclude = cases.target(case)
-    image = jax.device_put(jnp.asarray(image, jnp.float32))
-    exclude = jax.device_put(jnp.asarray(exclude))
-    scene, model = cases.scene(case), cases.model(case.model)
-
-    def fit():
-        return jax.block_until_ready(fs.fit(image, scene, model, exclude=exclude))
-
-    return fit
+    return headline.headline_fit()
 
 
 def _times(fit, count: int) -> list[float]:

@@ -199,15 +199,6 @@ def _solve(
                      identifiable, converged, noise, misfit, adequate, supersample)
 
 
-def _solve_split(image, exclude, geometry, light0, init_colours, init_alpha,
-                 sampling, solver_arrays, model, free, separable, solver_rest,
-                 max_steps, robust, geometry_check):
-    solver = eqx.combine(solver_arrays, solver_rest)
-    return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                  sampling, model, free, separable, solver, max_steps, robust,
-                  geometry_check)
-
-
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
                  sampling, model, free, separable, solver, max_steps, robust,
                  geometry_check=False):
@@ -232,19 +223,25 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
         lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), result)
 
 
-def _solve_stack_split(groups, excludes, geometry, light0, init_colours, init_alpha,
-                       sampling, solver_arrays, model, free, separable, solver_rest,
-                       max_steps, robust, geometry_check):
-    solver = eqx.combine(solver_arrays, solver_rest)
-    return _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
-                        sampling, model, free, separable, solver, max_steps, robust,
-                        geometry_check)
+@functools.cache
+def _split_solver(solve):
+    """`solve` (`_solve` or `_solve_stack`) taking its solver as two arguments, its
+    arrays (traced) and the rest (static), for `jax.jit`."""
+    def split(images, excludes, geometry, light0, init_colours, init_alpha, sampling,
+              solver_arrays, model, free, separable, solver_rest, max_steps, robust,
+              geometry_check):
+        solver = eqx.combine(solver_arrays, solver_rest)
+        return solve(images, excludes, geometry, light0, init_colours, init_alpha,
+                     sampling, model, free, separable, solver, max_steps, robust,
+                     geometry_check)
+
+    return split
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# model, free, separable, solver, max_steps, robust (and geometry_check for `fit`)
+# model, free, separable, solver, max_steps, robust, geometry_check
 _STATIC = (8, 9, 10, 11, 12, 13, 14)
 
 
@@ -481,8 +478,9 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
                                 checked),
                                compiler_options())
     solver_arrays, solver_rest = _split(solver)
-    return _compiled(_solve_split)(*arrays, solver_arrays, model, free, separable,
-                                   solver_rest, max_steps, robust, checked)
+    return _compiled(_split_solver(_solve))(*arrays, solver_arrays, model, free,
+                                            separable, solver_rest, max_steps, robust,
+                                            checked)
 
 
 def _geometry_checked(scene: Scene) -> bool:
@@ -548,9 +546,9 @@ def fit_batch(
                                  compiler_options())
     else:
         solver_arrays, solver_rest = _split(solver)
-        result = _compiled(_solve_stack_split)(*arrays, solver_arrays, model, free,
-                                               separable, solver_rest, max_steps,
-                                               robust, False)
+        result = _compiled(_split_solver(_solve_stack))(
+            *arrays, solver_arrays, model, free, separable, solver_rest, max_steps,
+            robust, False)
     result = result if groups * size == batch else _first(result, batch)
     if not (robust and _geometry_checked(scene)):
         return result

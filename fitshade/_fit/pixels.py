@@ -61,9 +61,9 @@ class Geometry(eqx.Module):
     on the rest (often half the sphere) spec is 0 for every `alpha`, and the fit
     sums them once. `start` picks the pixels the starting grid looks at, and
     `reference` those for the colours the fit's sums are centred on (dark rows,
-    which spec does not touch, where there are some). `cluster` groups the rows by
-    square tiles of the image (about 12 across the sphere), within each group the
-    rows are ordered by tile (`tiles` says where each lies), and `triples` names
+    which spec does not touch, where there are some). Within each group the rows
+    are ordered by square tiles of the image (about 12 across the sphere; `tiles`
+    says where each tile's rows lie), and `triples` names
     rows whose pixels are horizontal neighbours, where the noise is measured.
     """
 
@@ -77,7 +77,6 @@ class Geometry(eqx.Module):
     other_lobe: Lobe
     start: Int[Array, " G"]  # ≤ _START_PIXELS rows for the starting grid
     reference: Int[Array, " R"]  # ≤ _REFERENCE_PIXELS rows, reference colours
-    cluster: Int[Array, " P"]  # each row's image tile
     tiles: Tiles  # where each tile's rows lie, for the robust error
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours (left, centre, right)
 
@@ -294,7 +293,6 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         other_lobe=lobe_rows(other_lobe),
         start=on_device(start, np.int32),
         reference=on_device(reference, np.int32),
-        cluster=on_device(cluster, np.int32),
         tiles=_tiles(cluster, valid, lit_size),
         triples=on_device(triples, np.int32),
     )

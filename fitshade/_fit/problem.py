@@ -34,7 +34,6 @@ class Problem(eqx.Module):
     light0: Vector  # the light direction (the start, when it is free)
     tangents: Float[Array, "2 3"]  # directions in which a free light may move
     init_colours: Float[Array, "9"]  # colours held fixed come from here
-    cluster: Int[Array, " P"]  # each row's image tile (see `Geometry`)
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours
     model: AbstractSpecular
     free: Any = eqx.field(static=True)  # a `fitshade.Free`
@@ -71,7 +70,7 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
         const = _absolute_sums(sums, reference)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, g.view,
                    g.other_view, const, dark, lit_rows, light0, tangents, colours,
-                   g.cluster, g.triples, model, free, separable)
+                   g.triples, model, free, separable)
 
 
 def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:

@@ -16,6 +16,26 @@ from .timing import once
 HEADLINE = cases.Case("phong", 256, 30.0, 30.0, noise=0.01, seed=1, supersample=2)
 
 
+def headline_fit(case=HEADLINE):
+    """`fit(**options)`: `case`'s fit, its image and mask on the device once, waited
+    for (the first call compiles)."""
+    import jax
+    import jax.numpy as jnp
+
+    import fitshade as fs
+
+    image, exclude = cases.target(case)
+    image = jax.device_put(jnp.asarray(image, jnp.float32))
+    exclude = jax.device_put(jnp.asarray(exclude))
+    scene, model = cases.scene(case), cases.model(case.model)
+
+    def fit(**options):
+        return jax.block_until_ready(fs.fit(image, scene, model, exclude=exclude,
+                                            **options))
+
+    return fit
+
+
 def default_against_peer(size=256, rounds=7, per_round=10):
     """Time the default fit and the SciPy peer (lm, trf) in alternation, after a
     warm-up call of each: each round, `per_round` fits back to back (steady state),
@@ -24,20 +44,11 @@ def default_against_peer(size=256, rounds=7, per_round=10):
     threads). The compile time of the first fit comes from the sweep, whose default
     config runs first."""
     import jax
-    import jax.numpy as jnp
-
-    import fitshade as fs
 
     case = dataclasses.replace(HEADLINE, size=size)
     image, exclude = cases.target(case)
-    scene = cases.scene(case)
-    model = cases.model(case.model)
-    image32 = jax.device_put(jnp.asarray(image, jnp.float32))
-    exclude_j = jax.device_put(jnp.asarray(exclude))
     geom = peer.geometry(size, size, case.sphere, case.light, case.model)
-
-    def fitshade_call():
-        return jax.block_until_ready(fs.fit(image32, scene, model, exclude=exclude_j))
+    fitshade_call = headline_fit(case)
 
     def peer_call(method):
         return lambda: peer.fit(image, geom, method=method, exclude=exclude)

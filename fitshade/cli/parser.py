@@ -142,6 +142,17 @@ file or flag); 3 a fit ran but did not converge or alpha is not identifiable.
 Run 'fitshade COMMAND --help' for a command's options.
 """
 
+# The pinhole camera, as both `fit --help` and `render --help` explain it.
+_PINHOLE = """\
+pinhole camera (--fov DEG): the camera sits at the eye-space origin looking along
+-z, with the principal point at the image centre and square pixels; lengths are
+in sphere radii. Pixel (x, y) is the ray ((x - W/2)/f, -(y - H/2)/f, -1) with
+f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
+radius from the camera); off the axis its outline is an ellipse. A point light,
+--light-position X,Y,Z, is relative to the camera (with the orthographic camera,
+to the sphere's centre) and must lie outside the sphere.
+"""
+
 _FIT_DESCRIPTION = """\
 Fit the specular exponent alpha, the specular, diffuse and ambient colours and
 (with --light auto) the light direction to each image of a sphere.
@@ -160,13 +171,7 @@ is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped a
 the top code value (any channel) and pixels on the sphere's outline do not either.
 The sphere must lie wholly inside the image, on a uniform background.
 
-pinhole camera (--fov DEG): the camera sits at the eye-space origin looking along
--z, with the principal point at the image centre and square pixels; lengths are
-in sphere radii. Pixel (x, y) is the ray ((x - W/2)/f, -(y - H/2)/f, -1) with
-f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
-radius from the camera); off the axis its outline is an ellipse. A point light,
---light-position X,Y,Z, is relative to the camera (with the orthographic camera,
-to the sphere's centre) and must lie outside the sphere.
+""" + _PINHOLE + """
 
 With --fov, --sphere auto finds the sphere's eye-space centre from its outline
 and --light auto estimates a directional light (give --light-position for a point
@@ -193,9 +198,9 @@ flags: identifiable: the image determines alpha (a highlight stands above the
 noise); converged: alpha can be trusted (the solver settled, 3 standard errors
 within 5 %, the standard error robust to a misfit that is correlated over the
 sphere unless that misfit is a lobe of another shape rather than the sphere's
-or the light's, and alpha does not hang on an unknown pixel sampling); adequate: the
-model explains the image to within its noise (misfit <= 1.5; fitting Blinn to a
-Phong image is an approximation on purpose, so it does not change the exit
+or the light's, and alpha does not hang on an unknown pixel sampling); adequate:
+the model explains the image to within its noise (misfit <= 1.5; fitting Blinn to
+a Phong image is an approximation on purpose, so it does not change the exit
 status). A wrong --sphere or --light shows as a large misfit and a large
 alpha_stderr, and is not converged.
 
@@ -223,13 +228,7 @@ pixel (anti-aliased edges). The file type follows OUT's extension: .png (8 or 16
 bit, sRGB or linear) or .exr (linear float; --bits and --colorspace do not apply).
 PNG values are clipped to [0, 1].
 
-pinhole camera (--fov DEG): the camera sits at the eye-space origin looking along
--z, with the principal point at the image centre and square pixels; lengths are
-in sphere radii. Pixel (x, y) is the ray ((x - W/2)/f, -(y - H/2)/f, -1) with
-f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
-radius from the camera); off the axis its outline is an ellipse. A point light,
---light-position X,Y,Z, is relative to the camera (with the orthographic camera,
-to the sphere's centre) and must lie outside the sphere.
+""" + _PINHOLE + """
 """
 
 _RENDER_EPILOG = """\

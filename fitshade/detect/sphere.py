@@ -9,6 +9,8 @@ sphere whose unlit side is as dark as the background is still found from its lit
 when too little of the outline is visible the answer is an error, not a guess.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ._circle_fit import (
@@ -23,7 +25,7 @@ from ._circle_fit import (
 from ._edges import MAX_GROWTH, circle_outline, edge_points
 from ._input import DetectionError, check_image
 
-_MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
+MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
 _EDGE_TOLERANCE = 0.5  # how far (px) the circle may poke out of the image
 
 
@@ -50,30 +52,22 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     """
     image = check_image(linear)
     height, width = image.shape[:2]
-    signal, background, sigma = _signal(image, coverage)
-    contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
-    # |noise| of 3 channels has a median of about 1.54 sigma; 6 sigma is never noise.
-    threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
-    if not np.any(contrast > threshold):
-        raise DetectionError("no sphere found (nothing stands out from the background)")
-    mask = _largest_component(contrast > threshold)
-    points = _boundary_points(mask)
-    if len(points) < 8:
-        raise DetectionError("no sphere found (the object is only a few pixels)")
+    s = silhouette(image, coverage)
+    points = s.points
     circle = ransac_circle(points, max(width, height))
     if circle is None:
         raise DetectionError("no round outline found in the image")
     for _ in range(3):
         inliers = near_circle(points, circle, INLIER_PX)
         circle = geometric_fit(points[inliers], circle)
-    if arc_degrees(points[inliers], circle) < _MIN_ARC_DEGREES:
+    if arc_degrees(points[inliers], circle) < MIN_ARC_DEGREES:
         raise DetectionError(
             "cannot tell the sphere's outline from the background (too little of "
             "it is visible); give --sphere CX,CY,R"
         )
     for _ in range(2):
         edges, weights, growth = edge_points(
-            signal - background, sigma, threshold, *circle_outline(circle)
+            s.difference, s.sigma, s.threshold, *circle_outline(circle)
         )
         # Inside a silhouette the level rises slowly (at most like sqrt(depth));
         # the fading edge of a highlight on a black sphere rises steeply, and has
@@ -84,9 +78,39 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
                 "highlight stands out); give --sphere CX,CY,R"
             )
         circle = robust_fit(edges, circle, weights)
-    _check_circle(circle, mask, width, height)
+    _check_circle(circle, s.mask, width, height)
     cx, cy, r = circle
     return float(cx), float(cy), float(r)
+
+
+class Silhouette(NamedTuple):
+    """What both detectors read off the image before fitting an outline."""
+
+    difference: np.ndarray  # (H, W, C) signal minus the background's level
+    sigma: float  # the background's noise
+    threshold: float  # the contrast that counts as the sphere
+    mask: np.ndarray  # (H, W) the largest connected region above it
+    points: np.ndarray  # (N, 2) its boundary pixels' centres
+
+
+def silhouette(image, coverage) -> Silhouette:
+    """The largest region that stands out from the background, and its boundary.
+
+    **Raises:**
+
+    `DetectionError` when nothing stands out or the region is only a few pixels.
+    """
+    signal, background, sigma = _signal(image, coverage)
+    contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
+    # |noise| of 3 channels has a median of about 1.54 sigma; 6 sigma is never noise.
+    threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
+    if not np.any(contrast > threshold):
+        raise DetectionError("no sphere found (nothing stands out from the background)")
+    mask = _largest_component(contrast > threshold)
+    points = _boundary_points(mask)
+    if len(points) < 8:
+        raise DetectionError("no sphere found (the object is only a few pixels)")
+    return Silhouette(signal - background, sigma, threshold, mask, points)
 
 
 # ------------------------------------------------------------------------ helpers

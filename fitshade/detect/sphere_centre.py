@@ -14,14 +14,12 @@ refine it by robustly weighted linear least squares, and then `a = w/|w|`,
 import numpy as np
 
 from . import _cone
-from ._circle_fit import RNG_SEED
+from ._circle_fit import INLIER_PX, RNG_SEED
 from ._edges import MAX_GROWTH, edge_points
 from ._input import DetectionError, check_image
-from .sphere import _boundary_points, _largest_component, _signal
+from .sphere import MIN_ARC_DEGREES, silhouette
 
 _RANSAC_DRAWS = 400
-_INLIER_PX = 1.0
-_MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
 _EDGE_TOLERANCE = 0.5  # how far (px) the outline may poke out of the image
 _MIN_RADIUS_PX = 4.0
 
@@ -51,30 +49,22 @@ def find_sphere_centre(linear, fov, *, coverage=None) -> tuple[float, float, flo
     image = check_image(linear)
     height, width = image.shape[:2]
     f = _cone.focal_length(width, _cone.check_fov(fov))
-    signal, background, sigma = _signal(image, coverage)
-    contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
-    threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
-    if not np.any(contrast > threshold):
-        raise DetectionError("no sphere found (nothing stands out from the background)")
-    mask = _largest_component(contrast > threshold)
-    points = _boundary_points(mask)
-    if len(points) < 8:
-        raise DetectionError("no sphere found (the object is only a few pixels)")
-    boundary = _cone.rays(points[:, 0], points[:, 1], width, height, f)
+    s = silhouette(image, coverage)
+    boundary = _cone.rays(s.points[:, 0], s.points[:, 1], width, height, f)
     w = _ransac_cone(boundary, f)
     if w is None:
         raise DetectionError("no round outline found in the image")
     for _ in range(3):
-        inliers = _pixel_residual(boundary, w, f) < _INLIER_PX
+        inliers = _pixel_residual(boundary, w, f) < INLIER_PX
         w = _linear_fit(boundary[inliers])
-    if _arc_degrees(boundary[inliers], w) < _MIN_ARC_DEGREES:
+    if _arc_degrees(boundary[inliers], w) < MIN_ARC_DEGREES:
         raise DetectionError(
             "cannot tell the sphere's outline from the background (too little of "
             "it is visible); give --sphere-centre X,Y,Z"
         )
     for _ in range(3):
         edges, weights, growth = edge_points(
-            signal - background, sigma, threshold, *_cone.outline(w, width, height, f)
+            s.difference, s.sigma, s.threshold, *_cone.outline(w, width, height, f)
         )
         if growth > MAX_GROWTH or len(edges) < 6:
             raise DetectionError(
@@ -116,7 +106,7 @@ def _ransac_cone(d, f):
         ones = np.ones((np.count_nonzero(solvable), 3, 1))
         w[solvable] = np.linalg.solve(systems[solvable], ones)[..., 0]
         for k in np.flatnonzero(solvable & _plausible(w)):
-            count = np.count_nonzero(_pixel_residual(d, w[k], f) < _INLIER_PX)
+            count = np.count_nonzero(_pixel_residual(d, w[k], f) < INLIER_PX)
             if count > best_count:
                 best, best_count = w[k], count
     return None if best_count < 8 else best
