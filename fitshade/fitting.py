@@ -504,6 +504,7 @@ def fit_batch(
     max_steps: int = 256,
     uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
+    pad_to: int | None = None,
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
 
@@ -515,8 +516,11 @@ def fit_batch(
     command line) their traces are kept on disk as `fit`'s are. With more than one
     local device each group is split across them (`jax.sharding`), padding it to a
     multiple of the device count; results come back in order. `exclude` is `None`
-    or a `(batch, height, width)` mask. Every field of the returned `FitResult` has
-    a leading batch axis.
+    or a `(batch, height, width)` mask. `pad_to` pads a shorter stack to that many
+    images (their fits are dropped), so that stacks of any length up to it run
+    the same compiled program: a program made for more images costs less to run
+    than a new one costs to compile. Every field of the returned `FitResult` has
+    a leading batch axis of length `batch`.
     """
     images = _checks.image_array(images, "images")
     _check_image(images, scene, batched=True)
@@ -526,7 +530,10 @@ def fit_batch(
     given = dict(images=images, excludes=excludes, solver=solver, init=init)
     batch = images.shape[0]
     devices = jax.local_devices()
-    groups, size = _grouping(batch, len(devices))
+    if pad_to is not None and (isinstance(pad_to, bool) or not isinstance(
+            pad_to, int | np.integer) or pad_to < 1):
+        raise ValueError(f"pad_to must be a positive whole number, got {pad_to!r}")
+    groups, size = _grouping(max(batch, pad_to or 0), len(devices))
     # Padded and grouped where the stack is (NumPy on the host), then moved once.
     images, excludes = (None if x is None else _pixels.on_device(
         _in_groups(x, groups, size)) for x in (images, excludes))

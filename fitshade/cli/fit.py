@@ -3,21 +3,24 @@
 The images (files, folders' images, `--files-from` lists; `inputs`) are prepared
 in threads ahead of the fits (`pipeline`), and the records come out in input
 order as the fits finish. Images of one scene (the same size, with the sphere and
-the light given) go to `fitshade.fit_batch` in chunks: a chunk's fit runs while
-the next chunk is read, and its result comes to the host once, as NumPy, before it
-is sliced image by image. Other images (a sphere or light to find, a model to
+the light given) go to `fitshade.fit_batch` in chunks, padded to one size so that
+every chunk runs one compiled program. The fits run in a thread of their own, a
+chunk at a time in input order, so that the main thread reads and writes while
+they run; a chunk's result comes to the host once, as NumPy, and its records are
+made there too. Other images (a sphere or light to find, a model to
 choose, a photo-sized image fitted on its binned pixels) are fitted one by one. A
 bad file, one too large or one that runs out of memory is that file's error (exit
 status 2), reported in one line; the others are still fitted, and `-o` gets
 exactly this run's records.
 """
 
+import concurrent.futures
 import json
 import os
 import sys
 import time
 
-from ..images.native_output import OUTPUT_LOCK
+from ..images.native_output import OUTPUT_LOCK, native_output_discarded
 from . import progress
 from .errors import (
     EXIT_BROKEN_PIPE,
@@ -34,7 +37,7 @@ from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
 from .prepare import PreparedImage, prepare_image
 from .progress import Progress
-from .records import fit_record, fitted, summary
+from .records import fit_record, fit_records, fitted, summary
 
 # A batched fit takes at most this many images, and at most this many bytes of
 # pixels: it runs while the next chunk is read, and bounds the memory held.
@@ -55,6 +58,9 @@ class _Run:
         self.records: list[dict] = []
         self.bad = 0
         self.context = None  # the JAX objects, made when the first image is ready
+        # One thread runs the fits, one group after another in input order.
+        self.fitter = concurrent.futures.ThreadPoolExecutor(
+            1, thread_name_prefix="fitshade-fit")
 
     @property
     def finished(self) -> bool:
@@ -70,9 +76,9 @@ class _Run:
         self.bad += 1
         self.progress.advance()
 
-    def emit(self, record: dict) -> None:
+    def emit(self, record: dict, text: str) -> None:
+        """Print `record` (as `text`, made with `record_text`) and keep it."""
         self.records.append(record)
-        text = json.dumps(record) if self.args.json else summary(record)
         with OUTPUT_LOCK:
             if self.shares_terminal:
                 self.progress.clear()
@@ -82,6 +88,9 @@ class _Run:
     def show_progress(self) -> None:
         with OUTPUT_LOCK:
             self.progress.show("")
+
+    def record_text(self, record: dict) -> str:
+        return json.dumps(record) if self.args.json else summary(record)
 
     def fit_context(self) -> dict:
         if self.context is None:
@@ -104,8 +113,11 @@ def fit_command(args) -> int:
     run = _Run(args, len(paths))
     run.show_progress()
     try:
-        _fit_all(run, paths)
+        # Decoders' and XLA's own messages stay off the terminal and the JSON.
+        with native_output_discarded():
+            _fit_all(run, paths)
     finally:
+        run.fitter.shutdown(wait=True, cancel_futures=True)
         with OUTPUT_LOCK:
             run.progress.clear()
     if args.output is not None:
@@ -128,8 +140,9 @@ def _prepare(path, args) -> PreparedImage:
 
 
 def _fit_all(run, paths) -> None:
-    """Fit every image, chunk by chunk: a chunk's batched fit is dispatched, the
-    next chunk is read while it runs, and then its records are emitted."""
+    """Fit every image, chunk by chunk: a chunk is handed to the fitting thread,
+    and while it runs the previous chunk's records are emitted and the next chunk
+    is read."""
     together = batchable(run.args)
     chunk: list = []  # (path, PreparedImage or Failure), in input order
     images = nbytes = 0  # the chunk's prepared images and their bytes
@@ -140,13 +153,15 @@ def _fit_all(run, paths) -> None:
             if isinstance(item, PreparedImage):
                 images, nbytes = images + 1, nbytes + item.nbytes
             if not together or images >= CHUNK_IMAGES or nbytes >= CHUNK_BYTES:
+                dispatched = _dispatch(run, chunk, together)
                 _finish(run, running)
-                running = _dispatch(run, chunk, together)
+                running = dispatched
                 chunk, images, nbytes = [], 0, 0
                 if run.finished:
                     return
+        dispatched = _dispatch(run, chunk, together)
         _finish(run, running)
-        _finish(run, _dispatch(run, chunk, together))
+        _finish(run, dispatched)
 
 
 class _Dispatched:
@@ -189,43 +204,40 @@ def _finish(run, dispatched) -> None:
             if isinstance(outcome, str):
                 run.fail(outcome)
             else:
-                run.emit(outcome)
+                run.emit(*outcome)
         run.show_progress()
 
 
 class _Fit:
-    """The fits of a group of one scene, started at once; `outcome(k)` is image
-    `k`'s record or its failure's message. A group that runs out of memory is
-    fitted again image by image, so that only those that do not fit are errors."""
+    """The fits of a group of one scene, queued for the fitting thread;
+    `outcome(k)` waits for them and is image `k`'s `(record, text)` or its
+    failure's message."""
 
     def __init__(self, run, group):
-        self.run, self.group = run, group
-        self.started = time.perf_counter()
-        self.outcomes = None
-        self.pending = None
-        try:
-            self.pending = _start(group, run.args, run.fit_context())
-        except Exception as exc:  # noqa: BLE001 - sorted in `_failed`
-            self.outcomes = self._failed(exc)
+        self.future = run.fitter.submit(_fit_group, run, group)
 
     def outcome(self, index):
-        if self.outcomes is None:
-            try:
-                self.outcomes = _records(self.group, self.pending, self.run.args,
-                                         self.started)
-            except Exception as exc:  # noqa: BLE001 - sorted in `_failed`
-                self.outcomes = self._failed(exc)
-        return self.outcomes[index]
+        return self.future.result()[index]
 
-    def _failed(self, exc) -> list:
-        if _out_of_memory(exc) and len(self.group) > 1:
-            return [_Fit(self.run, [prepared]).outcome(0) for prepared in self.group]
+
+def _fit_group(run, group) -> list:
+    """Each image's `(record, text)` or failure message, in order. A group that
+    runs out of memory is fitted again image by image, so that only the images
+    that do not fit are errors."""
+    started = time.perf_counter()
+    try:
+        pending = _start(group, run.args, run.fit_context())
+        records = _records(group, pending, run.args, started)
+    except Exception as exc:  # noqa: BLE001 - sorted below
+        if _out_of_memory(exc) and len(group) > 1:
+            return [_fit_group(run, [prepared])[0] for prepared in group]
         if not (_out_of_memory(exc) or isinstance(exc, ValueError | TypeError
                                                   | RuntimeError)):
-            raise exc
+            raise
         problem = ("out of memory while fitting it" if _out_of_memory(exc)
                    else f"the fit failed ({exception_text(exc)})")
-        return [f"{prepared.path}: {problem}" for prepared in self.group]
+        return [f"{prepared.path}: {problem}" for prepared in group]
+    return [(record, run.record_text(record)) for record in records]
 
 
 def _out_of_memory(exc) -> bool:
@@ -282,11 +294,15 @@ def _start(group, args, context):
                       exclude=prepared.exclude, supersample=args.supersample,
                       **options)
     images = np.stack([p.loaded.linear for p in group])
+    # Every chunk of this size of image is padded to the most a chunk holds, so
+    # that one compiled program serves them all (a short last chunk, or a second
+    # run on fewer files, compiles nothing new).
+    capacity = min(CHUNK_IMAGES, max(1, CHUNK_BYTES // group[0].nbytes))
     return fs.fit_batch(images, scene, context["model"],
                         exclude=np.stack([p.exclude for p in group]),
                         supersample=_scene_sampling(images, scene, group[0].fit_sphere,
                                                     args, context),
-                        **options)
+                        pad_to=capacity, **options)
 
 
 def _scene_sampling(images, scene, sphere, args, context):
@@ -313,22 +329,21 @@ def _records(group, pending, args, started) -> list[dict]:
 
     if isinstance(pending, list):
         return pending
-    # One transfer to the host per field, then slices of NumPy arrays.
-    host = jax.tree_util.tree_map(np.asarray, pending)
-    if len(group) == 1:
-        results = [host]
-    else:
-        results = [jax.tree_util.tree_map(lambda leaf, k=k: leaf[k], host)
-                   for k in range(len(group))]
+    # One transfer to the host per field; a single fit gains a batch axis.
+    single = len(group) == 1
+    host = jax.tree_util.tree_map(
+        lambda leaf: np.asarray(leaf)[None] if single else np.asarray(leaf), pending)
     share = (time.perf_counter() - started) / len(group)
-    return [_record(prepared, result, args, prepared.seconds + share)
-            for prepared, result in zip(group, results)]
+    records = fit_records(group, host, args,
+                          [prepared.seconds + share for prepared in group])
+    for prepared, record in zip(group, records):
+        _note_binning(prepared, record)
+    return records
 
 
-def _record(prepared, result, args, seconds) -> dict:
-    """`fit_record`, with the sphere in the file's pixels and the binning said
-    when the fit ran on binned pixels."""
-    record = fit_record(prepared, result, args, seconds)
+def _note_binning(prepared, record) -> dict:
+    """Say so in the record when the fit ran on binned pixels (the sphere stays
+    in the file's pixels)."""
     if prepared.factor > 1:
         from .reduce import describe_binning
 
@@ -353,7 +368,8 @@ def _selected(prepared, scene, args, context) -> dict:
                        exclude=prepared.exclude, solver=context["solver"],
                        max_steps=args.max_steps, supersample=supersample)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = _record(prepared, selection.fit, args, seconds)
+    record = _note_binning(prepared,
+                           fit_record(prepared, selection.fit, args, seconds))
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

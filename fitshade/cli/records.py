@@ -30,51 +30,99 @@ def num(value, spec) -> str:
 def fit_record(prepared, result, args, seconds) -> dict:
     """The JSON record of one image's fit.
 
-    `result` is a `FitResult` of one image whose leaves are NumPy arrays or JAX
-    scalars; `prepared` is the image's `PreparedImage`.
+    `result` is a `FitResult` of one image (NumPy or JAX leaves); `prepared` is
+    the image's `PreparedImage`.
     """
-    material, stderr = result.material, result.stderr
+    import jax
 
-    def rgb(values):
-        return [json_float(v) for v in np.asarray(values).reshape(3)]
+    batched = jax.tree_util.tree_map(lambda leaf: np.asarray(leaf)[None], result)
+    return fit_records([prepared], batched, args, [seconds])[0]
+
+
+def fit_records(prepared, results, args, seconds) -> list[dict]:
+    """The JSON records of a group's fits, one per image of `prepared`, in order.
+
+    `results` is a `FitResult` whose leaves are NumPy arrays with a leading axis
+    of `len(prepared)`; `seconds` holds each image's time. Each field is turned
+    into Python numbers once for the group (a record per image in NumPy scalars
+    would cost more than a small image's fit).
+    """
+    count = len(prepared)
+    material, stderr = results.material, results.stderr
+
+    def numbers(values):
+        return _rounded(np.asarray(values, np.float64).reshape(count, -1))
+
+    def plain(values, kind):
+        return [kind(v) for v in np.asarray(values).reshape(count).tolist()]
 
     # A point light's direction differs from pixel to pixel: the record gives it
     # at the sphere's centre.
-    light = np.asarray(prepared.light if prepared.light_position is not None
-                       else result.light, dtype=np.float64)
-    light = light / np.linalg.norm(light)
-    return {
-        "image": prepared.path,
-        "model": args.model,
-        "alpha": json_float(material.alpha),
-        "alpha_stderr": json_float(stderr.alpha),
-        "specular": rgb(material.specular),
-        "diffuse": rgb(material.diffuse),
-        "ambient": rgb(material.ambient),
-        "light": [json_float(v) for v in light],
-        "sphere": [json_float(v) for v in prepared.sphere],
-        "colorspace": prepared.loaded.colorspace,
-        "rms": json_float(result.rms),
-        "noise": json_float(result.noise),
-        "misfit": json_float(result.misfit),
-        "adequate": bool(result.adequate),
-        "supersample": int(result.supersample),
-        "converged": bool(result.converged),
-        "identifiable": bool(result.identifiable),
-        "solver": args.solver,
-        "steps": int(result.steps),
-        "seconds": round(seconds, 3),
-        "specular_stderr": rgb(stderr.specular),
-        "diffuse_stderr": rgb(stderr.diffuse),
-        "ambient_stderr": rgb(stderr.ambient),
-        "pixels": int(result.pixels),
-        "clipped": prepared.clipped,
-        "light_auto": args.light == "auto",
-        "sphere_auto": args.sphere == "auto",
-        "camera": camera_record(args.fov),
-        "sphere_centre": vector_or_none(prepared.centre),
-        "light_position": vector_or_none(prepared.light_position),
-    }
+    light = np.array([p.light if p.light_position is not None else fitted_light
+                      for p, fitted_light in zip(
+                          prepared, np.asarray(results.light).reshape(count, 3))],
+                     dtype=np.float64)
+    light /= np.linalg.norm(light, axis=-1, keepdims=True)
+    columns = dict(
+        alpha=numbers(material.alpha), alpha_stderr=numbers(stderr.alpha),
+        specular=numbers(material.specular), diffuse=numbers(material.diffuse),
+        ambient=numbers(material.ambient), light=numbers(light),
+        rms=numbers(results.rms), noise=numbers(results.noise),
+        misfit=numbers(results.misfit),
+        specular_stderr=numbers(stderr.specular),
+        diffuse_stderr=numbers(stderr.diffuse),
+        ambient_stderr=numbers(stderr.ambient),
+        adequate=plain(results.adequate, bool),
+        supersample=plain(results.supersample, int),
+        converged=plain(results.converged, bool),
+        identifiable=plain(results.identifiable, bool),
+        steps=plain(results.steps, int), pixels=plain(results.pixels, int),
+    )
+    camera = camera_record(args.fov)
+    records = []
+    for k, image in enumerate(prepared):
+        def column(name, k=k):
+            return columns[name][k]
+
+        records.append({
+            "image": image.path,
+            "model": args.model,
+            "alpha": column("alpha")[0],
+            "alpha_stderr": column("alpha_stderr")[0],
+            "specular": column("specular"),
+            "diffuse": column("diffuse"),
+            "ambient": column("ambient"),
+            "light": column("light"),
+            "sphere": [json_float(v) for v in image.sphere],
+            "colorspace": image.loaded.colorspace,
+            "rms": column("rms")[0],
+            "noise": column("noise")[0],
+            "misfit": column("misfit")[0],
+            "adequate": column("adequate"),
+            "supersample": column("supersample"),
+            "converged": column("converged"),
+            "identifiable": column("identifiable"),
+            "solver": args.solver,
+            "steps": column("steps"),
+            "seconds": round(seconds[k], 3),
+            "specular_stderr": column("specular_stderr"),
+            "diffuse_stderr": column("diffuse_stderr"),
+            "ambient_stderr": column("ambient_stderr"),
+            "pixels": column("pixels"),
+            "clipped": image.clipped,
+            "light_auto": args.light == "auto",
+            "sphere_auto": args.sphere == "auto",
+            "camera": dict(camera),
+            "sphere_centre": vector_or_none(image.centre),
+            "light_position": vector_or_none(image.light_position),
+        })
+    return records
+
+
+def _rounded(values: np.ndarray) -> list[list]:
+    """Rows of `json_float`s from a float64 `(N, M)` array."""
+    return [[float(f"{v:.7g}") if math.isfinite(v) else None for v in row]
+            for row in values.tolist()]
 
 
 def camera_record(fov) -> dict:

@@ -13,7 +13,7 @@ import functools
 
 import numpy as np
 
-from .native_output import captured_output
+from .native_output import quiet_native_output
 
 # PNG colour type -> samples per pixel.
 _PLANES = {0: 1, 2: 3, 4: 2, 6: 4}
@@ -47,7 +47,7 @@ def decode(data, width, height, bits, colour_type) -> np.ndarray | None:
         return None
     planes = _PLANES[colour_type]
     # libpng prints its warnings and errors to stderr itself.
-    with captured_output():
+    with quiet_native_output():
         try:
             array = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         except cv2.error:
