@@ -9,8 +9,9 @@ after one run on a few files that fills the caches (a user's second run). The
 SciPy loop is what a user would otherwise write: one process that reads each file
 (OpenCV, 16 bit kept) and fits it with `scipy.optimize.least_squares` and an
 analytic Jacobian (`fitshade.bench.peer`), the geometry computed once. Its cost
-per file is constant, so it is timed on `--peer-files` files and scaled to each
-count (printed as such). The rate after start-up is the slope between the two
+per file is constant, so it is timed on `--peer-files` files and extended to each
+count: its whole process on those files, plus its loop's time per file for each
+further file (its start-up counted once, as for fitshade). The rate after start-up is the slope between the two
 largest counts; the start-up floor is what is left at zero files.
 """
 
@@ -38,11 +39,12 @@ from fitshade.images import srgb_decode
 files = sorted(glob.glob(sys.argv[1] + "/*.png"))[:int(sys.argv[2])]
 geometry = peer.geometry(64, 64, (32.0, 32.0, 28.0), (-0.3, 0.4, 1.0), "phong")
 alphas = []
+start = time.perf_counter()
 for path in files:
     codes = cv2.imread(path, cv2.IMREAD_UNCHANGED)[..., ::-1]
     image = srgb_decode(codes / 65535.0)
     alphas.append(peer.fit(image, geometry).alpha)
-print(len(files), float(np.median(alphas)))
+print(len(files), float(np.median(alphas)), time.perf_counter() - start)
 """
 
 
@@ -71,6 +73,17 @@ def seconds(command, env) -> float:
     start = time.perf_counter()
     subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
+
+
+def peer_seconds(folder, files, env) -> tuple[float, float]:
+    """The SciPy loop's whole process on `files` files, and its loop's seconds
+    per file."""
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _PEER, folder, str(files)], env=env,
+                          check=True, capture_output=True, text=True)
+    whole = time.perf_counter() - start
+    loop = float(done.stdout.split()[-1])
+    return whole, loop / files
 
 
 def decoders(folder: str, count: int = 500) -> None:
@@ -129,12 +142,12 @@ def main():
             timed[count] = seconds([python, "-m", "fitshade", "fit", "--files-from",
                                     listing, *given, "--json", "-o", out], env)
         peer_files = min(args.peer_files, counts[-1])
-        peer = seconds([python, "-c", _PEER, folder, str(peer_files)], env)
+        peer, per_file = peer_seconds(folder, peer_files, env)
         decoders(folder)
-    print(f"\nwhole processes, {SIZE}x{SIZE} 16-bit PNGs (peer timed on {peer_files} "
-          f"files, scaled):")
+    print(f"\nwhole processes, {SIZE}x{SIZE} 16-bit PNGs (the SciPy loop timed on "
+          f"{peer_files} files, {per_file * 1e3:.1f} ms a file, extended):")
     for count, value in timed.items():
-        scipy_loop = peer * count / peer_files
+        scipy_loop = peer + per_file * (count - peer_files)
         print(f"  {count:6d} files: fitshade {value:7.2f} s ({count / value:6.0f} "
               f"files/s), SciPy loop {scipy_loop:7.1f} s: {scipy_loop / value:5.1f}x "
               f"faster")

@@ -267,3 +267,46 @@ def test_a_stored_batched_fit_matches_the_direct_one(tmp_path):
         assert np.allclose(result.material.alpha, direct.material.alpha, rtol=1e-6)
         assert np.array_equal(result.steps, direct.steps)
         assert np.array_equal(result.converged, direct.converged)
+
+
+def test_pad_to_runs_a_larger_program_and_drops_its_padding():
+    """Stacks padded to one size share its compiled program and give each image's
+    own fit."""
+    import fitshade as fs
+
+    images = np.stack([
+        ds.render_sphere(SIZE, SIZE, sphere=SPHERE, alpha=alpha, specular=0.5,
+                         diffuse=(0.5, 0.3, 0.2), ambient=0.02, light=LIGHT)
+        for alpha in ALPHAS[:3]]).astype(np.float32)
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
+    direct = fs.fit_batch(images, scene, fs.Phong())
+    padded = fs.fit_batch(images, scene, fs.Phong(), pad_to=12)
+    assert padded.material.alpha.shape == (3,)
+    assert np.allclose(padded.material.alpha, ALPHAS[:3], rtol=1e-3)
+    assert np.allclose(padded.material.alpha, direct.material.alpha, rtol=1e-6)
+    assert np.array_equal(padded.steps, direct.steps)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="pad_to"):
+            fs.fit_batch(images, scene, fs.Phong(), pad_to=bad)
+
+
+def test_native_output_is_discarded_while_python_output_goes_through():
+    """The command discards what native code writes to descriptors 1 and 2 (a
+    decoder's warnings), keeps its own output in order, and puts the descriptors
+    back afterwards."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os, sys\n"
+        "from fitshade.images.native_output import native_output_discarded\n"
+        "print('before', flush=True)\n"
+        "with native_output_discarded():\n"
+        "    os.write(1, b'native out\\n'); os.write(2, b'native err\\n')\n"
+        "    print('record'); sys.stderr.write('message\\n')\n"
+        "os.write(1, b'after\\n')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True,
+                          text=True, check=True)
+    assert done.stdout == "before\nrecord\nafter\n"
+    assert done.stderr == "message\n"

@@ -134,9 +134,14 @@ def batchable(args) -> bool:
 
 
 def _prepare(path, args) -> PreparedImage:
-    if os.path.isdir(path):  # only a folder without images stays in the list
-        raise folder_failure(path)
-    return prepare_image(path, args)
+    try:
+        return prepare_image(path, args)
+    except Failure:
+        # Only a folder without images stays in the list; asked only on failure,
+        # as a stat per image costs a small image a few percent of its time.
+        if os.path.isdir(path):
+            raise folder_failure(path) from None
+        raise
 
 
 def _fit_all(run, paths) -> None:
