@@ -310,3 +310,23 @@ def test_native_output_is_discarded_while_python_output_goes_through():
                           text=True, check=True)
     assert done.stdout == "before\nrecord\nafter\n"
     assert done.stderr == "message\n"
+
+
+def test_the_note_on_other_spheres_gives_a_binned_sphere_in_file_pixels(capsys):
+    """Detection runs on the binned copy; the note names the sphere where the
+    user finds it, in the file's pixels."""
+    from fitshade.cli import prepare
+
+    big = ds.render_sphere(SIZE, SIZE, sphere=(20.0, 32.0, 15.0), alpha=30.0,
+                           specular=0.5, diffuse=(0.5, 0.3, 0.2), ambient=0.02,
+                           light=LIGHT, supersample=1)
+    small = ds.render_sphere(SIZE, SIZE, sphere=(50.0, 32.0, 11.0), alpha=30.0,
+                             specular=0.5, diffuse=(0.5, 0.3, 0.2), ambient=0.02,
+                             light=LIGHT, supersample=1)
+    image = np.maximum(big, small).astype(np.float32)
+    sphere = prepare._find_sphere("two.png", image, None, factor=4)
+    err = capsys.readouterr().err
+    assert "2 separate spheres" in err
+    assert np.allclose(sphere, (20, 32, 15), atol=0.5)
+    noted = [float(v) for v in err.rsplit("largest, ", 1)[1].split(",")]
+    assert np.allclose(noted, [4 * v for v in sphere], atol=0.06)

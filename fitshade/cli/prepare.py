@@ -108,7 +108,7 @@ def _prepare(path, args) -> PreparedImage:
     if args.fov is not None:
         centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
     elif args.sphere == "auto":
-        sphere = _find_sphere(path, image, loaded.coverage)
+        sphere = _find_sphere(path, image, loaded.coverage, factor)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
@@ -188,8 +188,10 @@ def _towards(path, position, centre) -> tuple:
     return tuple(float(c) for c in offset / distance)
 
 
-def _find_sphere(path, image, coverage):
-    """The largest sphere in the image; a one-line note when there are others."""
+def _find_sphere(path, image, coverage, factor=1):
+    """The largest sphere in the image; a one-line note when there are others
+    (which gives the sphere in the file's pixels: `image` holds the means of
+    `factor` x `factor` of them)."""
     try:
         sphere = find_sphere(image, coverage=coverage)
     except DetectionError as exc:
@@ -199,7 +201,7 @@ def _find_sphere(path, image, coverage):
         more = "+" if others + 1 >= _MAX_SPHERES else ""
         with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
             report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
-                   f"the largest, {fmt(sphere, 1)}")
+                   f"the largest, {fmt([v * factor for v in sphere], 1)}")
     return sphere
 
 
