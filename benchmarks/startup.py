@@ -1,12 +1,14 @@
 """Wall time of `fitshade fit` on one 256×256 PNG, first and later runs, beside what
 the start-up cannot avoid: importing JAX (and optimistix), and loading and running
-the already traced and compiled fit with nothing of fitshade imported.
+the fit that `fitshade fit` kept, with nothing of fitshade imported: its compiled
+executable, and (what a machine without one pays) its trace through JAX's
+compilation cache.
 
     python benchmarks/startup.py [--runs 3]
 
 Each figure is the median of `--runs` fresh processes; the `fitshade fit` runs use a
 fresh `XDG_CACHE_HOME` (first run: nothing cached; later runs: JAX's compilation
-cache and fitshade's traced fits from the first). Every figure is also printed as a
+cache and fitshade's kept fits from the first). Every figure is also printed as a
 multiple of `python -c "import jax"`, measured in the same run, against the goals.
 """
 
@@ -24,18 +26,39 @@ WARM_GOAL = 1.4
 FIRST_GOAL = 3.0
 
 # Imports JAX only, then calls the traced fit that `fitshade fit` stored: the part
-# of a cached run that no change to fitshade can remove.
-_FLOOR = """
+# of a cached run that no change to fitshade can remove, where no executable is kept.
+_TRACE_FLOOR = """
 import glob, sys
 import jax
 import numpy as np
 jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-(path,) = glob.glob(sys.argv[1] + "/traced/*.jaxexport")
+(path,) = glob.glob(sys.argv[1] + "/traced/fit-*.jaxexport")
 with open(path, "rb") as file:
     exported = jax.export.deserialize(bytearray(file.read()[int(sys.argv[2]):]))
 args = [np.zeros(a.shape, a.dtype) for a in exported.in_avals]
 jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
+"""
+
+# Imports JAX only, then loads and calls the fit's kept executable: the floor of a
+# cached run (LAPACK's routines are filled in first, as a loaded executable needs).
+_EXECUTABLE_FLOOR = """
+import glob, json, sys
+import jax
+import numpy as np
+from jax._src.lax import linalg
+from jax.experimental import serialize_executable
+linalg.initialize_lapack()
+(path,) = glob.glob(sys.argv[1] + "/traced/fit-*.executable")
+with open(path, "rb") as file:
+    head, _, serialized = file.read()[int(sys.argv[2]):].partition(b"\\n")
+header = json.loads(head)
+compiled = serialize_executable.deserialize_and_load(
+    serialized, jax.tree_util.tree_structure((tuple(range(header["inputs"])), {})),
+    jax.tree_util.tree_structure(list(range(header["outputs"]))),
+    execution_devices=jax.devices()[:1])
+args = [np.zeros(a.shape, a.dtype) for a in compiled.in_avals[0]]
+jax.block_until_ready(compiled(*args))
 """
 
 
@@ -56,12 +79,13 @@ def _fit_compiler_options(python) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def _trace_header() -> int:
-    """Bytes before the serialised trace in a stored file (its magic line and
-    checksum), which the floor's process skips without importing fitshade."""
+def _headers() -> tuple[int, int]:
+    """Bytes before the payload in a kept trace and a kept executable (the magic
+    line and checksum), which the floors' processes skip without importing
+    fitshade."""
     from fitshade._fit import exported
 
-    return len(exported._MAGIC) + 32
+    return (len(exported._TRACE_MAGIC) + 32, len(exported._EXECUTABLE_MAGIC) + 32)
 
 
 def main():
@@ -89,15 +113,21 @@ def main():
         figures["fitshade fit, first run"] = first
         figures["fitshade fit, second run"] = later
         cache = os.path.join(folder, "cache0", "fitshade")
-        floor = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _FLOOR
-        header = str(_trace_header())
-        figures["import jax + load and run the cached fit"] = [
-            _seconds([python, "-c", floor, cache, header]) for _ in range(runs)]
+        trace_code = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _TRACE_FLOOR
+        trace_header, executable_header = (str(size) for size in _headers())
+        figures["import jax + load and run the kept executable"] = [
+            _seconds([python, "-c", _EXECUTABLE_FLOOR, cache, executable_header])
+            for _ in range(runs)]
+        # `fitshade fit` kept no compilation of the trace: the first run writes it.
+        trace_floor = [python, "-c", trace_code, cache, trace_header]
+        _seconds(trace_floor)
+        figures["import jax + run the kept trace (JAX's cache)"] = [
+            _seconds(trace_floor) for _ in range(runs)]
     medians = {name: statistics.median(values) for name, values in figures.items()}
     jax_alone = medians["import jax"]
     print(f"median of {runs} processes each; ratio to `python -c 'import jax'`")
     for name, value in medians.items():
-        print(f"  {name:42s} {value:6.2f} s  {value / jax_alone:5.2f}x")
+        print(f"  {name:46s} {value:6.2f} s  {value / jax_alone:5.2f}x")
     print(f"goals: second run <= {WARM_GOAL}x, first run <= {FIRST_GOAL}x: "
           f"{medians['fitshade fit, second run'] / jax_alone:.2f}x, "
           f"{medians['fitshade fit, first run'] / jax_alone:.2f}x")

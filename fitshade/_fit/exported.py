@@ -1,40 +1,82 @@
-"""Traced fits kept on disk with `jax.export`, so that a new process skips tracing.
+"""Fits kept on disk, compiled and traced, so that a new process neither traces nor
+compiles them.
 
 JAX's persistent compilation cache skips XLA's compilation on a second run, but not
-JAX's tracing of the fit (about a second and a half of Python here). The command line,
-which owns its process and its cache folder, turns this on: a fit's traced program is
-serialised once per configuration (image shape, model, `Free`, solver, step limit,
-and the versions of fitshade's source and of JAX) and later runs load it and call it.
-Library users are unaffected unless they call `enable`.
+JAX's tracing of the fit, its lowering, nor the cache's own look-up. The command
+line, which owns its process and its cache folder, turns this store on: per
+configuration (image shape, model, `Free`, solver, step limit, and the versions of
+fitshade's source and of JAX) it keeps
+
+- the compiled executable (`*.executable`), which a later run loads and calls
+  directly. It is specific to the machine: it is kept per jax/jaxlib version,
+  backend, device kind and count, XLA flags and options, and host CPU features, so
+  that a folder shared by other machines never runs code built for another CPU;
+- the traced program (`*.jaxexport`, `jax.export`), from which an executable is
+  compiled where none fits (another machine, a damaged file), or which is called
+  through `jax.jit` where an executable cannot be kept at all.
+
+Every entry is written atomically and checked on load (magic line, SHA-256); a
+damaged one is removed, said once on stderr, and made again. Library users are
+unaffected unless they call `enable`. Like JAX's own compilation cache, the folder
+is trusted: loading an executable runs the code in it.
 """
 
 import hashlib
+import json
 import os
 import pathlib
+import platform
 import sys
 import tempfile
 
 import jax
 
 from .cache import BoundedCache
-from .pixels import on_device
 
 _FOLDER: str | None = None
-_LOADED = BoundedCache(32)  # the traces this process has loaded or made
+_LOADED = BoundedCache(32)  # the programs this process has loaded or made
 _SOURCE_HASH: str | None = None
-_MAGIC = b"fitshade-trace-1\n"  # then the payload's SHA-256, then the payload
+_MACHINE: list = []  # [description or None] once asked
+# Each file is its magic line, the payload's SHA-256, then the payload.
+_TRACE_MAGIC = b"fitshade-trace-1\n"
+_EXECUTABLE_MAGIC = b"fitshade-executable-1\n"
 _WARNED = False
 
 
 def enable(folder: str | None) -> None:
-    """Keep traced fits in `folder` (None turns it off)."""
+    """Keep compiled and traced fits in `folder` (None turns it off)."""
     global _FOLDER
     _FOLDER = folder
     _LOADED.clear()
+    _MACHINE.clear()
 
 
 def enabled() -> bool:
     return _FOLDER is not None
+
+
+def solve(solve_function, template, arrays: tuple, static: tuple,
+          compiler_options: dict, kind: str = "fit"):
+    """`solve_function(*arrays, *static)` through a kept (or newly kept) program.
+
+    `template` has the structure of the result (the program returns its leaves);
+    `arrays` is a pytree of arrays (and Nones); `static` holds everything else and
+    is part of the key, by its `repr`. `compiler_options` go to XLA. `kind` names
+    the files (`fit-…`), one prefix per function.
+    """
+    from .pixels import on_device  # pixels, which calls this module, imports it
+
+    leaves, treedef = jax.tree_util.tree_flatten(arrays)
+    leaves = [on_device(leaf) for leaf in leaves]
+    signature = [(leaf.shape, str(leaf.dtype)) for leaf in leaves]
+    key_text = repr((kind, treedef, signature, static, jax.__version__,
+                     jax.default_backend(), jax.config.jax_enable_x64,
+                     _source_hash()))
+    key = f"{kind}-{hashlib.sha256(key_text.encode()).hexdigest()[:32]}"
+    program = _LOADED.get(key, lambda: _prepare(
+        key, solve_function, treedef, leaves, static, compiler_options))
+    out_tree = jax.tree_util.tree_structure(template)
+    return jax.tree_util.tree_unflatten(out_tree, program(*leaves))
 
 
 def _source_hash() -> str:
@@ -51,72 +93,207 @@ def _source_hash() -> str:
     return _SOURCE_HASH
 
 
-def solve(solve_function, template, arrays: tuple, static: tuple,
-          compiler_options: dict):
-    """`solve_function(*arrays, *static)` through a saved (or newly saved) trace.
-
-    `template` has the structure of the result (the trace returns its leaves);
-    `arrays` is a pytree of arrays (and Nones); `static` holds everything else and
-    is part of the key, by its `repr`. `compiler_options` go to XLA.
-    """
-    leaves, treedef = jax.tree_util.tree_flatten(arrays)
-    leaves = [on_device(leaf) for leaf in leaves]
-    signature = [(leaf.shape, str(leaf.dtype)) for leaf in leaves]
-    key_text = repr((treedef, signature, static, jax.__version__,
-                     jax.default_backend(), _source_hash()))
-    key = hashlib.sha256(key_text.encode()).hexdigest()[:32]
-    entry = _LOADED.get(key, lambda: _prepare(key, solve_function, treedef, leaves,
-                                              static, compiler_options))
-    out_tree = jax.tree_util.tree_structure(template)
-    return jax.tree_util.tree_unflatten(out_tree, entry(*leaves))
-
-
 def _prepare(key, solve_function, treedef, leaves, static, compiler_options):
+    """The callable for `key`: a kept executable, else one compiled from the kept
+    (or a new) trace, else the function traced and compiled in this process."""
+    specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
+    machine = _machine()
+    executable_path = None
+    if machine is not None:
+        executable_path = _path(key, _executable_suffix(machine, compiler_options))
+        compiled = _load_executable(executable_path, machine, specs)
+        if compiled is not None:
+            return compiled
+
     def flat(*leaves):
         unflat = jax.tree_util.tree_unflatten(treedef, leaves)
         return jax.tree_util.tree_leaves(solve_function(*unflat, *static))
 
-    specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
-    exported = _load(key, specs)
+    exported = _load_trace(key, specs)
     if exported is None:
         try:
             exported = jax.export.export(jax.jit(flat))(*specs)
         except ValueError:
             # A solver whose trace cannot be kept (e.g. a LAPACK call without
             # jax.export's compatibility guarantee): fit it in this process only.
-            exported = None
-        else:
-            _save(key, exported)
-    function = flat if exported is None else exported.call
-    return jax.jit(function, compiler_options=compiler_options)
+            return jax.jit(flat, compiler_options=compiler_options)
+        _save(_path(key, "jaxexport"), _TRACE_MAGIC, bytes(exported.serialize()))
+    if executable_path is not None:
+        compiled = _compile_and_keep(executable_path, machine, exported, specs,
+                                     compiler_options)
+        if compiled is not None:
+            return compiled
+    return jax.jit(exported.call, compiler_options=compiler_options)
 
 
-def _path(key: str) -> str:
-    return os.path.join(_FOLDER, f"fit-{key}.jaxexport")
+def _path(key: str, suffix: str) -> str:
+    return os.path.join(_FOLDER, f"{key}.{suffix}")
 
 
-def _load(key: str, specs):
-    """The saved trace for `key`, or None when there is none or it is damaged (a
-    damaged one is removed, said once, and made again)."""
-    try:
-        with open(_path(key), "rb") as file:
-            data = file.read()
-    except OSError:
+def _load_trace(key: str, specs):
+    """The kept trace for `key`, or None when there is none or it is damaged."""
+    path = _path(key, "jaxexport")
+    payload = _read(path, _TRACE_MAGIC)
+    if payload is None:
         return None
-    head = len(_MAGIC)
-    payload = data[head + 32:]
     try:
-        if data[:head] != _MAGIC or hashlib.sha256(payload).digest() != data[
-                head:head + 32]:
-            raise ValueError("checksum")
         exported = jax.export.deserialize(bytearray(payload))
         if [(a.shape, a.dtype) for a in exported.in_avals] != [
                 (s.shape, s.dtype) for s in specs]:
             raise ValueError("signature")
     except Exception:  # noqa: BLE001 - any damage means: make it again
-        _drop(_path(key))
+        _drop(path)
         return None
     return exported
+
+
+def _machine() -> str | None:
+    """What an executable compiled here is compiled for, or None where that cannot
+    be told (then no executable is kept or loaded)."""
+    if not _MACHINE:
+        _MACHINE.append(_describe_machine())
+    return _MACHINE[0]
+
+
+def _describe_machine() -> str | None:
+    features = _cpu_features()
+    if features is None:
+        return None
+    backend = jax.default_backend()
+    if backend == "cpu" and not _initialise_lapack():
+        return None
+    import jaxlib
+
+    devices = jax.devices()
+    return json.dumps({
+        "jax": jax.__version__, "jaxlib": jaxlib.__version__, "backend": backend,
+        "platform": devices[0].client.platform_version,
+        "device": devices[0].device_kind, "devices": len(devices),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""), "arch": platform.machine(),
+        "cpu": hashlib.sha256(features.encode()).hexdigest()}, sort_keys=True)
+
+
+def _cpu_features() -> str | None:
+    """The host CPU's feature flags (Linux's `/proc/cpuinfo`), for which XLA
+    compiles by default: code built for features this CPU lacks dies of SIGILL."""
+    try:
+        with open("/proc/cpuinfo") as file:
+            for line in file:
+                name, _, value = line.partition(":")
+                if name.strip() in ("flags", "Features"):
+                    return " ".join(sorted(value.split()))
+    except OSError:
+        pass
+    return None
+
+
+def _initialise_lapack() -> bool:
+    """Fill in the LAPACK routines XLA:CPU's linear algebra calls, which JAX does
+    when it first lowers such a call: a loaded executable is never lowered, and
+    would crash without them. False where this JAX has no way to."""
+    try:
+        from jax._src.lax import linalg
+
+        linalg.initialize_lapack()
+    except (ImportError, AttributeError):
+        return False
+    return True
+
+
+def _executable_suffix(machine: str, compiler_options: dict) -> str:
+    options = repr(sorted(compiler_options.items()))
+    return hashlib.sha256((machine + options).encode()).hexdigest()[:16] + (
+        ".executable")
+
+
+def _load_executable(path: str, machine: str, specs):
+    """The kept executable at `path`, loaded, or None when there is none, it was
+    compiled for another machine, or it is damaged (then it is removed)."""
+    payload = _read(path, _EXECUTABLE_MAGIC)
+    if payload is None:
+        return None
+    from jax.experimental import serialize_executable
+
+    try:
+        head, _, serialized = payload.partition(b"\n")
+        header = json.loads(head)
+        if header["machine"] != machine:
+            return None  # another machine's: never run it, make ours in its place
+        # The executable takes and returns flat lists of leaves.
+        in_tree = jax.tree_util.tree_structure((tuple(range(header["inputs"])), {}))
+        out_tree = jax.tree_util.tree_structure(list(range(header["outputs"])))
+        compiled = serialize_executable.deserialize_and_load(
+            serialized, in_tree, out_tree, execution_devices=jax.devices()[:1])
+        if [(a.shape, a.dtype) for a in compiled.in_avals[0]] != [
+                (s.shape, s.dtype) for s in specs]:
+            raise ValueError("signature")
+    except Exception:  # noqa: BLE001 - any damage means: make it again
+        _drop(path)
+        return None
+    return compiled
+
+
+def _compile_and_keep(path: str, machine: str, exported, specs, compiler_options):
+    """`exported` compiled for this machine and, where it can be, kept at `path`."""
+    compiled, afresh = _compile_afresh(exported.call, specs, compiler_options)
+    if afresh:
+        from jax.experimental import serialize_executable
+
+        try:
+            serialized, _, _ = serialize_executable.serialize(compiled)
+        except Exception:  # noqa: BLE001 - not kept; it still runs here
+            return compiled
+        header = json.dumps({"machine": machine, "inputs": len(specs),
+                             "outputs": len(exported.out_avals)}).encode()
+        _save(path, _EXECUTABLE_MAGIC, header + b"\n" + serialized)
+    return compiled
+
+
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+
+
+def _compile_afresh(function, specs, compiler_options):
+    """`function` compiled, and whether XLA compiled it here: on XLA:CPU an
+    executable that JAX's persistent compilation cache supplied serialises without
+    its kernels, so only a fresh one may be kept. This compilation is named apart
+    and not written to that cache, so that a rebuilt entry is compiled afresh too.
+    """
+    def kept_program(*leaves):
+        return function(*leaves)
+
+    hits = []
+
+    def listen(event, **_):
+        if event == _CACHE_HIT:
+            hits.append(event)
+
+    least = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.monitoring.register_event_listener(listen)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", float("inf"))
+    try:
+        compiled = jax.jit(kept_program, compiler_options=compiler_options).lower(
+            *specs).compile()
+    finally:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", least)
+        jax.monitoring.unregister_event_listener(listen)
+    return compiled, not hits
+
+
+def _read(path: str, magic: bytes) -> bytes | None:
+    """The payload of the entry at `path`; None when there is none, or when it is
+    damaged (then it is removed, said once)."""
+    try:
+        with open(path, "rb") as file:
+            data = file.read()
+    except OSError:
+        return None
+    head = len(magic)
+    payload = data[head + 32:]
+    if data[:head] != magic or hashlib.sha256(payload).digest() != data[
+            head:head + 32]:
+        _drop(path)
+        return None
+    return payload
 
 
 def _drop(path: str) -> None:
@@ -131,17 +308,16 @@ def _drop(path: str) -> None:
               f"({os.path.basename(path)})", file=sys.stderr)
 
 
-def _save(key: str, exported) -> None:
+def _save(path: str, magic: bytes, payload: bytes) -> None:
     """Write atomically: a temporary file in the same folder, then a rename, so a
     killed process never leaves half an entry under the final name."""
     try:
         os.makedirs(_FOLDER, exist_ok=True)
-        payload = bytes(exported.serialize())
         handle, temporary = tempfile.mkstemp(dir=_FOLDER, suffix=".tmp")
         try:
             with os.fdopen(handle, "wb") as file:
-                file.write(_MAGIC + hashlib.sha256(payload).digest() + payload)
-            os.replace(temporary, _path(key))
+                file.write(magic + hashlib.sha256(payload).digest() + payload)
+            os.replace(temporary, path)
         except BaseException:
             os.remove(temporary)
             raise

@@ -22,6 +22,7 @@ from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
+from . import exported as _exported
 from .cache import BoundedCache, value_key
 
 _PAD = 1024  # the smallest padded pixel count
@@ -172,10 +173,24 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
     return Lobe(mean_samples(jnp.maximum(cos_light, 0)), log_cosine)
 
 
-@eqx.filter_jit
-def _lobes(normal, other_normal, light, other_light, view, other_view, model):
+def _both_lobes(normal, other_normal, light, other_light, view, other_view, model):
     return (lobe_for(normal, light, model, view),
             lobe_for(other_normal, other_light, model, other_view))
+
+
+_jitted_lobes = eqx.filter_jit(_both_lobes)
+_LOBES_TEMPLATE = (Lobe(0, 0), Lobe(0, 0))  # the structure of `_both_lobes`' result
+
+
+def _lobes(normal, other_normal, light, other_light, view, other_view, model):
+    """Both samplings' lobes; through the kept programs where the command line
+    keeps them (this runs once per scene in every process). XLA's default options
+    either way, so that both give the same numbers."""
+    arrays = (normal, other_normal, light, other_light, view, other_view)
+    if _exported.enabled():
+        return _exported.solve(_both_lobes, _LOBES_TEMPLATE, arrays, (model,), {},
+                               kind="lobes")
+    return _jitted_lobes(*arrays, model)
 
 
 def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
