@@ -44,7 +44,8 @@ def _cannot_trace(*args, **kwargs):
     raise AssertionError("traced or loaded a trace where the executable was kept")
 
 
-def test_a_kept_executable_gives_the_fit_bitwise_without_tracing(store, monkeypatch):
+def test_a_kept_executable_fits_bitwise_as_the_process_does_without_tracing(
+        store, monkeypatch):
     image = _blinn_image()
     _pixels._GEOMETRY.clear()  # the lobes are kept too
     made = fs.fit(image, SCENE, fs.Blinn())  # traced and compiled here, then kept
@@ -60,13 +61,7 @@ def test_a_kept_executable_gives_the_fit_bitwise_without_tracing(store, monkeypa
     _exported.enable(None)
     direct = fs.fit(image, SCENE, fs.Blinn())
     assert abs(float(direct.material.alpha) / 40.0 - 1) < 0.05
-    # The in-process fit compiles another program (the solver's arrays are its
-    # arguments there), which XLA may round differently in the last place.
-    assert float(loaded.material.alpha) == pytest.approx(
-        float(direct.material.alpha), rel=1e-6)
-    assert np.allclose(loaded.material.specular, direct.material.specular, rtol=1e-6)
-    assert loaded.result == direct.result
-    assert int(loaded.steps) == int(direct.steps)
+    assert _bits(loaded) == _bits(direct)
 
 
 def test_the_kept_lobes_are_bitwise_those_of_the_process(store):
@@ -198,8 +193,9 @@ def test_where_the_cpu_cannot_be_told_only_the_trace_is_kept(store, monkeypatch)
     assert np.allclose(result["x"], expected, rtol=1e-5)
 
 
-# A new process loads the kept executable (LAPACK's routines filled in first) and
-# prints its result's bits; it must not trace.
+# A new process loads the kept executable (LAPACK's routines filled in first,
+# without importing scipy.linalg) and prints its result's bits; it must not trace.
+# SciPy's linear algebra is whole afterwards.
 _CHILD = """
 import sys
 import numpy as np
@@ -210,6 +206,10 @@ exported.enable(sys.argv[1])
 matrix = (np.eye(4) * 4 + np.full((4, 4), 0.5)).astype(np.float32)
 vector = np.arange(4, dtype=np.float32)
 out = exported.solve(never, {"x": 0}, (matrix, vector), (), {}, kind="small")
+assert "scipy.linalg" not in sys.modules
+import scipy.linalg
+assert scipy.linalg.cython_blas and scipy.linalg.cython_lapack
+assert np.allclose(scipy.linalg.solve(matrix, vector), out["x"], rtol=1e-5)
 print(np.asarray(out["x"]).tobytes().hex())
 """
 

@@ -21,7 +21,10 @@ unaffected unless they call `enable`. Like JAX's own compilation cache, the fold
 is trusted: loading an executable runs the code in it.
 """
 
+import functools
 import hashlib
+import importlib.machinery
+import importlib.util
 import json
 import os
 import pathlib
@@ -30,6 +33,7 @@ import sys
 import tempfile
 
 import jax
+import jaxlib
 
 from .cache import BoundedCache
 
@@ -160,10 +164,10 @@ def _describe_machine() -> str | None:
     if features is None:
         return None
     backend = jax.default_backend()
+    # A loaded executable's LAPACK calls need this; where it cannot be done, none
+    # is loaded.
     if backend == "cpu" and not _initialise_lapack():
         return None
-    import jaxlib
-
     devices = jax.devices()
     return json.dumps({
         "jax": jax.__version__, "jaxlib": jaxlib.__version__, "backend": backend,
@@ -187,17 +191,55 @@ def _cpu_features() -> str | None:
     return None
 
 
+@functools.cache
 def _initialise_lapack() -> bool:
-    """Fill in the LAPACK routines XLA:CPU's linear algebra calls, which JAX does
-    when it first lowers such a call: a loaded executable is never lowered, and
-    would crash without them. False where this JAX has no way to."""
+    """Fill in the LAPACK routines that XLA:CPU's linear algebra calls, which JAX
+    does when it first lowers such a call: a loaded executable is never lowered,
+    and would crash without them. False where this JAX has no way to."""
     try:
-        from jax._src.lax import linalg
-
-        linalg.initialize_lapack()
-    except (ImportError, AttributeError):
+        from jax._src.lax.linalg import initialize_lapack
+    except ImportError:
         return False
+    loaded = _load_lapack_tables()
+    try:
+        initialize_lapack()
+    finally:
+        # Gone from `sys.modules` again, so that a later `import scipy.linalg` binds
+        # them to the package (it gets these very modules: Cython keeps them).
+        for name in loaded:
+            sys.modules.pop(name, None)
     return True
+
+
+_LAPACK_TABLES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def _load_lapack_tables() -> list[str]:
+    """SciPy's tables of BLAS and LAPACK routines, which JAX reads LAPACK's
+    addresses from, loaded from their files and named in `sys.modules`: imported
+    the usual way they first import all of `scipy.linalg`, a large part of a
+    cached run. The names put there, none where this fails (JAX then imports
+    them itself)."""
+    if "scipy.linalg" in sys.modules:
+        return []
+    loaded = []
+    try:
+        import scipy
+
+        for name in _LAPACK_TABLES:
+            stem = os.path.join(scipy.__path__[0], *name.split(".")[1:])
+            path = next(stem + suffix for suffix in importlib.machinery.
+                        EXTENSION_SUFFIXES if os.path.exists(stem + suffix))
+            spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            loaded.append(name)
+            spec.loader.exec_module(module)
+    except Exception:  # noqa: BLE001 - any surprise: leave it to JAX
+        for name in loaded:
+            sys.modules.pop(name, None)
+        return []
+    return loaded
 
 
 def _executable_suffix(machine: str, compiler_options: dict) -> str:
