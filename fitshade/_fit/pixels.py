@@ -237,18 +237,18 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
                          f"{_describe_sphere(scene)} within the "
                          f"{scene.width}x{scene.height} image")
 
-    def per_sample(x, *order):
-        # A uniform stays one vector; per-sample vectors are laid out as the normals.
-        return on_device(x, dtype) if x.ndim == 1 else _arrange(x, *order, dtype)
-
     # The lobes in pixel order, padded so that the compiled code is shared.
-    natural = np.arange(padded_size(count))
-    in_order = np.minimum(natural, count - 1), natural < count
+    size = padded_size(count)
+
+    def per_sample(x):
+        # A uniform stays one vector; per-sample vectors are padded as the normals.
+        return on_device(x, dtype) if x.ndim == 1 else _padded(x, size, dtype)
+
     lobe, other_lobe = _lobes(
-        _arrange(normal, *in_order, dtype), _arrange(other, *in_order, dtype),
-        per_sample(samples.light, *in_order), per_sample(others.light, *in_order),
-        None if samples.view is None else per_sample(samples.view, *in_order),
-        None if others.view is None else per_sample(others.view, *in_order), model)
+        _padded(normal, size, dtype), _padded(other, size, dtype),
+        per_sample(samples.light), per_sample(others.light),
+        None if samples.view is None else per_sample(samples.view),
+        None if others.view is None else per_sample(others.view), model)
     lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
                         for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
@@ -377,6 +377,15 @@ def _triples(flat: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
         return np.zeros((3, _NOISE_TRIPLES), np.int64)
     pick = np.linspace(0, found.shape[1] - 1, _NOISE_TRIPLES).astype(int)
     return found[:, pick]
+
+
+def _padded(vectors: np.ndarray, size: int, dtype):
+    """Sub-sample unit vectors `(S, N, 3)` in their order, then the benign
+    (0, 0, 1) up to `size` rows (as `_arrange` pads, without its gather)."""
+    padded = np.zeros((vectors.shape[0], size, 3), dtype)
+    padded[:, : vectors.shape[1]] = vectors
+    padded[:, vectors.shape[1]:, 2] = 1
+    return on_device(padded)
 
 
 def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
