@@ -98,14 +98,14 @@ def _source_hash() -> str:
 
 
 def _prepare(key, solve_function, treedef, leaves, static, compiler_options):
-    """The callable for `key`: a kept executable, else one compiled from the kept
-    (or a new) trace, else the function traced and compiled in this process."""
+    """The callable for `key`: a kept executable, else one compiled (and kept) from
+    the kept or a new trace, else the function compiled in this process only."""
     specs = [jax.ShapeDtypeStruct(leaf.shape, leaf.dtype) for leaf in leaves]
     machine = _machine()
-    executable_path = None
+    executable = None
     if machine is not None:
-        executable_path = _path(key, _executable_suffix(machine, compiler_options))
-        compiled = _load_executable(executable_path, machine, specs)
+        executable = _path(key, _executable_suffix(machine, compiler_options))
+        compiled = _load_executable(executable, machine, specs)
         if compiled is not None:
             return compiled
 
@@ -115,19 +115,12 @@ def _prepare(key, solve_function, treedef, leaves, static, compiler_options):
 
     exported = _load_trace(key, specs)
     if exported is None:
-        try:
-            exported = jax.export.export(jax.jit(flat))(*specs)
-        except ValueError:
-            # A solver whose trace cannot be kept (e.g. a LAPACK call without
-            # jax.export's compatibility guarantee): fit it in this process only.
-            return jax.jit(flat, compiler_options=compiler_options)
-        _save(_path(key, "jaxexport"), _TRACE_MAGIC, bytes(exported.serialize()))
-    if executable_path is not None:
-        compiled = _compile_and_keep(executable_path, machine, exported, specs,
-                                     compiler_options)
-        if compiled is not None:
-            return compiled
-    return jax.jit(exported.call, compiler_options=compiler_options)
+        exported = _make_trace(key, flat, specs)
+    if exported is None:
+        return jax.jit(flat, compiler_options=compiler_options)
+    if executable is None:
+        return jax.jit(exported.call, compiler_options=compiler_options)
+    return _compile_and_keep(executable, machine, exported, specs, compiler_options)
 
 
 def _path(key: str, suffix: str) -> str:
@@ -148,6 +141,17 @@ def _load_trace(key: str, specs):
     except Exception:  # noqa: BLE001 - any damage means: make it again
         _drop(path)
         return None
+    return exported
+
+
+def _make_trace(key: str, flat, specs):
+    """`flat` traced for `specs` and kept, or None where its trace cannot be kept
+    (e.g. a LAPACK call without jax.export's compatibility guarantee)."""
+    try:
+        exported = jax.export.export(jax.jit(flat))(*specs)
+    except ValueError:
+        return None
+    _save(_path(key, "jaxexport"), _TRACE_MAGIC, bytes(exported.serialize()))
     return exported
 
 
