@@ -41,13 +41,20 @@ jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
 """
 
 # Imports JAX only, then loads and calls the fit's kept executable: the floor of a
-# cached run (LAPACK's routines are filled in first, as a loaded executable needs).
+# cached run. LAPACK's routines are filled in first, as a loaded executable needs,
+# from SciPy's two tables alone (as fitshade does; all of scipy.linalg costs more).
 _EXECUTABLE_FLOOR = """
-import glob, json, sys
+import glob, importlib.util, json, os, sys
 import jax
 import numpy as np
+import scipy
 from jax._src.lax import linalg
 from jax.experimental import serialize_executable
+for name in ("cython_blas", "cython_lapack"):
+    (path,) = glob.glob(os.path.join(scipy.__path__[0], "linalg", name + ".*.so"))
+    spec = importlib.util.spec_from_file_location("scipy.linalg." + name, path)
+    sys.modules[spec.name] = module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
 linalg.initialize_lapack()
 (path,) = glob.glob(sys.argv[1] + "/traced/fit-*.executable")
 with open(path, "rb") as file:
