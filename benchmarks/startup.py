@@ -4,17 +4,21 @@ the fit that `fitshade fit` kept, with nothing of fitshade imported: its compile
 executable, and (what a machine without one pays) its trace through JAX's
 compilation cache.
 
-    python benchmarks/startup.py [--runs 3]
+    python benchmarks/startup.py [--runs 3] [--against CHECKOUT ...]
 
-Each figure is the median of `--runs` fresh processes; the `fitshade fit` runs use a
-fresh `XDG_CACHE_HOME` (first run: nothing cached; later runs: JAX's compilation
-cache and fitshade's kept fits from the first). Every figure is also printed as a
-multiple of `python -c "import jax"`, measured in the same run, against the goals.
+Each figure is the median of `--runs` fresh processes, which take turns round by
+round with `python -c "import jax"` (and with the `fitshade fit` runs of the
+checkouts named by `--against`, a baseline made with `git worktree add`, say);
+the `fitshade fit` runs use a fresh `XDG_CACHE_HOME` (first run: nothing cached;
+later runs: JAX's compilation cache and fitshade's kept fits from the first). Every
+figure is also printed as a multiple of `python -c "import jax"` against the goals.
 """
 
 import argparse
+import collections
 import json
 import os
+import pathlib
 import statistics
 import subprocess
 import sys
@@ -69,9 +73,9 @@ jax.block_until_ready(compiled(*args))
 """
 
 
-def _seconds(command, env=None) -> float:
+def _seconds(command, env=None, cwd=None) -> float:
     start = time.perf_counter()
-    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL,
+    subprocess.run(command, env=env, cwd=cwd, check=True, stdout=subprocess.DEVNULL,
                    stderr=subprocess.DEVNULL)
     return time.perf_counter() - start
 
@@ -95,44 +99,66 @@ def _headers() -> tuple[int, int]:
     return (len(exported._TRACE_MAGIC) + 32, len(exported._EXECUTABLE_MAGIC) + 32)
 
 
+def _fit_runs(python, checkout: str, image: str, cache: str) -> tuple[float, float]:
+    """`checkout`'s `fitshade fit` on an empty cache folder, then again on what it
+    kept."""
+    env = dict(os.environ, PYTHONPATH=checkout, XDG_CACHE_HOME=cache)
+    command = [python, "-m", "fitshade", "fit", image]
+    return _seconds(command, env, checkout), _seconds(command, env, checkout)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
-    runs = parser.parse_args().runs
+    parser.add_argument("--against", nargs="*", default=[], metavar="CHECKOUT",
+                        help="other checkouts of fitshade whose `fitshade fit` "
+                             "runs take turns with this one's")
+    args = parser.parse_args()
     python = sys.executable
-    fitshade = [python, "-m", "fitshade"]
+    here = str(pathlib.Path(__file__).resolve().parents[1])
+    checkouts = {"": here, **{f" ({c})": c for c in args.against}}
+    figures = collections.defaultdict(list)
     with tempfile.TemporaryDirectory() as folder:
         image = os.path.join(folder, "s.png")
-        subprocess.run([*fitshade, "render", "-o", image, "--size", "256"],
-                       check=True, stdout=subprocess.DEVNULL)
-        figures = {
-            "import jax": [_seconds([python, "-c", "import jax"])
-                           for _ in range(runs)],
-            "import jax, optimistix": [
-                _seconds([python, "-c", "import jax, optimistix"])
-                for _ in range(runs)],
-        }
-        first, later = [], []
-        for k in range(runs):
-            env = dict(os.environ, XDG_CACHE_HOME=os.path.join(folder, f"cache{k}"))
-            first.append(_seconds([*fitshade, "fit", image], env))
-            later.append(_seconds([*fitshade, "fit", image], env))
-        figures["fitshade fit, first run"] = first
-        figures["fitshade fit, second run"] = later
-        cache = os.path.join(folder, "cache0", "fitshade")
-        trace_code = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _TRACE_FLOOR
-        trace_header, executable_header = (str(size) for size in _headers())
-        figures["import jax + load and run the kept executable"] = [
-            _seconds([python, "-c", _EXECUTABLE_FLOOR, cache, executable_header])
-            for _ in range(runs)]
-        # `fitshade fit` kept no compilation of the trace: the first run writes it.
-        trace_floor = [python, "-c", trace_code, cache, trace_header]
-        _seconds(trace_floor)
-        figures["import jax + run the kept trace (JAX's cache)"] = [
-            _seconds(trace_floor) for _ in range(runs)]
+        subprocess.run([python, "-m", "fitshade", "render", "-o", image, "--size",
+                        "256"], check=True, stdout=subprocess.DEVNULL)
+        _, executable_header = (str(size) for size in _headers())
+        # Round by round, every figure beside importing JAX: a shared machine's
+        # load falls on each alike.
+        for k in range(args.runs):
+            figures["import jax"].append(_seconds([python, "-c", "import jax"]))
+            figures["import jax, optimistix"].append(
+                _seconds([python, "-c", "import jax, optimistix"]))
+            for label, checkout in checkouts.items():
+                first, later = _fit_runs(python, checkout, image,
+                                         os.path.join(folder, f"cache{k}{label}"))
+                figures[f"fitshade fit, first run{label}"].append(first)
+                figures[f"fitshade fit, second run{label}"].append(later)
+            cache = os.path.join(folder, f"cache{k}", "fitshade")
+            figures["import jax + load and run the kept executable"].append(
+                _seconds([python, "-c", _EXECUTABLE_FLOOR, cache, executable_header]))
+        _trace_floor(python, os.path.join(folder, "cache0", "fitshade"), args.runs,
+                     figures)
+    _report(figures, args.runs)
+
+
+def _trace_floor(python, cache: str, runs: int, figures) -> None:
+    """JAX's floor where no executable is kept, beside importing JAX."""
+    trace_header, _ = (str(size) for size in _headers())
+    code = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _TRACE_FLOOR
+    command = [python, "-c", code, cache, trace_header]
+    _seconds(command)  # `fitshade fit` kept no compilation of it: this writes one
+    for _ in range(runs):
+        figures["import jax"].append(_seconds([python, "-c", "import jax"]))
+        figures["import jax + run the kept trace (JAX's cache)"].append(
+            _seconds(command))
+
+
+def _report(figures, runs: int) -> None:
     medians = {name: statistics.median(values) for name, values in figures.items()}
     jax_alone = medians["import jax"]
-    print(f"median of {runs} processes each; ratio to `python -c 'import jax'`")
+    print(f"median of {runs} processes each ({len(figures['import jax'])} for "
+          "`import jax`), taking turns; ratio to `python -c 'import jax'`")
     for name, value in medians.items():
         print(f"  {name:46s} {value:6.2f} s  {value / jax_alone:5.2f}x")
     print(f"goals: second run <= {WARM_GOAL}x, first run <= {FIRST_GOAL}x: "

@@ -31,6 +31,7 @@ import pathlib
 import platform
 import sys
 import tempfile
+import threading
 
 import jax
 import jaxlib
@@ -308,9 +309,11 @@ def _compile_afresh(function, specs, compiler_options):
         return function(*leaves)
 
     hits = []
+    thread = threading.get_ident()
 
     def listen(event, **_):
-        if event == _CACHE_HIT:
+        # Only this thread's: another may load its own programs meanwhile.
+        if event == _CACHE_HIT and threading.get_ident() == thread:
             hits.append(event)
 
     least = jax.config.jax_persistent_cache_min_compile_time_secs
