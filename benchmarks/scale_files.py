@@ -11,8 +11,9 @@ SciPy loop is what a user would otherwise write: one process that reads each fil
 analytic Jacobian (`fitshade.bench.peer`), the geometry computed once. Its cost
 per file is constant, so it is timed on `--peer-files` files and extended to each
 count: its whole process on those files, plus its loop's time per file for each
-further file (its start-up counted once, as for fitshade). The rate after start-up is the slope between the two
-largest counts; the start-up floor is what is left at zero files.
+further file (its start-up counted once, as for fitshade). The rate after start-up
+is the slope between the two largest counts; the start-up floor is what is left at
+zero files.
 """
 
 import argparse
