@@ -1,8 +1,9 @@
 """JAX for the command line: its persistent compilation cache, set up quietly.
 
 The cache lives in `$XDG_CACHE_HOME/fitshade/jax` (default `~/.cache/...`); a second
-run then loads a fit's compiled code instead of compiling it again, and the traced
-fits in `.../fitshade/traced` let it skip tracing too. This is set here, never at
+run then loads compiled code instead of compiling it again, and the fits kept in
+`.../fitshade/traced` (each fit's executable for this machine, and its trace) let it
+skip tracing and lowering too. This is set here, never at
 library import. A cache is only a saving of time: a folder that cannot be used
 turns it off for the run with one line on stderr, and a damaged entry (which JAX
 reports with a warning per entry and per run, and never replaces) is removed and
