@@ -6,6 +6,12 @@ from hypothesis import settings
 
 # Tests run on the CPU; a GPU, if any, is not needed and must not change results.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# `fitshade.cli.main` run in this process must not turn on the persistent caches of
+# `$XDG_CACHE_HOME/fitshade` for the whole session (the modules' autouse fixtures
+# come too late for their module-scoped ones): the suite would write to the user's
+# cache and later tests would compile or not depending on what it holds. Tests of
+# the caches set their own folder and take this out of their processes' environment.
+os.environ["FITSHADE_NO_CACHE"] = "1"
 
 # Property tests draw the same examples on every run and every machine, so a failure
 # is reproducible and the suite's time is steady. No deadline: the first example of

@@ -112,13 +112,10 @@ def test_sweep_rows_of_the_peer(peer_rows):
 
 
 def test_sweep_rows_of_fitshade():
-    # 68 px, float32, default solver, an exclusion mask: the same compilation as
-    # the stability tests' default fits.
-    config = sweep.Config(DEFAULT, "phong", "float32", 68, alphas=(10.0,))
-    # Earlier tests may have compiled this fit already; measure a real compile.
-    import jax
-
-    jax.clear_caches()
+    # 60 px, an image size no other test fits, so that the first call compiles
+    # whatever ran before (clearing JAX's caches instead would make the tests after
+    # this one compile again what earlier ones had compiled).
+    config = sweep.Config(DEFAULT, "phong", "float32", 60, alphas=(10.0,))
     rows = sweep.run_config(config, _ONCE)
     assert len(rows) == 2 and not any(r["error"] for r in rows)
     assert rows[0]["converged"] and rows[0]["alpha_err"] < 1e-4

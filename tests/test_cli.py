@@ -28,12 +28,6 @@ FIELDS = (
 )
 
 
-@pytest.fixture(autouse=True)
-def _no_cache(monkeypatch):
-    # In-process runs must not point the test session's JAX at a cache folder.
-    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
-
-
 def _angle(a, b) -> float:
     a = np.asarray(a) / np.linalg.norm(a)
     b = np.asarray(b) / np.linalg.norm(b)
@@ -49,7 +43,7 @@ def _write(folder, name, **params):
 def files(tmp_path_factory):
     """data_synth PNGs of one shape, with their ground truth."""
     folder = tmp_path_factory.mktemp("synth")
-    # Radii of 37.5 to 43 px keep the fit's padded pixel count, hence its
+    # Radii of 37.5 to 38.5 px keep the fit's padded pixel count, hence its
     # compilation, the same. Ambient light keeps colours off their bound of 0.
     return {
         "srgb8": _write(folder, "srgb8", alpha=30, specular=(0.5, 0.4, 0.3),
@@ -168,7 +162,10 @@ def test_given_sphere_and_light_fit_together(files, capsys):
 
 def test_render_then_fit_round_trip(tmp_path, capsys):
     out = tmp_path / "ball.png"
+    # The files' radius (render's default is larger): the fit's compiled code is
+    # theirs.
     status, text, err = run_cli(capsys, "render", "-o", out, "--size", SIZE,
+                            "--sphere", f"{SIZE / 2},{SIZE / 2},{0.4 * SIZE}",
                             "--alpha", 50, "--light", "-0.3,0.4,1",
                             "--specular", "0.6,0.5,0.4")
     assert status == 0, err

@@ -26,14 +26,11 @@ from fitshade.models import MODELS
 from fitshade.solvers import BENCH_SOLVER_NAMES, SOLVER_NAMES, solver_named
 
 SIZE = 96  # the shape of every fitted image here
-SPHERE = (48.0, 48.0, 40.0)
+# data_synth's default sphere and test_cli's light: the batched fit of the sphere
+# and light given is the one test_cli compiles.
+SPHERE = (48.0, 48.0, 38.4)
 LIGHT = (-0.3, 0.4, 1.0)
 GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LIGHT))]
-
-
-@pytest.fixture(autouse=True)
-def _no_cache(monkeypatch):
-    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
 
 
 def one_line(err, *words):

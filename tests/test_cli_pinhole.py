@@ -21,11 +21,6 @@ SIZE = (128, 96)
 ALPHA = 30.0
 
 
-@pytest.fixture(autouse=True)
-def _no_cache(monkeypatch):
-    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
-
-
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     """A point-sampled 16-bit linear pinhole render with a point light, written by

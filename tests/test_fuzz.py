@@ -36,12 +36,6 @@ FUZZ = dict(
 )
 
 
-@pytest.fixture(autouse=True)
-def _no_cache(monkeypatch):
-    # In-process runs must not point the test session's JAX at a cache folder.
-    monkeypatch.setenv("FITSHADE_NO_CACHE", "1")
-
-
 @pytest.fixture(scope="module")
 def sphere() -> np.ndarray:
     """Linear values of one sphere."""
