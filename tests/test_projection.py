@@ -6,6 +6,7 @@ Kaufman's Jacobian from finite differences of the specular basis), on a data_syn
 image, for both models and for the lit/dark split of the rows.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -76,6 +77,15 @@ def _reference(problem, geometry, log_alpha):
     return residual @ residual, projected.T @ residual, projected.T @ projected
 
 
+@eqx.filter_jit
+def _residual_jacobian_and_gradient(theta, problem):
+    """The compact residual, its Jacobian and the gradient of the loss, as one
+    program per model (run eagerly, each op compiles on its own)."""
+    return (compact_residual(theta, problem),
+            jax.jacfwd(compact_residual)(theta, problem),
+            jax.grad(compact_loss)(theta, problem))
+
+
 @pytest.mark.parametrize("model", ["phong", "blinn"])
 @pytest.mark.parametrize("alpha,at", [(10.0, 10.0), (10.0, 13.0), (200.0, 150.0)])
 def test_compact_residual_matches_the_full_one(model, alpha, at):
@@ -83,15 +93,14 @@ def test_compact_residual_matches_the_full_one(model, alpha, at):
     if model == "phong":
         assert geometry.lit < problem.pixels.weight.size  # the split is exercised
     theta = jnp.array([np.log(at)], jnp.float32)
-    value = np.asarray(compact_residual(theta, problem), float)
-    jacobian = np.asarray(jax.jacfwd(compact_residual)(theta, problem), float)
+    value, jacobian, grad = _residual_jacobian_and_gradient(theta, problem)
+    value, jacobian = np.asarray(value, float), np.asarray(jacobian, float)
     squares, gradient, matrix = _reference(problem, geometry, np.log(at))
     assert value @ value == pytest.approx(squares, rel=1e-4)
     floor = 1e-4 * np.sqrt(squares * matrix[0, 0])  # float32 rounding near zero
     assert jacobian.T @ value == pytest.approx(gradient, rel=2e-3, abs=floor)
     assert jacobian.T @ jacobian == pytest.approx(matrix, rel=1e-3)
     # Minimisers see the squared norm; its gradient is 2 Jᵀr.
-    grad = jax.grad(compact_loss)(theta, problem)
     assert float(grad[0]) == pytest.approx(2 * (jacobian.T @ value)[0], rel=1e-5,
                                            abs=1e-6)
 

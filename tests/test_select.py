@@ -1,10 +1,10 @@
 """Choosing the model and the free colours: tests on data_synth's reference renders.
 
-Every image is 96×96 with one sphere, rendered anti-aliased (2×2 samples) by
-data_synth's float64 renderer, given Gaussian noise in linear units, sRGB-encoded,
-quantised to 8 bits and decoded, with the clipped pixels (code 255) excluded: what a
-PNG of a render would give `fitshade fit`. All cases share the image shape, so the
-few compilations are shared too; the seeds are fixed.
+Every image is 96×96 with one sphere, rendered anti-aliased (2×2 samples; 4×4 for
+the free light) by data_synth's float64 renderer, given Gaussian noise in linear
+units, sRGB-encoded, quantised to 8 bits and decoded, with the clipped pixels (code
+255) excluded: what a PNG of a render would give `fitshade fit`. All cases share the
+image shape, so the few compilations are shared too; the seeds are fixed.
 """
 
 import json
@@ -30,16 +30,16 @@ def _light(angle, azimuth):
             math.cos(theta))
 
 
-def _scene(light):
-    return fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(light))
+def _scene(light, sphere=SPHERE):
+    return fs.Scene(SIZE, SIZE, fs.Sphere(*sphere), light=fs.Directional(light))
 
 
-def _image(case, sigma, seed):
+def _image(case, sigma, seed, sphere=SPHERE, supersample=K):
     """`(linear image, clipped mask)`: render, noise, sRGB, 8 bits, decoded."""
     linear = ds.render_sphere(
-        SIZE, SIZE, sphere=SPHERE, model=case["model"], alpha=case["alpha"],
+        SIZE, SIZE, sphere=sphere, model=case["model"], alpha=case["alpha"],
         specular=case["specular"], diffuse=case["diffuse"], ambient=case["ambient"],
-        light=case["light"], supersample=K,
+        light=case["light"], supersample=supersample,
     )
     codes = ds.quantise(ds.srgb_encode(ds.add_noise(linear, sigma, seed)), 8)
     return srgb_decode(codes / 255.0).astype(np.float32), np.any(codes == 255, -1)
@@ -236,14 +236,20 @@ def test_fixed_diffuse():
         select(image, _scene(case["light"]), free=freedoms("fixed"))
 
 
+# The sphere and 4×4 sampling of test_cli's files, whose `fit --model auto` with the
+# light found compiles these light-free candidates when the suite runs as a whole.
+CLI_SPHERE, CLI_K = (48.0, 48.0, 0.4 * SIZE), 4
+
+
 def test_free_light():
     truth = _light(30, 0.5)
     case = dict(model="blinn", alpha=60.0, light=truth, specular=0.5,
                 diffuse=(0.3, 0.2, 0.25), ambient=0.02)
-    image, exclude = _image(case, 0.01, 9500)
+    image, exclude = _image(case, 0.01, 9500, CLI_SPHERE, CLI_K)
     start = np.asarray(truth) + np.array([0.08, -0.05, 0.0])  # about 5° off
-    s = select(image, _scene(tuple(start)), exclude=exclude, supersample=K,
-               models=(fs.Blinn(),), free=freedoms(light=True), refit=False)
+    s = select(image, _scene(tuple(start), CLI_SPHERE), exclude=exclude,
+               supersample=CLI_K, models=(fs.Blinn(),), free=freedoms(light=True),
+               refit=False)
     angle = math.degrees(math.acos(np.clip(np.dot(s.best.light, truth), -1, 1)))
     assert angle < 0.3
     assert [c.k for c in s.candidates] == [8, 11, 10, 13]
