@@ -50,8 +50,11 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
     count = len(prepared)
     material, stderr = results.material, results.stderr
 
-    def numbers(values):
+    def vectors(values):
         return _rounded(np.asarray(values, np.float64).reshape(count, -1))
+
+    def scalars(values):
+        return [row[0] for row in vectors(values)]
 
     def plain(values, kind):
         return [kind(v) for v in np.asarray(values).reshape(count).tolist()]
@@ -63,52 +66,40 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
                           prepared, np.asarray(results.light).reshape(count, 3))],
                      dtype=np.float64)
     light /= np.linalg.norm(light, axis=-1, keepdims=True)
-    columns = dict(
-        alpha=numbers(material.alpha), alpha_stderr=numbers(stderr.alpha),
-        specular=numbers(material.specular), diffuse=numbers(material.diffuse),
-        ambient=numbers(material.ambient), light=numbers(light),
-        rms=numbers(results.rms), noise=numbers(results.noise),
-        misfit=numbers(results.misfit),
-        specular_stderr=numbers(stderr.specular),
-        diffuse_stderr=numbers(stderr.diffuse),
-        ambient_stderr=numbers(stderr.ambient),
-        adequate=plain(results.adequate, bool),
+    # Each field for the whole group, in the record's order.
+    fields = dict(
+        alpha=scalars(material.alpha), alpha_stderr=scalars(stderr.alpha),
+        specular=vectors(material.specular), diffuse=vectors(material.diffuse),
+        ambient=vectors(material.ambient), light=vectors(light),
+        rms=scalars(results.rms), noise=scalars(results.noise),
+        misfit=scalars(results.misfit), adequate=plain(results.adequate, bool),
         supersample=plain(results.supersample, int),
         converged=plain(results.converged, bool),
         identifiable=plain(results.identifiable, bool),
-        steps=plain(results.steps, int), pixels=plain(results.pixels, int),
+        steps=plain(results.steps, int),
+        specular_stderr=vectors(stderr.specular),
+        diffuse_stderr=vectors(stderr.diffuse),
+        ambient_stderr=vectors(stderr.ambient), pixels=plain(results.pixels, int),
     )
     camera = camera_record(args.fov)
     records = []
     for k, image in enumerate(prepared):
-        def column(name, k=k):
-            return columns[name][k]
-
+        value = {name: column[k] for name, column in fields.items()}
         records.append({
             "image": image.path,
             "model": args.model,
-            "alpha": column("alpha")[0],
-            "alpha_stderr": column("alpha_stderr")[0],
-            "specular": column("specular"),
-            "diffuse": column("diffuse"),
-            "ambient": column("ambient"),
-            "light": column("light"),
+            **{name: value[name] for name in (
+                "alpha", "alpha_stderr", "specular", "diffuse", "ambient", "light")},
             "sphere": [json_float(v) for v in image.sphere],
             "colorspace": image.loaded.colorspace,
-            "rms": column("rms")[0],
-            "noise": column("noise")[0],
-            "misfit": column("misfit")[0],
-            "adequate": column("adequate"),
-            "supersample": column("supersample"),
-            "converged": column("converged"),
-            "identifiable": column("identifiable"),
+            **{name: value[name] for name in (
+                "rms", "noise", "misfit", "adequate", "supersample", "converged",
+                "identifiable")},
             "solver": args.solver,
-            "steps": column("steps"),
+            "steps": value["steps"],
             "seconds": round(seconds[k], 3),
-            "specular_stderr": column("specular_stderr"),
-            "diffuse_stderr": column("diffuse_stderr"),
-            "ambient_stderr": column("ambient_stderr"),
-            "pixels": column("pixels"),
+            **{name: value[name] for name in (
+                "specular_stderr", "diffuse_stderr", "ambient_stderr", "pixels")},
             "clipped": image.clipped,
             "light_auto": args.light == "auto",
             "sphere_auto": args.sphere == "auto",
