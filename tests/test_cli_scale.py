@@ -241,18 +241,26 @@ def test_a_binned_large_image_gives_alpha_within_its_stderr(tmp_path, capsys):
     assert abs(full["alpha"] - 40.0) < 4 * full["alpha_stderr"]
 
 
-def test_a_stored_batched_fit_matches_the_direct_one(tmp_path):
-    """fit_batch keeps its traced program on disk as fit does: a new process
-    loads it (here: the store opened again) and fits as the direct path does."""
+@pytest.fixture(scope="module")
+def three_balls():
+    """`(images, scene, fit_batch's direct result)` for three noiseless balls."""
     import fitshade as fs
-    from fitshade._fit import exported
 
     images = np.stack([
         ds.render_sphere(SIZE, SIZE, sphere=SPHERE, alpha=alpha, specular=0.5,
                          diffuse=(0.5, 0.3, 0.2), ambient=0.02, light=LIGHT)
         for alpha in ALPHAS[:3]]).astype(np.float32)
     scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
-    direct = fs.fit_batch(images, scene, fs.Phong())
+    return images, scene, fs.fit_batch(images, scene, fs.Phong())
+
+
+def test_a_stored_batched_fit_matches_the_direct_one(tmp_path, three_balls):
+    """fit_batch keeps its traced program on disk as fit does: a new process
+    loads it (here: the store opened again) and fits as the direct path does."""
+    import fitshade as fs
+    from fitshade._fit import exported
+
+    images, scene, direct = three_balls
     try:
         exported.enable(str(tmp_path))
         stored = fs.fit_batch(images, scene, fs.Phong())
@@ -269,17 +277,12 @@ def test_a_stored_batched_fit_matches_the_direct_one(tmp_path):
         assert np.array_equal(result.converged, direct.converged)
 
 
-def test_pad_to_runs_a_larger_program_and_drops_its_padding():
+def test_pad_to_runs_a_larger_program_and_drops_its_padding(three_balls):
     """Stacks padded to one size share its compiled program and give each image's
     own fit."""
     import fitshade as fs
 
-    images = np.stack([
-        ds.render_sphere(SIZE, SIZE, sphere=SPHERE, alpha=alpha, specular=0.5,
-                         diffuse=(0.5, 0.3, 0.2), ambient=0.02, light=LIGHT)
-        for alpha in ALPHAS[:3]]).astype(np.float32)
-    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
-    direct = fs.fit_batch(images, scene, fs.Phong())
+    images, scene, direct = three_balls
     padded = fs.fit_batch(images, scene, fs.Phong(), pad_to=12)
     assert padded.material.alpha.shape == (3,)
     assert np.allclose(padded.material.alpha, ALPHAS[:3], rtol=1e-3)

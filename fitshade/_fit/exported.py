@@ -136,13 +136,17 @@ def _load_trace(key: str, specs):
         return None
     try:
         exported = jax.export.deserialize(bytearray(payload))
-        if [(a.shape, a.dtype) for a in exported.in_avals] != [
-                (s.shape, s.dtype) for s in specs]:
-            raise ValueError("signature")
+        _check_signature(exported.in_avals, specs)
     except Exception:  # noqa: BLE001 - any damage means: make it again
         _drop(path)
         return None
     return exported
+
+
+def _check_signature(avals, specs) -> None:
+    """A ValueError unless a kept program takes the shapes and dtypes of `specs`."""
+    if [(a.shape, a.dtype) for a in avals] != [(s.shape, s.dtype) for s in specs]:
+        raise ValueError("signature")
 
 
 def _make_trace(key: str, flat, specs):
@@ -271,9 +275,7 @@ def _load_executable(path: str, machine: str, specs):
         out_tree = jax.tree_util.tree_structure(list(range(header["outputs"])))
         compiled = serialize_executable.deserialize_and_load(
             serialized, in_tree, out_tree, execution_devices=jax.devices()[:1])
-        if [(a.shape, a.dtype) for a in compiled.in_avals[0]] != [
-                (s.shape, s.dtype) for s in specs]:
-            raise ValueError("signature")
+        _check_signature(compiled.in_avals[0], specs)
     except Exception:  # noqa: BLE001 - any damage means: make it again
         _drop(path)
         return None

@@ -112,8 +112,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
 
 def _rounded(values: np.ndarray) -> list[list]:
     """Rows of `json_float`s from a float64 `(N, M)` array."""
-    return [[float(f"{v:.7g}") if math.isfinite(v) else None for v in row]
-            for row in values.tolist()]
+    return [[json_float(v) for v in row] for row in values.tolist()]
 
 
 def camera_record(fov) -> dict:
