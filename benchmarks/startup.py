@@ -1,8 +1,7 @@
 """Wall time of `fitshade fit` on one 256×256 PNG, first and later runs, beside what
 the start-up cannot avoid: importing JAX (and optimistix), and loading and running
-the fit that `fitshade fit` kept, with nothing of fitshade imported: its compiled
-executable, and (what a machine without one pays) its trace through JAX's
-compilation cache.
+the fit that `fitshade fit` kept (its trace, compiled through JAX's compilation
+cache), with nothing of fitshade imported.
 
     python benchmarks/startup.py [--runs 3] [--against CHECKOUT ...]
 
@@ -26,11 +25,12 @@ import tempfile
 import time
 
 # The start-up goals, as multiples of importing JAX alone.
-WARM_GOAL = 1.4
+WARM_GOAL = 2.0
 FIRST_GOAL = 3.0
 
 # Imports JAX only, then calls the traced fit that `fitshade fit` stored: the part
-# of a cached run that no change to fitshade can remove, where no executable is kept.
+# of a cached run that no change to fitshade can remove. A kept entry is a magic
+# line, a 32-byte checksum, then the serialised trace.
 _TRACE_FLOOR = """
 import glob, sys
 import jax
@@ -39,39 +39,11 @@ jax.config.update("jax_compilation_cache_dir", sys.argv[1] + "/jax")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 (path,) = glob.glob(sys.argv[1] + "/traced/fit-*.jaxexport")
 with open(path, "rb") as file:
-    exported = jax.export.deserialize(bytearray(file.read()[int(sys.argv[2]):]))
+    data = file.read()
+exported = jax.export.deserialize(bytearray(data[data.index(b"\\n") + 33:]))
 args = [np.zeros(a.shape, a.dtype) for a in exported.in_avals]
 jax.block_until_ready(jax.jit(exported.call, compiler_options=OPTIONS)(*args))
 """
-
-# Imports JAX only, then loads and calls the fit's kept executable: the floor of a
-# cached run. LAPACK's routines are filled in first, as a loaded executable needs,
-# from SciPy's two tables alone (as fitshade does; all of scipy.linalg costs more).
-_EXECUTABLE_FLOOR = """
-import glob, importlib.util, json, os, sys
-import jax
-import numpy as np
-import scipy
-from jax._src.lax import linalg
-from jax.experimental import serialize_executable
-for name in ("cython_blas", "cython_lapack"):
-    (path,) = glob.glob(os.path.join(scipy.__path__[0], "linalg", name + ".*.so"))
-    spec = importlib.util.spec_from_file_location("scipy.linalg." + name, path)
-    sys.modules[spec.name] = module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-linalg.initialize_lapack()
-(path,) = glob.glob(sys.argv[1] + "/traced/fit-*.executable")
-with open(path, "rb") as file:
-    head, _, serialized = file.read()[int(sys.argv[2]):].partition(b"\\n")
-header = json.loads(head)
-compiled = serialize_executable.deserialize_and_load(
-    serialized, jax.tree_util.tree_structure((tuple(range(header["inputs"])), {})),
-    jax.tree_util.tree_structure(list(range(header["outputs"]))),
-    execution_devices=jax.devices()[:1])
-args = [np.zeros(a.shape, a.dtype) for a in compiled.in_avals[0]]
-jax.block_until_ready(compiled(*args))
-"""
-
 
 def _seconds(command, env=None, cwd=None) -> float:
     start = time.perf_counter()
@@ -88,15 +60,6 @@ def _fit_compiler_options(python) -> dict:
     out = subprocess.run([python, "-c", ask], check=True, capture_output=True,
                          text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
-
-
-def _headers() -> tuple[int, int]:
-    """Bytes before the payload in a kept trace and a kept executable (the magic
-    line and checksum), which the floors' processes skip without importing
-    fitshade."""
-    from fitshade._fit import exported
-
-    return (len(exported._TRACE_MAGIC) + 32, len(exported._EXECUTABLE_MAGIC) + 32)
 
 
 def _fit_runs(python, checkout: str, image: str, cache: str) -> tuple[float, float]:
@@ -122,7 +85,6 @@ def main():
         image = os.path.join(folder, "s.png")
         subprocess.run([python, "-m", "fitshade", "render", "-o", image, "--size",
                         "256"], check=True, stdout=subprocess.DEVNULL)
-        _, executable_header = (str(size) for size in _headers())
         # Round by round, every figure beside importing JAX: a shared machine's
         # load falls on each alike.
         for k in range(args.runs):
@@ -134,19 +96,15 @@ def main():
                                          os.path.join(folder, f"cache{k}{label}"))
                 figures[f"fitshade fit, first run{label}"].append(first)
                 figures[f"fitshade fit, second run{label}"].append(later)
-            cache = os.path.join(folder, f"cache{k}", "fitshade")
-            figures["import jax + load and run the kept executable"].append(
-                _seconds([python, "-c", _EXECUTABLE_FLOOR, cache, executable_header]))
         _trace_floor(python, os.path.join(folder, "cache0", "fitshade"), args.runs,
                      figures)
     _report(figures, args.runs)
 
 
 def _trace_floor(python, cache: str, runs: int, figures) -> None:
-    """JAX's floor where no executable is kept, beside importing JAX."""
-    trace_header, _ = (str(size) for size in _headers())
+    """JAX's floor for the kept trace, beside importing JAX."""
     code = f"OPTIONS = {_fit_compiler_options(python)!r}\n" + _TRACE_FLOOR
-    command = [python, "-c", code, cache, trace_header]
+    command = [python, "-c", code, cache]
     _seconds(command)  # `fitshade fit` kept no compilation of it: this writes one
     for _ in range(runs):
         figures["import jax"].append(_seconds([python, "-c", "import jax"]))

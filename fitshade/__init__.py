@@ -27,7 +27,11 @@ _EXPORTS = {
     "Surface": "scene",
     "Free": "fitting",
     "FitResult": "fitting",
-    "default_solver": "fitting",
+    "default_solver": "solvers",
+    "PixelResponse": "pixel_response",
+    "pixel_response": "pixel_response",
+    "Reason": "verdict",
+    "reason_name": "verdict",
     "fit": "fitting",
     "fit_batch": "fitting",
     "Equivalence": "equivalence",
@@ -41,12 +45,13 @@ if TYPE_CHECKING:
     from .equivalence import equivalent_alpha as equivalent_alpha
     from .fitting import FitResult as FitResult
     from .fitting import Free as Free
-    from .fitting import default_solver as default_solver
     from .fitting import fit as fit
     from .fitting import fit_batch as fit_batch
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong
+    from .pixel_response import PixelResponse as PixelResponse
+    from .pixel_response import pixel_response as pixel_response
     from .rendering import Material as Material
     from .rendering import render as render
     from .rendering import shade as shade
@@ -61,6 +66,9 @@ if TYPE_CHECKING:
     from .scene import Surface as Surface
     from .selection import Selection as Selection
     from .selection import select as select
+    from .solvers import default_solver as default_solver
+    from .verdict import Reason as Reason
+    from .verdict import reason_name as reason_name
 
 
 def __getattr__(name):

@@ -15,13 +15,12 @@ from typing import Literal
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optimistix as optx
 
 from . import _checks
 from ._custom_types import Array, Scalar, Vector
-from ._fit import exported as _exported
+from . import kept_traces
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
 from ._fit.cache import BoundedCache, value_key
@@ -35,9 +34,11 @@ from ._fit.residual import (
 )
 from ._fit.start import start
 from .models import AbstractSpecular
+from .pixel_response import PixelResponse, resolve
 from .rendering import Material
 from .scene import Directional, Orthographic, Pinhole, Scene
-from .solvers import TolerantDogleg
+from .solvers import default
+from .verdict import Reason
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
@@ -113,6 +114,9 @@ class FitResult(eqx.Module):
     - `steps`, `result`: the solver's step count and its `optimistix.RESULTS`.
     - `identifiable`: whether the image determines `alpha` (a visible highlight with
       signal above the noise and a small standard error).
+    - `reason`: the check that decided `converged` (`fitshade.Reason`: `converged`
+      when all pass, else the first that fails; `fs.Reason[result.reason]` says it
+      in words, `fs.reason_name(result.reason)` gives its name).
     - `converged`: the solver succeeded; the solution is a stationary point (a last
       Gauss-Newton step would move `alpha` by < 0.1 %); `alpha` is identifiable and
       precise (three standard errors within 5 %, the standard error robust to a
@@ -139,24 +143,10 @@ class FitResult(eqx.Module):
     misfit: Scalar
     adequate: Array
     supersample: Array
+    reason: Reason
 
 
 # ----------------------------------------------------------------------- the solve
-
-
-def default_solver() -> optx.AbstractLeastSquaresSolver:
-    """Dogleg (a trust-region Gauss-Newton) with tolerances that terminate in float32.
-
-    On the benchmark Dogleg is as robust as Levenberg-Marquardt (the same stability
-    map) and needs fewer steps from a far start. Its trust region here
-    (`fitshade.solvers.TolerantDogleg`) also accepts steps within float32's rounding
-    of the loss, which optimistix's own rejects at random near the answer. With
-    `rtol = atol <= 1e-5` these solvers may never stop in float32: at the rounding
-    floor of the residuals every step is rejected, and termination is only tested on
-    accepted steps. A normal-equations Cholesky solve suits the few nonlinear
-    parameters.
-    """
-    return TolerantDogleg(rtol=1e-4, atol=1e-5, linear_solver=lx.Normal(lx.Cholesky()))
 
 
 def _solve(
@@ -189,14 +179,14 @@ def _solve(
         solution = optx.least_squares(
             residual, solver, params0, args=problem, max_steps=max_steps, throw=False
         )
-    params, result = solution.value, solution.result
-    steps = solution.stats["num_steps"]
-    supersample, known = sampling[0], sampling[1] > 0
-    (material, stderr, light, rms, pixels, identifiable, converged, noise, misfit,
-     adequate) = assess(problem, params, result, at_solution, known, robust,
-                        geometry.tiles, geometry_check)
-    return FitResult(material, stderr, light, rms, pixels, steps, result,
-                     identifiable, converged, noise, misfit, adequate, supersample)
+    a = assess(problem, solution.value, solution.result, at_solution,
+               sampling[1] > 0, robust, geometry.tiles, geometry_check)
+    return FitResult(
+        material=a.material, stderr=a.stderr, light=a.light, rms=a.rms,
+        pixels=a.pixels, steps=solution.stats["num_steps"], result=solution.result,
+        identifiable=a.identifiable, converged=a.converged, noise=a.noise,
+        misfit=a.misfit, adequate=a.adequate, supersample=sampling[0],
+        reason=a.reason)
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
@@ -274,11 +264,6 @@ def _split(solver):
     return _SPLIT.get(value_key(solver), lambda: eqx.partition(solver, eqx.is_array))
 
 
-@functools.cache
-def _default() -> optx.AbstractLeastSquaresSolver:
-    return default_solver()
-
-
 def _arguments(scene: Scene, init: Material | None, solver, free: Free):
     """The scene- and start-dependent arguments of a solve, as cheap host arrays."""
     _pixels.check_supported(scene)
@@ -294,7 +279,7 @@ def _arguments(scene: Scene, init: Material | None, solver, free: Free):
         )
         init_alpha = np.asarray(init.alpha)
     if solver is None:
-        solver = _default()
+        solver = default()
     if isinstance(scene.light, Directional):
         light0 = np.asarray(scene.light.vector)
     else:
@@ -310,53 +295,16 @@ def _result_template() -> FitResult:
     """A `FitResult` of placeholders: the structure a saved trace's leaves fill."""
     m = Material(1.0, 0.0, 0.0, 0.0)
     zero = np.zeros(())
-    return FitResult(m, m, np.zeros(3), zero, zero, zero, optx.RESULTS.successful,
-                     zero, zero, zero, zero, zero, zero)
+    return FitResult(material=m, stderr=m, light=np.zeros(3), rms=zero, pixels=zero,
+                     steps=zero, result=optx.RESULTS.successful, identifiable=zero,
+                     converged=zero, noise=zero, misfit=zero, adequate=zero,
+                     supersample=zero, reason=Reason.converged)
 
 
-_SAMPLED_IMAGES = 8  # images of a stack whose edges decide its pixel sampling
-
-
-def _sampling(image, scene: Scene, supersample, batched: bool = False):
-    """`(K, [K, known])`: the `K×K` sampling to fit with and, as a small host array
-    for the compiled fit, whether it is known (given, or found from the image's
-    outline) rather than assumed (`None`: pixel centres)."""
-    if isinstance(supersample, str):
-        if supersample != "auto":
-            raise ValueError(f"supersample must be a positive integer or 'auto', "
-                             f"got {supersample!r}")
-        from .detect import DetectionError, estimate_supersample
-
-        s, fov = scene.sphere, None
-        if isinstance(scene.camera, Pinhole):
-            if scene.camera.principal is not None:
-                raise ValueError("supersample='auto' reads the outline of a pinhole "
-                                 "camera centred on the image; give K for one with "
-                                 "another principal point")
-            fov = float(scene.camera.fov)
-            sphere = tuple(float(c) for c in np.asarray(s.centre))
-        else:
-            sphere = (float(s.cx), float(s.cy), float(s.radius))
-        stack = np.asarray(image) if batched else np.asarray(image)[None]
-        picks = np.unique(np.linspace(0, stack.shape[0] - 1,
-                                      _SAMPLED_IMAGES).astype(int))
-        found = []
-        for i in picks:
-            try:
-                found.append(estimate_supersample(stack[i], sphere, fov=fov))
-            except DetectionError:
-                found.append((2, False))  # no outline to read: 2×2, not known
-        ks = [k for k, _ in found]
-        k = max(set(ks), key=ks.count)
-        known = all(known for _, known in found) and len(set(ks)) == 1
-        return k, np.array([k, known], np.int32)
-    if supersample is None:  # pixel centres, assumed rather than known
-        return 1, np.array([1, 0], np.int32)
-    if isinstance(supersample, bool) or not isinstance(
-            supersample, (int, np.integer)) or supersample < 1:
-        raise ValueError(f"supersample must be a positive integer or 'auto', got "
-                         f"{supersample!r}")
-    return int(supersample), np.array([supersample, 1], np.int32)
+def clear_geometry_cache() -> None:
+    """Forget the geometry (normals, lobes, pixel layout) kept per scene, so that
+    the next fit of a scene builds it again, as a new process would."""
+    _pixels.clear_geometry()
 
 
 def _check_exclude(exclude, shape):
@@ -368,17 +316,6 @@ def _check_exclude(exclude, shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
                          f"{tuple(shape)} (one flag per pixel)")
     return _pixels.on_device(mask, bool)
-
-
-def _check_image(image, scene: Scene, batched: bool):
-    expected = (scene.height, scene.width, 3)
-    shape = image.shape[1:] if batched else image.shape
-    if tuple(shape) != expected or (batched and image.ndim != 4):
-        what = "(batch, height, width, 3)" if batched else "(height, width, 3)"
-        raise ValueError(
-            f"image shape {image.shape} does not match the scene: expected {what} "
-            f"with height, width = {scene.height}, {scene.width}"
-        )
 
 
 def fit(
@@ -394,6 +331,8 @@ def fit(
     max_steps: int = 256,
     uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
+    response: PixelResponse | Literal["auto"] | None = None,
+    layout: Literal["lit", "sphere"] = "lit",
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
 
@@ -434,20 +373,42 @@ def fit(
       outline is point-sampled, partial coverage along it tells `K`. A given or
       found sampling is *known*: `converged` then does not ask whether `alpha`
       hangs on it. `None` (default) fits pixel centres as an assumption, and a fit
-      whose `alpha` would move with another sampling is not `converged`.
+      whose `alpha` would move with another sampling is not `converged`. At most
+      `fitshade.pixel_response.MAX_SUPERSAMPLE` (8).
+    - `response`: the pixel response as one value, instead of `supersample`: a
+      `fs.PixelResponse(K, known)` (for instance one found once with
+      `fs.pixel_response(image, scene)` and reused), or `"auto"`.
+    - `layout`: which pixels the compiled program lays out as its rows: `"lit"`
+      (default) those the light can reach, fastest for one fit; `"sphere"` every
+      pixel on the sphere, so that fits of one sphere under any light share one
+      compiled program (as `select`'s candidates do).
 
     **Returns:**
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
-    solver, model and `free` whose pixel counts (those the lobe can reach and the
-    rest, each padded to steps 19 % apart) agree; the geometry is cached per scene.
+    solver, model, `free` and `layout` whose pixel counts (those the lobe can reach
+    and the rest, each padded to steps 19 % apart) agree; the geometry is cached
+    per scene.
     """
     image = _checks.image_array(image)
-    _check_image(image, scene, batched=False)
+    scene.check_image(image)
     return _fit(image, scene, model, solver=solver, free=free, init=init,
                 exclude=exclude, separable=separable, max_steps=max_steps,
-                sampling=_sampling(image, scene, supersample),
-                robust=_robust(uncertainty))
+                response=resolve(supersample, response, image, scene, batched=False),
+                every_row_lit=_every_row_lit(layout), robust=_robust(uncertainty))
+
+
+def _every_row_lit(layout) -> bool:
+    if layout not in ("lit", "sphere"):
+        raise ValueError(f"layout must be 'lit' or 'sphere', got {layout!r}")
+    return layout == "sphere"
+
+
+def _check_steps(max_steps) -> int:
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or (
+            max_steps < 1):
+        raise ValueError(f"max_steps must be a whole number >= 1, got {max_steps!r}")
+    return int(max_steps)
 
 
 def _robust(uncertainty) -> bool:
@@ -458,13 +419,13 @@ def _robust(uncertainty) -> bool:
 
 
 def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_steps,
-         sampling, every_row_lit=False, robust=True) -> FitResult:
-    """`fit` with the pixel sampling resolved (`_sampling`'s pair). With
-    `every_row_lit` every pixel counts as lit, so that the compiled code's shapes
-    depend on the sphere alone, not on the light (as `select`, which fits many
-    lights with many candidates, wants). `image` has been checked
-    (`_checks.image_array`, `_check_image`) by the caller."""
-    supersample, sampling = sampling
+         response: PixelResponse, every_row_lit=False, robust=True) -> FitResult:
+    """`fit` with its arguments resolved. With `every_row_lit` every pixel counts
+    as lit, so that the compiled code's shapes depend on the sphere alone, not on
+    the light. `image` has been checked (`_checks.image_array`, `_check_image`) by
+    the caller."""
+    supersample, sampling = response.supersample, response.as_array()
+    max_steps = _check_steps(max_steps)
     exclude = _check_exclude(exclude, image.shape[:-1])
     image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,
@@ -472,8 +433,8 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
     checked = robust and _geometry_checked(scene)
-    if _exported.enabled():
-        return _exported.solve(_solve, _result_template(), arrays,
+    if kept_traces.enabled():
+        return kept_traces.solve(_solve, _result_template(), arrays,
                                (model, free, separable, solver, max_steps, robust,
                                 checked),
                                compiler_options())
@@ -504,6 +465,7 @@ def fit_batch(
     max_steps: int = 256,
     uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
+    response: PixelResponse | Literal["auto"] | None = None,
     pad_to: int | None = None,
 ) -> FitResult:
     """`fit` for a stack of images of one scene, `(batch, height, width, 3)`.
@@ -512,21 +474,26 @@ def fit_batch(
     images, `vmap` within a group and one group after another, as a vmapped solver
     runs until the group's slowest fit is done. A group is padded (with copies of
     the last image) to one of a few sizes, 8 to 128, so that stacks of any length
-    share a few compiled programs; where `fitshade._fit.exported` is enabled (the
+    share a few compiled programs; where `fitshade.kept_traces` is enabled (the
     command line) their traces are kept on disk as `fit`'s are. With more than one
     local device each group is split across them (`jax.sharding`), padding it to a
     multiple of the device count; results come back in order. `exclude` is `None`
     or a `(batch, height, width)` mask. `pad_to` pads a shorter stack to that many
     images (their fits are dropped), so that stacks of any length up to it run
     the same compiled program: a program made for more images costs less to run
-    than a new one costs to compile. Every field of the returned `FitResult` has
-    a leading batch axis of length `batch`.
+    than a new one costs to compile. `supersample` and `response` are `fit`'s;
+    with `"auto"` the response is read from up to 8 images' outlines. Every field
+    of the returned `FitResult` has a leading batch axis of length `batch`.
     """
     images = _checks.image_array(images, "images")
-    _check_image(images, scene, batched=True)
+    scene.check_image(images, batched=True)
+    if images.shape[0] == 0:
+        raise ValueError("images is an empty stack: fit_batch needs at least one "
+                         "image")
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
-    supersample, sampling = _sampling(images, scene, supersample,
-                                      batched=True)
+    response = resolve(supersample, response, images, scene, batched=True)
+    supersample, sampling = response.supersample, response.as_array()
+    max_steps = _check_steps(max_steps)
     given = dict(images=images, excludes=excludes, solver=solver, init=init)
     batch = images.shape[0]
     devices = jax.local_devices()
@@ -546,8 +513,8 @@ def fit_batch(
     # The geometry check stays out of the vmapped program (both branches of its
     # `cond` would run for every image); the images that may ask it are fitted
     # one by one below.
-    if _exported.enabled() and len(devices) == 1:
-        result = _exported.solve(_solve_stack, _result_template(), arrays,
+    if kept_traces.enabled() and len(devices) == 1:
+        result = kept_traces.solve(_solve_stack, _result_template(), arrays,
                                  (model, free, separable, solver, max_steps, robust,
                                   False),
                                  compiler_options())
@@ -561,7 +528,7 @@ def fit_batch(
         return result
     return _checked_one_by_one(result, scene, model, given, free=free,
                                separable=separable, max_steps=max_steps,
-                               sampling=(supersample, sampling))
+                               response=response)
 
 
 def _checked_one_by_one(result: FitResult, scene, model, given, **options

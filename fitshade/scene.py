@@ -337,3 +337,14 @@ class Scene(eqx.Module):
     def pixel_surface(self, supersample: int = 1) -> Surface:
         """`surface` at every sub-sample of the image, shape `(height*K, width*K)`."""
         return self.surface(*self.sample_points(supersample))
+
+    def check_image(self, image, batched: bool = False) -> None:
+        """A `ValueError` unless `image` is `(height, width, 3)` for this scene (with
+        `batched`, a stack `(batch, height, width, 3)`)."""
+        expected = (self.height, self.width, 3)
+        shape = tuple(image.shape[1:] if batched else image.shape)
+        if shape != expected or (batched and len(image.shape) != 4):
+            what = "(batch, height, width, 3)" if batched else "(height, width, 3)"
+            raise ValueError(
+                f"image shape {tuple(image.shape)} does not match the scene: "
+                f"expected {what} with height, width = {self.height}, {self.width}")

@@ -15,14 +15,16 @@ import math
 from collections.abc import Sequence
 from typing import Literal
 
+import jax
 import numpy as np
 
 from . import _checks
-from ._fit.pixels import check_supported, on_device
-from .fitting import FitResult, Free, _check_exclude, _check_image, _fit, _sampling
+from .fitting import FitResult, Free, fit
 from .models import AbstractSpecular, Blinn, Phong
+from .pixel_response import PixelResponse, resolve
 from .rendering import Material
 from .scene import Scene
+from .verdict import reason_name
 
 Criterion = Literal["bic", "aicc"]
 
@@ -168,6 +170,7 @@ def select(
     criterion: Criterion = "bic",
     evidence: float = 10.0,
     supersample: int | str | None = None,
+    response: PixelResponse | str | None = None,
     max_steps: int = 256,
     refit: bool = True,
 ) -> Selection:
@@ -192,8 +195,9 @@ def select(
 
     **Arguments:**
 
-    - `image`, `scene`, `init`, `exclude`, `solver`, `supersample`, `max_steps`: as
-      for `fit` (`init` also gives the values of colours held `"fixed"`).
+    - `image`, `scene`, `init`, `exclude`, `solver`, `supersample`, `response`,
+      `max_steps`: as for `fit` (`init` also gives the values of colours held
+      `"fixed"`).
     - `models`: the candidate models.
     - `free`: `None` for `freedoms()` ({grey, RGB} specular × {ambient RGB, zero},
       diffuse RGB); one `Free` to choose only the model; or a sequence of them (for
@@ -223,25 +227,23 @@ def select(
     models = tuple(models)
     if not frees or not models:
         raise ValueError("select needs at least one model and one Free")
-    check_supported(scene)
     needs_init = any(getattr(f, block) == "fixed" for f in frees for block in _BLOCKS)
     if needs_init and init is None:
         raise ValueError("a Free with a 'fixed' colour needs init= for its value")
     image = _checks.image_array(image)
-    _check_image(image, scene, batched=False)
-    # On the device once, for every candidate.
-    exclude = _check_exclude(exclude, image.shape[:-1])
-    sampling = _sampling(image, scene, supersample)
-    image = on_device(image)
-    # The sampling is found once; every candidate lays its pixels out as lit, so
+    scene.check_image(image)
+    # The response is found once; image and mask go to the device once, for every
+    # candidate, and every candidate lays its pixels out over the whole sphere, so
     # that candidates of any light share compiled code.
+    response = resolve(supersample, response, image, scene, batched=False)
+    image, exclude = (x if x is None or isinstance(x, jax.Array) else
+                      jax.device_put(np.asarray(x)) for x in (image, exclude))
     options = dict(solver=solver, init=init, exclude=exclude, max_steps=max_steps,
-                   separable=True, sampling=sampling,
-                   every_row_lit=True)
+                   separable=True, response=response, layout="sphere")
     candidates = []
     for model in models:
         for f in frees:
-            result = _fit(image, scene, model, free=f, **options)
+            result = fit(image, scene, model, free=f, **options)
             candidates.append(_candidate(model, f, result, criterion))
     pixels = int(candidates[0].fit.pixels)
     if 3 * pixels <= max(c.k for c in candidates) + 1:
@@ -255,8 +257,8 @@ def select(
     if refit:
         # The chosen candidate fitted with `fit`'s own pixel layout, so that the
         # answer is exactly what `fit` with its model and `Free` gives.
-        result = _fit(image, scene, best.model, free=best.free,
-                      **dict(options, every_row_lit=False))
+        result = fit(image, scene, best.model, free=best.free,
+                     **dict(options, layout="lit"))
     return Selection(best, result, tuple(candidates), criterion, float(evidence),
                      margins, distinguishable, reason, pixels)
 
@@ -307,6 +309,7 @@ def to_json(selection: Selection) -> dict:
                  light=[_number(v) for v in c.light],
                  alpha_stderr=_number(c.alpha_stderr),
                  identifiable=c.identifiable, converged=c.converged,
+                 reason=reason_name(c.fit.reason),
                  misfit=_number(c.fit.misfit), adequate=bool(c.fit.adequate),
                  chosen=c is selection.best)
             for c in selection.candidates

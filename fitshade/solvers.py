@@ -11,8 +11,9 @@ bench's 256×256 fit, started from a grid point 22 % off).
 both lie within that rounding: neither can be told from zero, and a step that small
 is one the tolerances call converged.
 
-The module also holds the one table of solvers by name (`SOLVER_NAMES`,
-`solver_named`) that the command line's `--solver` and the benchmark use. It imports
+`default_solver` builds it. The module also holds the one table of solvers by name
+(`SOLVER_NAMES`, `solver_named`) that the command line's `--solver` and the
+benchmark use. It imports
 JAX only when a solver is built or one of the classes is first used, so that the
 command line can list the names (and answer `--help`) without importing JAX.
 """
@@ -49,13 +50,11 @@ def solver_named(name: str):
     import lineax as lx
     import optimistix as optx
 
-    from .fitting import default_solver
-
     # Cholesky on the normal equations, as the default solver: lineax's automatic
     # choice (QR) calls LAPACK in a way a stored trace (`jax.export`) cannot keep.
     normal = lx.Normal(lx.Cholesky())
     if name == "dogleg":
-        return default_solver()
+        return default()
     if name == "lm":
         return optx.LevenbergMarquardt(**TOLERANCES, linear_solver=normal)
     if name == "gauss-newton":
@@ -71,6 +70,32 @@ def solver_named(name: str):
     import optax
 
     return optx.OptaxMinimiser(optax.adam(0.05), **TOLERANCES)
+
+
+def default_solver():
+    """Dogleg (a trust-region Gauss-Newton) with tolerances that terminate in
+    float32: `fitshade.fit`'s solver when none is given.
+
+    On the benchmark Dogleg is as robust as Levenberg-Marquardt (the same stability
+    map) and needs fewer steps from a far start. Its trust region here
+    (`TolerantDogleg`) also accepts steps within float32's rounding of the loss,
+    which optimistix's own rejects at random near the answer. With
+    `rtol = atol <= 1e-5` these solvers may never stop in float32: at the rounding
+    floor of the residuals every step is rejected, and termination is only tested on
+    accepted steps. A normal-equations Cholesky solve suits the few nonlinear
+    parameters.
+    """
+    import lineax as lx
+
+    dogleg = __getattr__("TolerantDogleg")  # defined on first use
+    return dogleg(**TOLERANCES, linear_solver=lx.Normal(lx.Cholesky()))
+
+
+@functools.cache
+def default():
+    """`default_solver()`, one object for the process, so that fits without a
+    solver share their compilation."""
+    return default_solver()
 
 
 def _quiet(**kwargs) -> None:

@@ -178,3 +178,15 @@ def run_cli(capsys, *argv):
     status = cli.main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return status, out, err
+
+
+def same_fit(alpha, other, stderr) -> bool:
+    """Whether two fits of one image by different compiled programs (batched and
+    single, padded and not, traced and direct) agree: within a tenth of alpha's
+    standard error, or 2e-4 of alpha (twice
+    the default solver's rtol). Not bit for bit: another program may sum in
+    another order, and the solver stop one step earlier or later, in float32."""
+    import numpy as np
+
+    alpha, other, stderr = (np.asarray(x, dtype=float) for x in (alpha, other, stderr))
+    return bool(np.all(np.abs(alpha - other) <= 0.1 * stderr + 2e-4 * np.abs(other)))

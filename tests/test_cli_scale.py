@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import run_cli, same_fit
 
 import data_synth as ds
 from fitshade.cli import inputs, pipeline, progress, reduce
@@ -135,7 +135,7 @@ def test_folder_and_list_give_the_batched_fits_in_input_order(
     assert [r["image"] for r in records] == [r["image"] for r in expected]
     assert _records(results.read_text()) == records
     for batched, single in zip(records, expected):
-        assert batched["alpha"] == pytest.approx(single["alpha"], rel=1e-5)
+        assert same_fit(batched["alpha"], single["alpha"], single["alpha_stderr"])
         for field in ("alpha_stderr", "rms", "noise"):
             assert batched[field] == pytest.approx(single[field], rel=1e-4), field
         for field in ("specular", "diffuse", "ambient"):
@@ -165,8 +165,8 @@ def test_a_bad_file_among_good_ones_is_its_own_error(shots, one_by_one, tmp_path
     records = _records(out)
     assert [r["image"] for r in records] == good
     assert _records(results.read_text()) == records
-    assert [r["alpha"] for r in records] == pytest.approx(
-        [r["alpha"] for r in one_by_one], rel=1e-5)
+    assert same_fit([r["alpha"] for r in records], [r["alpha"] for r in one_by_one],
+                    [r["alpha_stderr"] for r in one_by_one])
 
 
 def test_progress_shows_rate_and_eta_and_is_redrawn_sparingly(capsys):
@@ -258,7 +258,7 @@ def test_a_stored_batched_fit_matches_the_direct_one(tmp_path, three_balls):
     """fit_batch keeps its traced program on disk as fit does: a new process
     loads it (here: the store opened again) and fits as the direct path does."""
     import fitshade as fs
-    from fitshade._fit import exported
+    from fitshade import kept_traces as exported
 
     images, scene, direct = three_balls
     try:
@@ -270,10 +270,14 @@ def test_a_stored_batched_fit_matches_the_direct_one(tmp_path, three_balls):
     finally:
         exported.enable(None)
     assert np.allclose(direct.material.alpha, ALPHAS[:3], rtol=1e-3)
+    # Another compiled program may sum in another order and take another step
+    # count: each must find the truth, and agree with the direct fit to within a
+    # small part of alpha's standard error.
     for result in (stored, loaded):
         assert result.material.alpha.shape == (3,)
-        assert np.allclose(result.material.alpha, direct.material.alpha, rtol=1e-6)
-        assert np.array_equal(result.steps, direct.steps)
+        assert np.allclose(result.material.alpha, ALPHAS[:3], rtol=1e-3)
+        assert same_fit(result.material.alpha, direct.material.alpha,
+                        direct.stderr.alpha)
         assert np.array_equal(result.converged, direct.converged)
 
 
@@ -286,8 +290,10 @@ def test_pad_to_runs_a_larger_program_and_drops_its_padding(three_balls):
     padded = fs.fit_batch(images, scene, fs.Phong(), pad_to=12)
     assert padded.material.alpha.shape == (3,)
     assert np.allclose(padded.material.alpha, ALPHAS[:3], rtol=1e-3)
-    assert np.allclose(padded.material.alpha, direct.material.alpha, rtol=1e-6)
-    assert np.array_equal(padded.steps, direct.steps)
+    # A larger program: within a small part of the standard error of the direct
+    # fit, not bit for bit (its reductions may run in another order).
+    assert same_fit(padded.material.alpha, direct.material.alpha, direct.stderr.alpha)
+    assert np.array_equal(padded.converged, direct.converged)
     for bad in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match="pad_to"):
             fs.fit_batch(images, scene, fs.Phong(), pad_to=bad)
@@ -327,7 +333,7 @@ def test_the_note_on_other_spheres_gives_a_binned_sphere_in_file_pixels(capsys):
                              specular=0.5, diffuse=(0.5, 0.3, 0.2), ambient=0.02,
                              light=LIGHT, supersample=1)
     image = np.maximum(big, small).astype(np.float32)
-    sphere = prepare._find_sphere("two.png", image, None, factor=4)
+    sphere = prepare.locate_sphere("two.png", image, None, factor=4)
     err = capsys.readouterr().err
     assert "2 separate spheres" in err
     assert np.allclose(sphere, (20, 32, 15), atol=0.5)

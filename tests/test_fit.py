@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 import optimistix as optx
 import pytest
-from helpers import CompileCounter
+from helpers import CompileCounter, same_fit
 
 import data_synth
 import fitshade as fs
@@ -252,7 +252,8 @@ def test_batch_matches_single_fits():
     assert batch.material.alpha.shape == (5,)
     for i, image in enumerate(images):
         single = fs.fit(image, scene(), fs.Phong())
-        assert np.isclose(batch.material.alpha[i], single.material.alpha, rtol=1e-4)
+        assert same_fit(batch.material.alpha[i], single.material.alpha,
+                        single.stderr.alpha)
         assert bool(batch.converged[i]) == bool(single.converged)
 
 
@@ -269,7 +270,8 @@ def test_batch_of_several_groups_comes_back_in_order():
     half = -(-count // 2)
     for i in (0, half - 1, half, count - 1):
         single = fs.fit(images[i], scene(sphere=sphere, size=small), fs.Phong())
-        assert np.isclose(batch.material.alpha[i], single.material.alpha, rtol=1e-4)
+        assert same_fit(batch.material.alpha[i], single.material.alpha,
+                        single.stderr.alpha)
 
 
 def test_batch_on_four_devices_matches_one(tmp_path):
@@ -290,4 +292,4 @@ def test_batch_on_four_devices_matches_one(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], env=env, check=True,
                          capture_output=True, text=True).stdout
     four = json.loads(out.strip().splitlines()[-1])
-    assert np.allclose(four, one.material.alpha, rtol=1e-5)
+    assert same_fit(four, one.material.alpha, one.stderr.alpha)

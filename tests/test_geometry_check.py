@@ -9,12 +9,13 @@ determined. All fits share one image shape (128×128) and a fixed light.
 
 import numpy as np
 import pytest
+from helpers import same_fit
 
 import data_synth as ds
 import fitshade as fs
 from fitshade import disc
 from fitshade._fit.geometry_check import moved_normals
-from fitshade.bench.foreign import _tilted
+from fitshade.bench.foreign import tilted
 
 SIZE = 128
 SPHERE = (64.3, 63.8, 57.0)
@@ -96,8 +97,8 @@ def test_fit_batch_gives_each_image_the_checked_answer_of_fit(ggx_image):
                              supersample=1)
         alone = _fit(ggx_image, sphere=sphere)
         assert np.all(np.asarray(batch.converged) == bool(alone.converged))
-        np.testing.assert_allclose(np.asarray(batch.material.alpha),
-                                   float(alone.material.alpha), rtol=1e-5)
+        assert same_fit(batch.material.alpha, alone.material.alpha,
+                        alone.stderr.alpha)
     assert bool(_fit(ggx_image).converged)
 
 
@@ -114,8 +115,8 @@ def test_ggx_highlight_with_a_free_light_is_converged(ggx_image):
     ((SPHERE[0], SPHERE[1] + 0.02 * SPHERE[2], SPHERE[2]), LIGHT),  # centre 2 % of r
     ((SPHERE[0], SPHERE[1], 0.95 * SPHERE[2]), LIGHT),  # radius 5 % short
     ((SPHERE[0], SPHERE[1], 1.03 * SPHERE[2]), LIGHT),  # radius 3 % long
-    (SPHERE, _tilted(LIGHT, 10.0)),  # the light 10° off
-    (SPHERE, _tilted(LIGHT, -5.0)),
+    (SPHERE, tilted(LIGHT, 10.0)),  # the light 10° off
+    (SPHERE, tilted(LIGHT, -5.0)),
 ])
 def test_ggx_highlight_given_the_wrong_geometry_is_not_converged(ggx_image, sphere,
                                                                 light):

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import same_fit
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -213,7 +214,8 @@ def test_select_and_fit_batch_on_pinhole_scenes(point_light_images):
     noisy = ds.add_noise(image.astype(np.float64), 2e-3, seed=1).astype(np.float32)
     batch = fs.fit_batch(np.stack([image, noisy]), scene, fs.Blinn(), supersample=1)
     single = fs.fit(image, scene, fs.Blinn(), supersample=1)
-    assert np.isclose(batch.material.alpha[0], single.material.alpha, rtol=1e-4)
+    assert same_fit(batch.material.alpha[0], single.material.alpha,
+                    single.stderr.alpha)
     assert abs(float(batch.material.alpha[1]) / alpha - 1) < 0.02
     assert np.all(np.asarray(batch.converged))
 

@@ -31,7 +31,8 @@ SPHERE = (32.0, 32.0, 28.0)
 LIGHT = (0.5, 0.2, 1.0)
 
 
-def _problem(model, alpha):
+def problem_of(model, alpha):
+    """`(problem, geometry)` of a noisy 1-light render (also test_small_solves')."""
     scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
     linear = data_synth.render_sphere(
         SIZE, SIZE, sphere=SPHERE, model=model, alpha=alpha,
@@ -40,7 +41,7 @@ def _problem(model, alpha):
     image = data_synth.add_noise(linear, 0.01, seed=3).astype(np.float32)
     geometry = scene_geometry(scene, model_named(model), 1, np.float32)
     pixels = gather(jnp.asarray(image), None, geometry)
-    problem = make_problem(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
+    problem = makeproblem_of(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
                            model_named(model), fs.Free(), True)
     return problem, geometry
 
@@ -89,7 +90,7 @@ def _residual_jacobian_and_gradient(theta, problem):
 @pytest.mark.parametrize("model", ["phong", "blinn"])
 @pytest.mark.parametrize("alpha,at", [(10.0, 10.0), (10.0, 13.0), (200.0, 150.0)])
 def test_compact_residual_matches_the_full_one(model, alpha, at):
-    problem, geometry = _problem(model, alpha)
+    problem, geometry = problem_of(model, alpha)
     if model == "phong":
         assert geometry.lit < problem.pixels.weight.size  # the split is exercised
     theta = jnp.array([np.log(at)], jnp.float32)
@@ -109,7 +110,7 @@ def test_solver_state_keeps_the_sums_of_its_solution():
     """`fit` hands the assessment the Gauss-Newton state's `aux` instead of
     evaluating the solution again: it must be the evaluation at the returned point
     (optimistix's `solution.aux` is the one before)."""
-    problem, _ = _problem("phong", 40.0)
+    problem, _ = problem_of("phong", 40.0)
     start = jnp.array([np.log(25.0)], jnp.float32)
     # Stopped after a long step, so that the point before it is far from it.
     solution = optx.least_squares(

@@ -7,7 +7,7 @@ import types
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_projection import _problem
+from test_projection import problem_of
 
 import fitshade as fs
 from fitshade._fit import projection
@@ -61,7 +61,7 @@ def test_per_channel_projection_matches_the_9x9_one(free, nonnegative):
 
 @pytest.mark.parametrize("alpha", [5.0, 80.0])
 def test_per_channel_reduced_system_matches_the_9x9_one(alpha):
-    problem, _ = _problem("phong", alpha)
+    problem, _ = problem_of("phong", alpha)
     e = evaluate(problem, jnp.log(jnp.full((1,), alpha, jnp.float32)))
     blocks = projection.channel_blocks(problem.free)
     gradient, matrix = projection.reduced_per_channel(e, blocks[0])

@@ -29,5 +29,4 @@ The data flow one way, a module each:
 - `start`: the starting exponent;
 - `assessment`: standard errors, noise and the flags, with their thresholds;
 - `cache`: the one bounded cache of geometry and compiled fits;
-- `exported`: fits kept on disk for the command line (executables and traces).
 """

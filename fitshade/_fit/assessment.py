@@ -40,12 +40,15 @@ about the peak, `alpha`'s derivative even), but the tiles on either side then
 support different exponents, which the sandwich of the explained part sees.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
 
+from .._custom_types import Array
 from .._vectors import tiny
 from ..rendering import Material
+from ..verdict import Reason
 from .evaluation import evaluate, features
 from .geometry_check import geometry_explained
 from .pixels import Tiles
@@ -84,11 +87,37 @@ _CLIP_ROUNDS = 4  # rounds of 3σ clipping of the squared second differences
 _CLIPPED_GAUSSIAN = 0.97334  # E[x² | |x| < 3] for a unit Gaussian x
 
 
+class Assessment(eqx.Module):
+    """What the assessment says of a solution (the fields `FitResult` reports)."""
+
+    material: Material
+    stderr: Material
+    light: Array
+    rms: Array
+    pixels: Array
+    identifiable: Array
+    converged: Array
+    reason: Reason
+    noise: Array
+    misfit: Array
+    adequate: Array
+
+
+class _Fisher(eqx.Module):
+    """The Gauss-Newton matrix in the full parameter space and what the classical
+    standard errors come from."""
+
+    jtj: Array  # (k, k)
+    scale: Array  # (k,): 1/sqrt(diag(jtj)), for well-scaled solves
+    inverse: Array  # (k, k): jtj's inverse
+    sigma2: Array  # the residual variance per value
+    free_se: Array  # (k,): the classical standard errors
+
+
 def assess(problem: Problem, params, solver_result, at_solution=None,
            sampling_known=False, robust=True, tiles: Tiles | None = None,
-           geometry_check=False):
-    """`(material, stderr, light, rms, pixels, identifiable, converged, noise,
-    misfit, adequate)`.
+           geometry_check=False) -> Assessment:
+    """The standard errors, noise, misfit and flags at the solution `params`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
     `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
@@ -98,10 +127,6 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     only the robust error keeps from converging asks whether its misfit is the
     geometry's (`geometry_check`; exact for the orthographic camera and a
     directional light, the geometry it moves).
-
-    The Gauss-Newton matrix `JᵀJ` is assembled in the full parameter space (log alpha,
-    the light offsets, the free colours), whatever the solver saw: its colour block is
-    the bases' Gram matrix, and only the ≤ 3 nonlinear directions need derivatives.
     """
     dtype = params.dtype
     free = problem.free
@@ -116,71 +141,90 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     else:
         e, f = at_solution, features(problem, params[:n])
     colours = e.colours
+    fisher = _fisher(e, tie, pixels)
+    alpha = jnp.exp(log_alpha)
+    residual = _residual_rows(problem, colours, f)
+    robust_var = (_robust_variance(problem, e, f, colours, residual, tiles)[0, 0]
+                  if robust else jnp.zeros((), dtype))
+    alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
+    noise = _noise(problem, colours, f)
+    identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se)
+    stationary, resolved = _stationary_and_resolved(problem, e, f, params[:n], tie,
+                                                    fisher, sampling_known)
+    solved = (solver_result == optx.RESULTS.successful) & jnp.all(
+        jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
+    precise = 3 * alpha_se <= PRECISION * alpha
+    if robust and geometry_check:
+        # Only a fit that the robust error alone keeps from converging asks whether
+        # its misfit is the geometry's (the check costs a pass over the pixels).
+        asks = (solved & stationary & identifiable & resolved & ~precise
+                & (3 * fisher.free_se[0] <= PRECISION))
+        robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
+        lobe_misfit = asks & _only_if(asks, lambda: _lobe_misfit(
+            problem, e, f, params[:n], colours, robust_se, tiles))
+        precise = precise | lobe_misfit
+    reason = _reason(identifiable, solved, stationary, resolved, precise)
+    colour_cov = tie @ fisher.inverse[n:, n:] @ tie.T * fisher.sigma2
+    colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
+    colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
+    rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
+    misfit = rms / jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
+    return Assessment(
+        material=Material(alpha, colours[6:9], colours[3:6], colours[0:3]),
+        stderr=Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3]),
+        light=light(problem, offset), rms=rms, pixels=pixels,
+        identifiable=identifiable, converged=reason == Reason.converged,
+        reason=reason, noise=noise, misfit=misfit,
+        adequate=misfit <= ADEQUATE_MISFIT)
+
+
+def _fisher(e, tie, pixels) -> _Fisher:
+    """The Gauss-Newton matrix `JᵀJ` in the full parameter space (log alpha, the
+    light offsets, the free colours), whatever the solver saw: its colour block is
+    the bases' Gram matrix, and only the ≤ 3 nonlinear directions need
+    derivatives; its inverse and the classical standard errors."""
+    dtype = e.gram.dtype
     kron = jnp.kron(e.gram, jnp.eye(3, dtype=dtype))
     jtj = jnp.block([[e.d_d, e.x_d @ tie], [tie.T @ e.x_d.T, tie.T @ kron @ tie]])
-
-    w = problem.pixels.weight[: f.spec.size]  # the lit rows
-
-    def transpose_jacobian(base, dark_x_r):
-        """`Jᵀ r` in the free parameters, where on the lit rows channel `c` of `r` is
-        `kd_c·base[0] + ks_c·base[1]` (weighted rows), and `Xᵀr` on the dark rows.
-
-        Every sum is of a basis or derivative against one of the two base rows; the
-        colours combine the sums. (A colour times a row would make XLA write it
-        out as a whole row, and per channel every sum would be done three times.)
-        """
-        kd, ks = colours[3:6], colours[6:9]
-        against = [*f.d_spec]  # rows x, for Σ x·r_c
-        if f.d_diffuse is not None:
-            against += [*f.d_diffuse]
-        against += [jnp.ones_like(f.spec), f.diffuse, f.spec]
-        # One pass for all of them (the lit rows are padded to a multiple of 256).
-        sums = blocked_sums([x * b for x in against for b in base]).reshape(-1, 2)
-        per_channel = kd * sums[:, :1] + ks * sums[:, 1:]  # (rows x, 3)
-        d_r = per_channel[:n] @ ks
-        if f.d_diffuse is not None:
-            d_r = d_r + per_channel[n: 2 * n] @ kd
-        basis = per_channel[-3:].reshape(9)  # bases 1, d, spec; channels in each
-        return jnp.concatenate([d_r, tie.T @ (basis + dark_x_r)])
-
     k = jtj.shape[0]
-    count = 3 * pixels
-    sigma2 = e.squares / jnp.maximum(count - k, 1)
+    sigma2 = e.squares / jnp.maximum(3 * pixels - k, 1)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
     eye = jnp.eye(k, dtype=dtype)
     inverse = jnp.linalg.solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
     inverse = inverse * scale[:, None] * scale
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
-    alpha = jnp.exp(log_alpha)
-    residual = _residual_rows(problem, colours, f)
-    robust_var = (_robust_variance(problem, e, f, colours, residual, tiles)[0, 0]
-                  if robust else 0.0)
-    alpha_se = alpha * jnp.sqrt(jnp.maximum(free_se[0] ** 2, robust_var))
-    noise = _noise(problem, colours, f)
-    colour_cov = tie @ inverse[n:, n:] @ tie.T * sigma2
-    colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
-    colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
+    return _Fisher(jtj, scale, inverse, sigma2, free_se)
 
-    # Identifiable: the highlight's shoulder is seen, its signal stands above the
-    # noise and the image's own level, and alpha's standard error is small.
+
+def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se):
+    """The highlight's shoulder is seen, its signal stands above the noise and the
+    image's own level, and alpha's standard error is small."""
+    w = problem.pixels.weight[: f.spec.size]  # the lit rows
     spec_peak = jnp.max(jnp.where(w > 0, f.spec, 0))
     signal = jnp.max(colours[6:9]) * spec_peak
-    level = problem.pixels.level
-    identifiable = (
-        (spec_peak >= SHOULDER)
-        & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
-        & (signal > SIGNAL_OVER_LEVEL * level)
-        & (alpha_se < IDENTIFIABLE_STDERR * alpha)
-    )
-    # Two Gauss-Newton steps, from one solve. Colours held at their bound (zero)
-    # stay there, so they are left out of both.
-    # - Stationary: a step on the residual would move log alpha by < 1e-3.
-    # - Claiming convergence claims alpha, so it must not hang on the pixel sampling:
-    #   a step towards another sampling of each pixel (2×2 for pixel centres, else
-    #   half as many samples per side) moves it by < 2.5 %. A highlight only a few
-    #   pixels wide fails this, as its alpha depends on how the image averaged its
-    #   pixels (see `supersample`).
-    other = features(problem, params[:n], other=True)
+    return ((spec_peak >= SHOULDER)
+            & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
+            & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level)
+            & (alpha_se < IDENTIFIABLE_STDERR * alpha))
+
+
+def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher,
+                             sampling_known):
+    """Two Gauss-Newton steps, from one solve; colours held at their bound (zero)
+    stay there, so they are left out of both.
+
+    - Stationary: a step on the residual would move log alpha by < 1e-3.
+    - Resolved: claiming convergence claims alpha, so it must not hang on the pixel
+      sampling: a step towards another sampling of each pixel (2×2 for pixel
+      centres, else half as many samples per side) moves it by < 2.5 %. A
+      highlight only a few pixels wide fails this, as its alpha depends on how the
+      image averaged its pixels (see `supersample`).
+    """
+    dtype = theta.dtype
+    n = theta.size
+    colours = e.colours
+    w = problem.pixels.weight[: f.spec.size]  # the lit rows
+    other = features(problem, theta, other=True)
     # Per channel the shift is kd_c·shift_d + ks_c·shift_s.
     shift = ((other.diffuse - f.diffuse) * w, (other.spec - f.spec) * w)
     dark_shift = jnp.zeros(9, dtype)
@@ -189,36 +233,52 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
                                       jnp.zeros((1, 3), dtype)]).reshape(9)
     _, active = active_colours(problem, colours)
     keep = jnp.concatenate([jnp.ones(n, bool), active])
-    bounded = jnp.where(keep[:, None] & keep[None, :], jtj * scale[:, None] * scale,
-                        eye)
+    eye = jnp.eye(keep.size, dtype=dtype)
+    scale = fisher.scale
+    bounded = jnp.where(keep[:, None] & keep[None, :],
+                        fisher.jtj * scale[:, None] * scale, eye)
     gradient = jnp.concatenate([e.d_r, tie.T @ e.x_r])
-    gradients = jnp.stack([gradient, transpose_jacobian(shift, dark_shift)], 1)
+    shifted = _transpose_jacobian(problem, f, colours, tie, shift, dark_shift)
+    gradients = jnp.stack([gradient, shifted], 1)
     steps = scale[:, None] * jnp.linalg.solve(
         bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
     )
     stationary = jnp.abs(steps[0, 0]) < STATIONARY
     resolved = sampling_known | (jnp.abs(steps[0, 1]) < SAMPLING_TOLERANCE)
-    precise = 3 * alpha_se <= PRECISION * alpha
-    finite = jnp.all(jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
-    converged = (solver_result == optx.RESULTS.successful) & finite & stationary
-    converged = converged & identifiable & resolved
-    if robust and geometry_check:
-        # Only a fit that the robust error alone keeps from converging asks whether
-        # its misfit is the geometry's (the check costs a pass over the pixels).
-        white_precise = 3 * alpha * free_se[0] <= PRECISION * alpha
-        asks = converged & white_precise & ~precise
-        robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
-        lobe_misfit = asks & _only_if(asks, lambda: _lobe_misfit(
-            problem, e, f, params[:n], colours, robust_se, tiles))
-        precise = precise | lobe_misfit
-    converged = converged & precise
-    material = Material(alpha, colours[6:9], colours[3:6], colours[0:3])
-    stderr = Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3])
-    rms = jnp.sqrt(e.squares / jnp.maximum(count, 1))
-    misfit = rms / jnp.maximum(noise, RESOLUTION * level + tiny(dtype))
-    adequate = misfit <= ADEQUATE_MISFIT
-    return (material, stderr, light(problem, offset), rms, pixels, identifiable,
-            converged, noise, misfit, adequate)
+    return stationary, resolved
+
+
+def _transpose_jacobian(problem: Problem, f, colours, tie, base, dark_x_r):
+    """`Jᵀ r` in the free parameters, where on the lit rows channel `c` of `r` is
+    `kd_c·base[0] + ks_c·base[1]` (weighted rows), and `Xᵀr` on the dark rows.
+
+    Every sum is of a basis or derivative against one of the two base rows; the
+    colours combine the sums. (A colour times a row would make XLA write it out as
+    a whole row, and per channel every sum would be done three times.)
+    """
+    n = nonlinear_count(problem.free)
+    kd, ks = colours[3:6], colours[6:9]
+    against = [*f.d_spec]  # rows x, for Σ x·r_c
+    if f.d_diffuse is not None:
+        against += [*f.d_diffuse]
+    against += [jnp.ones_like(f.spec), f.diffuse, f.spec]
+    # One pass for all of them (the lit rows are padded to a multiple of 256).
+    sums = blocked_sums([x * b for x in against for b in base]).reshape(-1, 2)
+    per_channel = kd * sums[:, :1] + ks * sums[:, 1:]  # (rows x, 3)
+    d_r = per_channel[:n] @ ks
+    if f.d_diffuse is not None:
+        d_r = d_r + per_channel[n: 2 * n] @ kd
+    basis = per_channel[-3:].reshape(9)  # bases 1, d, spec; channels in each
+    return jnp.concatenate([d_r, tie.T @ (basis + dark_x_r)])
+
+
+def _reason(identifiable, solved, stationary, resolved, precise) -> Reason:
+    """The first check that fails, in `Reason`'s order, or `converged`."""
+    reason = Reason.where(precise, Reason.converged, Reason.imprecise)
+    reason = Reason.where(resolved, reason, Reason.sampling_dependent)
+    reason = Reason.where(stationary, reason, Reason.not_stationary)
+    reason = Reason.where(solved, reason, Reason.solver_failed)
+    return Reason.where(identifiable, reason, Reason.not_identifiable)
 
 
 def _only_if(asks, compute):

@@ -22,8 +22,9 @@ from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
-from . import exported as _exported
+from .. import kept_traces
 from .cache import BoundedCache, value_key
+from .device import on_device
 
 _PAD = 1024  # the smallest padded pixel count
 _START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
@@ -141,15 +142,6 @@ def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = Non
     return Samples(index, normal, light, view)
 
 
-def on_device(x, dtype=None):
-    """`x` as a JAX array: host arrays are cast by NumPy and copied over, as
-    `jnp.asarray` of a NumPy array compiles a copy (or a cast) per new shape, which
-    a new process pays for on every shape."""
-    if isinstance(x, jax.Array):
-        return x if dtype is None or x.dtype == dtype else x.astype(dtype)
-    return jax.device_put(np.asarray(x, dtype))
-
-
 def padded_size(count: int, least: int = _PAD) -> int:
     """Pixel counts padded to steps 19 % apart, so similar spheres share compiled code.
     """
@@ -187,8 +179,8 @@ def _lobes(normal, other_normal, light, other_light, view, other_view, model):
     keeps them (this runs once per scene in every process). XLA's default options
     either way, so that both give the same numbers."""
     arrays = (normal, other_normal, light, other_light, view, other_view)
-    if _exported.enabled():
-        return _exported.solve(_both_lobes, _LOBES_TEMPLATE, arrays, (model,), {},
+    if kept_traces.enabled():
+        return kept_traces.solve(_both_lobes, _LOBES_TEMPLATE, arrays, (model,), {},
                                kind="lobes")
     return _jitted_lobes(*arrays, model)
 
@@ -216,6 +208,11 @@ def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
     key = (value_key(scene), type(model), supersample, np.dtype(dtype), free_light)
     return _GEOMETRY.get(
         key, lambda: _build(scene, model, supersample, dtype, free_light))
+
+
+def clear_geometry() -> None:
+    """Forget every scene's cached geometry."""
+    _GEOMETRY.clear()
 
 
 def check_supported(scene: Scene) -> None:

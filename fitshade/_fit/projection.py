@@ -1,8 +1,6 @@
 """The colours in closed form: the non-negative projection onto the bases, and
 Kaufman's reduction of the Jacobian with the colour directions projected out."""
 
-from typing import TYPE_CHECKING
-
 import jax.numpy as jnp
 import numpy as np
 
@@ -10,9 +8,6 @@ from .._custom_types import Array
 from .._vectors import tiny
 from .problem import Problem, colour_map
 from .small_linalg import spd_solve
-
-if TYPE_CHECKING:
-    from .evaluation import Evaluation
 
 
 def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Array:
@@ -103,16 +98,17 @@ def active_colours(problem: Problem, colours: Array):
     return tie, jnp.max(tie * colours[:, None], axis=0) > 0
 
 
-def reduced(problem: Problem, e: "Evaluation"):
+def reduced(problem: Problem, e):
     """`(Jᵀr, JᵀJ)` for Kaufman's Jacobian `J = (I − P)·D` of the projected residual:
-    the colour directions are projected out of `D` with one small solve."""
+    the colour directions are projected out of `D` with one small solve. `e` is an
+    `evaluation.Evaluation` (not imported: that module builds on this one)."""
     blocks = channel_blocks(problem.free)
     if blocks is not None:
         return reduced_per_channel(e, blocks[0])
     return reduced_tied(problem, e)
 
 
-def reduced_tied(problem: Problem, e: "Evaluation"):
+def reduced_tied(problem: Problem, e):
     """`reduced` for any colour map, grey colours included: one 9×9 solve."""
     tie, active = active_colours(problem, e.colours)
     if tie.shape[1] == 0:
@@ -136,7 +132,7 @@ def reduced_tied(problem: Problem, e: "Evaluation"):
     return gradient, (matrix + matrix.T) / 2
 
 
-def reduced_per_channel(e: "Evaluation", free_bases: np.ndarray):
+def reduced_per_channel(e, free_bases: np.ndarray):
     """`reduced` with no grey colour: one unrolled system per channel."""
     n = e.d_r.size
     dtype = e.colours.dtype

@@ -14,7 +14,7 @@ from .stability import OUTCOMES, OWN_START
 
 ERROR_FLOOR = 1e-12  # α errors below this are drawn at it (log axes)
 _MARKERS = {"float32": "o", "float64": "s"}
-_OUTCOME_COLOURS = {"correct": "#1b9e77", "failure": "#f0b429",
+OUTCOME_COLOURS = {"correct": "#1b9e77", "failure": "#f0b429",
                     "false success": "#d7263d"}
 _OUTCOME_LABELS = {"correct": "converged and correct (α within 5 %)",
                    "failure": "reported failure (not converged, or raised)",
@@ -35,7 +35,7 @@ def pareto_front(times, errors) -> list[int]:
     return front
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,7 +62,7 @@ def _log_axes(ax, xs, ys):
 
 
 def _colours(names):
-    plt = _pyplot()
+    plt = pyplot()
     palette = plt.get_cmap("tab20").colors
     return {name: palette[(2 * i) % 20 if i < 10 else (2 * i + 1) % 20]
             for i, name in enumerate(names)}
@@ -92,7 +92,7 @@ def aggregate(rows, keys):
 def speed_accuracy(rows, size, method_names, title, path):
     """Time against α error (log-log), one panel per model × noise, Pareto front of
     the runs whose every case converged."""
-    plt = _pyplot()
+    plt = pyplot()
     rows = [r for r in rows if r["size"] == size]
     panels = sorted({(r["model"], r["noise"]) for r in rows})
     colours = _colours(method_names)
@@ -185,7 +185,7 @@ def _legend(fig, plt, names, colours, pareto=False, lines=False):
 
 def time_vs_size(rows, model, alpha, method_names, title, path):
     """Steady-state time against image size, one line per method and dtype."""
-    plt = _pyplot()
+    plt = pyplot()
     rows = [r for r in rows if r["model"] == model and r["alpha_true"] == alpha]
     noises = sorted({r["noise"] for r in rows})
     colours = _colours(method_names)
@@ -221,7 +221,7 @@ def time_vs_size(rows, model, alpha, method_names, title, path):
 def compile_cost(rows, size, method_names, title, path):
     """Compilation time (first call minus steady state) per method at one size, and
     against image size for the methods run at several sizes."""
-    plt = _pyplot()
+    plt = pyplot()
     rows = [r for r in rows if not np.isnan(r["compile_s"])]
     colours = _colours(method_names)
     fig, (bars, lines) = plt.subplots(1, 2, figsize=(12, 4.8))
@@ -271,13 +271,13 @@ def compile_cost(rows, size, method_names, title, path):
 def stability_map(rows, grid, title, path):
     """Heat maps: one row of panels per method, one column per light angle (true α
     × initial α), and a last column from the method's own start (true α × angle)."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
     names = list(dict.fromkeys(r["method"] for r in rows))
     code = {o: k for k, o in enumerate(OUTCOMES)}
-    cmap = ListedColormap([_OUTCOME_COLOURS[o] for o in OUTCOMES])
+    cmap = ListedColormap([OUTCOME_COLOURS[o] for o in OUTCOMES])
     trues, inits, angles = grid.true_alphas, grid.init_alphas, grid.angles
     ncols = len(angles) + 1
     fig, axes = plt.subplots(len(names), ncols,
@@ -312,7 +312,7 @@ def stability_map(rows, grid, title, path):
                 ax.set_xlabel("true α", fontsize=8)
     width, height = fig.get_size_inches()
     columns = 3 if width >= 9 else 1
-    fig.legend(handles=[Patch(color=_OUTCOME_COLOURS[o], label=_OUTCOME_LABELS[o])
+    fig.legend(handles=[Patch(color=OUTCOME_COLOURS[o], label=_OUTCOME_LABELS[o])
                         for o in OUTCOMES],
                loc="lower center", fontsize=8, ncols=columns, frameon=False)
     images = ("noiseless, one sample per pixel" if grid.noise == 0 else

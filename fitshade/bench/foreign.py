@@ -153,7 +153,7 @@ def _sphere(case: ForeignCase, seed: int) -> tuple[float, float, float]:
             cases.SPHERE_FRACTION * case.size)
 
 
-def _tilted(light, degrees: float) -> tuple[float, float, float]:
+def tilted(light, degrees: float) -> tuple[float, float, float]:
     """`light` turned by `degrees` about the axis perpendicular to it and to y."""
     light = np.asarray(light, float) / np.linalg.norm(light)
     axis = np.cross(light, (0.0, 1.0, 0.0))
@@ -186,7 +186,7 @@ def render(case: ForeignCase, seed: int = 0):
     top = 2**BITS - 1
     image = (ds.quantise(np.clip(linear, 0, 1), BITS) / top).astype(np.float32)
     given = fs.Sphere(sphere[0] + case.sphere_shift, sphere[1], sphere[2])
-    light = _tilted(LIGHT, case.light_tilt) if case.light_tilt else LIGHT
+    light = tilted(LIGHT, case.light_tilt) if case.light_tilt else LIGHT
     scene = fs.Scene(case.size, case.size, given, light=fs.Directional(light))
     return image, scene
 
@@ -260,15 +260,15 @@ def chart(rows, title, path) -> None:
     outcome, with the fit's flags and misfit written beside it."""
     from matplotlib.patches import Patch
 
-    from .charts import _OUTCOME_COLOURS, _pyplot
+    from .charts import OUTCOME_COLOURS, pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     height = 0.3 * len(rows) + 1.6
     fig, ax = plt.subplots(figsize=(12.0, height))
     low, high = 0.25, 4.0
     y = np.arange(len(rows))
     for k, r in enumerate(rows):
-        colour = _OUTCOME_COLOURS[r["outcome"]]
+        colour = OUTCOME_COLOURS[r["outcome"]]
         ratio = r["alpha_fit"] / r["alpha_true"] if r["alpha_true"] == r[
             "alpha_true"] else math.nan
         if math.isfinite(ratio) and ratio > 0:
@@ -296,7 +296,7 @@ def chart(rows, title, path) -> None:
     ax.grid(True, axis="x", alpha=0.3)
     labels = {"correct": "right answer", "failure": "reported failure",
               "false success": "false success"}
-    fig.legend(handles=[Patch(color=_OUTCOME_COLOURS[o], label=labels[o])
+    fig.legend(handles=[Patch(color=OUTCOME_COLOURS[o], label=labels[o])
                         for o in OUTCOMES], loc="lower center", ncols=3, fontsize=8,
                frameon=False)
     fig.suptitle(f"Foreign images ({BITS}-bit, default solver, sampling found from "

@@ -305,25 +305,25 @@ def _start(group, args, context):
     capacity = min(CHUNK_IMAGES, max(1, CHUNK_BYTES // group[0].nbytes))
     return fs.fit_batch(images, scene, context["model"],
                         exclude=np.stack([p.exclude for p in group]),
-                        supersample=_scene_sampling(images, scene, group[0].fit_sphere,
-                                                    args, context),
+                        response=_scene_sampling(images, scene, group[0].fit_sphere,
+                                                 args, context),
                         pad_to=capacity, **options)
 
 
 def _scene_sampling(images, scene, sphere, args, context):
-    """`--supersample` for a chunk of one scene's images: with `auto`, the
-    sampling found on the scene's first chunk, once it is known (the outlines
-    of a few images decide it, and reading them again for every chunk would cost
-    more than their fits), else `auto` again."""
-    if args.supersample != "auto":
-        return args.supersample
-    from ..fitting import _sampling
+    """`fit_batch`'s pixel response for a chunk of one scene's images: with
+    `--supersample auto`, the response found on the scene's first chunk, once it
+    is known (the outlines of a few images decide it, and reading them again for
+    every chunk would cost more than their fits), else `auto` again."""
+    import fitshade as fs
 
+    if args.supersample != "auto":
+        return fs.PixelResponse(args.supersample)
     key = (images.shape[1:], sphere)
     found = context["sampling"]
     if key not in found:
-        per_side, (_, known) = _sampling(images, scene, "auto", batched=True)
-        found[key] = per_side if known else "auto"
+        response = fs.pixel_response(images, scene, batched=True)
+        found[key] = response if response.known else "auto"
     return found[key]
 
 

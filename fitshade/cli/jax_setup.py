@@ -1,13 +1,12 @@
 """JAX for the command line: its persistent compilation cache, set up quietly.
 
 The cache lives in `$XDG_CACHE_HOME/fitshade/jax` (default `~/.cache/...`); a second
-run then loads compiled code instead of compiling it again, and the fits kept in
-`.../fitshade/traced` (each fit's executable for this machine, and its trace) let it
-skip tracing and lowering too. This is set here, never at
-library import. A cache is only a saving of time: a folder that cannot be used
-turns it off for the run with one line on stderr, and a damaged entry (which JAX
-reports with a warning per entry and per run, and never replaces) is removed and
-compiled again without a word.
+run then loads compiled code instead of compiling it again, and the fits' traces
+kept in `.../fitshade/traced` (`jax.export`) let it skip tracing and lowering too.
+This is set here, never at library import. A cache is only a saving of time: a
+folder that cannot be used turns it off for the run with one line on stderr, and a
+damaged entry (which JAX reports with a warning per entry and per run, and never
+replaces) is removed and compiled again without a word.
 """
 
 import glob
@@ -53,11 +52,11 @@ def configure_jax(no_cache: bool):
     # Cache even quick compilations: every one of them repeats on each run.
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    from .._fit import exported as _exported
+    from .. import kept_traces
 
     traced = os.path.join(base, "traced")
     if unusable(traced) is None:
-        _exported.enable(traced)
+        kept_traces.enable(traced)
     return jax
 
 

@@ -108,7 +108,7 @@ def _prepare(path, args) -> PreparedImage:
     if args.fov is not None:
         centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
     elif args.sphere == "auto":
-        sphere = _find_sphere(path, image, loaded.coverage, factor)
+        sphere = locate_sphere(path, image, loaded.coverage, factor)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
@@ -188,7 +188,7 @@ def _towards(path, position, centre) -> tuple:
     return tuple(float(c) for c in offset / distance)
 
 
-def _find_sphere(path, image, coverage, factor=1):
+def locate_sphere(path, image, coverage, factor=1):
     """The largest sphere in the image; a one-line note when there are others
     (which gives the sphere in the file's pixels: `image` holds the means of
     `factor` x `factor` of them)."""

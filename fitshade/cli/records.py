@@ -76,6 +76,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
         supersample=plain(results.supersample, int),
         converged=plain(results.converged, bool),
         identifiable=plain(results.identifiable, bool),
+        reason=_reasons(results.reason, count),
         steps=plain(results.steps, int),
         specular_stderr=vectors(stderr.specular),
         diffuse_stderr=vectors(stderr.diffuse),
@@ -94,7 +95,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             "colorspace": image.loaded.colorspace,
             **{name: value[name] for name in (
                 "rms", "noise", "misfit", "adequate", "supersample", "converged",
-                "identifiable")},
+                "identifiable", "reason")},
             "solver": args.solver,
             "steps": value["steps"],
             "seconds": round(seconds[k], 3),
@@ -108,6 +109,14 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             "light_position": vector_or_none(image.light_position),
         })
     return records
+
+
+def _reasons(reason, count: int) -> list[str]:
+    """The `reason` names of a group's fits."""
+    from ..verdict import reason_name
+
+    names = reason_name(reason)
+    return [names] * count if isinstance(names, str) else names
 
 
 def _rounded(values: np.ndarray) -> list[list]:
@@ -135,12 +144,7 @@ def fitted(record) -> bool:
 
 def summary(record) -> str:
     """A few lines of text for one record."""
-    if not record["identifiable"]:
-        status = "alpha NOT IDENTIFIABLE (no highlight stands out)"
-    elif not record["converged"]:
-        status = "NOT CONVERGED"
-    else:
-        status = "converged"
+    status = _status(record)
     stderr = record["alpha_stderr"]
     spread = f" +/- {stderr:.3g}" if stderr is not None else ""
     light = "fitted" if record["light_auto"] else "given"
@@ -163,6 +167,26 @@ def summary(record) -> str:
         + _inadequate(record)
         + chosen
     )
+
+
+# The text summary's words for each `reason` (JSON's `reason`).
+_STATUS = {
+    "converged": "converged",
+    "not_identifiable": "alpha NOT IDENTIFIABLE (no highlight stands out)",
+    "solver_failed": "NOT CONVERGED: the solver did not succeed",
+    "not_stationary": "NOT CONVERGED: not at a stationary point",
+    "sampling_dependent": "NOT CONVERGED: alpha hangs on the assumed pixel sampling",
+    "imprecise": "NOT CONVERGED: alpha is imprecise (3 standard errors over 5 %)",
+}
+
+
+def _status(record) -> str:
+    reason = record.get("reason")
+    if reason in _STATUS:
+        return _STATUS[reason]
+    if not record["identifiable"]:
+        return _STATUS["not_identifiable"]
+    return "converged" if record["converged"] else "NOT CONVERGED"
 
 
 def _lighting(record, how) -> str:

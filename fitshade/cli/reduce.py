@@ -131,17 +131,14 @@ def _file_sampling(full: LoadedImage, sphere) -> tuple[int, bool]:
 
 def fit_binned(prepared, scene, model, *, solver, free, max_steps):
     """`fitshade.fit` of a binned image with its sampling `prepared.supersample`,
-    `(K, known)`. An assumed (capped) sampling is not one `fit` can be given, so
-    this goes one level down, to the function `fit` calls."""
-    from .. import fitting
+    `(K, known)`: a capped sampling is an assumption (not known), so that the fit
+    asks whether alpha hangs on it."""
+    import fitshade as fs
 
     per_side, known = prepared.supersample
-    image = prepared.loaded.linear
-    fitting._check_image(image, scene, batched=False)
-    return fitting._fit(image, scene, model, solver=solver, free=free, init=None,
-                        exclude=prepared.exclude, separable=True,
-                        max_steps=max_steps,
-                        sampling=(per_side, np.array([per_side, known], np.int32)))
+    return fs.fit(prepared.loaded.linear, scene, model, solver=solver, free=free,
+                  exclude=prepared.exclude, max_steps=max_steps,
+                  response=fs.PixelResponse(per_side, known=bool(known)))
 
 
 def describe_binning(prepared, record) -> dict:
