@@ -12,7 +12,9 @@ Side by side with other checkouts of fitshade (a baseline made with
 Each version (this checkout first) runs in its own process, compiles once, and then
 the processes take turns, 20 fits each, for 15 rounds: a shared machine's load
 falls on every version alike. Printed: each version's median of its rounds'
-medians, its 10th percentile of all fits, and its ratio to this checkout's.
+medians, its 10th percentile of all fits, and its ratio to this checkout's; and
+its first fit's seconds (tracing and compiling; the versions start one after
+another) and their ratio.
 """
 
 import json
@@ -54,23 +56,28 @@ def main(label: str):
 
 
 def worker():
-    """Compiles, says so, then times as many fits as each line of input asks."""
+    """Compiles, says so (with alpha and the first fit's seconds), then times as
+    many fits as each line of input asks."""
     fit = _fit_function()
+    started = time.perf_counter()
     result = fit()
+    first = time.perf_counter() - started
     _times(fit, PER_ROUND)  # warm
-    print(json.dumps(float(result.material.alpha)), flush=True)
+    print(json.dumps([float(result.material.alpha), first]), flush=True)
     for line in sys.stdin:
         print(json.dumps(_times(fit, int(line))), flush=True)
 
 
 def side_by_side(checkouts: list[str]):
-    processes = []
+    processes, starts = [], []
     for checkout in checkouts:
+        # One at a time, so that each first fit (which compiles) has the CPU.
         environment = dict(os.environ, PYTHONPATH=checkout)
-        processes.append(subprocess.Popen(
+        process = subprocess.Popen(
             [sys.executable, __file__, "--worker"], stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, text=True, env=environment, cwd=checkout))
-    alphas = [json.loads(p.stdout.readline()) for p in processes]
+            stdout=subprocess.PIPE, text=True, env=environment, cwd=checkout)
+        starts.append(json.loads(process.stdout.readline()))
+        processes.append(process)
     rounds = [[] for _ in checkouts]
     every = [[] for _ in checkouts]
     for _ in range(ROUNDS):
@@ -84,12 +91,15 @@ def side_by_side(checkouts: list[str]):
         p.stdin.close()
         p.wait()
     reference = statistics.median(rounds[0])
-    for checkout, alpha, medians, times in zip(checkouts, alphas, rounds, every):
+    first_reference = starts[0][1]
+    for checkout, (alpha, first), medians, times in zip(checkouts, starts, rounds,
+                                                        every):
         median = statistics.median(medians)
         times.sort()
         print(f"{checkout}: median {median * 1e3:.2f} ms, 10th percentile "
               f"{times[len(times) // 10] * 1e3:.2f} ms, ratio {median / reference:.3f}"
-              f", alpha {alpha:.4f}")
+              f"; first fit {first:.2f} s, ratio {first / first_reference:.3f}"
+              f"; alpha {alpha:.4f}")
 
 
 if __name__ == "__main__":

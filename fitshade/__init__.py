@@ -28,8 +28,8 @@ _EXPORTS = {
     "Free": "fitting",
     "FitResult": "fitting",
     "default_solver": "solvers",
-    "PixelResponse": "pixel_response",
-    "pixel_response": "pixel_response",
+    "PixelResponse": "response",
+    "pixel_response": "response",
     "Reason": "verdict",
     "reason_name": "verdict",
     "fit": "fitting",
@@ -50,8 +50,8 @@ if TYPE_CHECKING:
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong
-    from .pixel_response import PixelResponse as PixelResponse
-    from .pixel_response import pixel_response as pixel_response
+    from .response import PixelResponse as PixelResponse
+    from .response import pixel_response as pixel_response
     from .rendering import Material as Material
     from .rendering import render as render
     from .rendering import shade as shade

@@ -24,6 +24,7 @@ from . import kept_traces
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
 from ._fit.cache import BoundedCache, value_key
+from ._fit.colour_map import colour_map_of
 from ._fit.problem import make_problem
 from ._fit.residual import (
     compact_loss,
@@ -34,7 +35,7 @@ from ._fit.residual import (
 )
 from ._fit.start import start
 from .models import AbstractSpecular
-from .pixel_response import PixelResponse, resolve
+from .response import PixelResponse, resolve
 from .rendering import Material
 from .scene import Directional, Orthographic, Pinhole, Scene
 from .solvers import default
@@ -150,12 +151,12 @@ class FitResult(eqx.Module):
 
 
 def _solve(
-    image, exclude, geometry, light0, init_colours, init_alpha, sampling, model, free,
-    separable, solver, max_steps, robust=True, geometry_check=False,
+    image, exclude, geometry, light0, init_colours, init_alpha, sampling, colours,
+    model, free, separable, solver, max_steps, robust=True, geometry_check=False,
 ) -> FitResult:
     pixels = _pixels.gather(image, exclude, geometry)
-    problem = make_problem(pixels, geometry, light0, init_colours, model,
-                                       free, separable)
+    problem = make_problem(pixels, geometry, light0, init_colours, colours, model,
+                           free, separable)
     params0 = start(problem, geometry.start, init_alpha, _ALPHA_GRID)
     if separable:
         residual, loss = compact_residual, compact_loss
@@ -190,7 +191,7 @@ def _solve(
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
-                 sampling, model, free, separable, solver, max_steps, robust,
+                 sampling, colours, model, free, separable, solver, max_steps, robust,
                  geometry_check=False):
     """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
     group in turn, as one stack `(G * size, ...)`: a vmapped solver loop runs until
@@ -199,7 +200,8 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
     # Closures keep the scene and the solver unbatched.
     def solve_one(image, exclude):
         return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                      sampling, model, free, separable, solver, max_steps, robust,
+                      sampling, colours, model, free, separable, solver, max_steps,
+                      robust,
                       geometry_check)
 
     if excludes is None:
@@ -217,22 +219,22 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
 def _split_solver(solve):
     """`solve` (`_solve` or `_solve_stack`) taking its solver as two arguments, its
     arrays (traced) and the rest (static), for `jax.jit`."""
-    def split(images, excludes, geometry, light0, init_colours, init_alpha, sampling,
-              solver_arrays, model, free, separable, solver_rest, max_steps, robust,
-              geometry_check):
+    def fit_program(images, excludes, geometry, light0, init_colours, init_alpha,
+                    sampling, colours, solver_arrays, model, free, separable,
+                    solver_rest, max_steps, robust, geometry_check):
         solver = eqx.combine(solver_arrays, solver_rest)
         return solve(images, excludes, geometry, light0, init_colours, init_alpha,
-                     sampling, model, free, separable, solver, max_steps, robust,
-                     geometry_check)
+                     sampling, colours, model, free, separable, solver, max_steps,
+                     robust, geometry_check)
 
-    return split
+    return fit_program
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 # model, free, separable, solver, max_steps, robust, geometry_check
-_STATIC = (8, 9, 10, 11, 12, 13, 14)
+_STATIC = (9, 10, 11, 12, 13, 14, 15)
 
 
 def compiler_options() -> dict:
@@ -308,9 +310,10 @@ def clear_geometry_cache() -> None:
 
 
 def _check_exclude(exclude, shape):
-    """`exclude` on the device as a boolean mask of `shape`, or None."""
+    """`exclude` on the device as a boolean mask of `shape` (none excluded for
+    None: one compiled program serves fits with and without a mask)."""
     if exclude is None:
-        return None
+        return _pixels.on_device(np.zeros(shape, bool))
     mask = exclude if isinstance(exclude, jax.Array) else np.asarray(exclude)
     if tuple(mask.shape) != tuple(shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
@@ -374,21 +377,24 @@ def fit(
       found sampling is *known*: `converged` then does not ask whether `alpha`
       hangs on it. `None` (default) fits pixel centres as an assumption, and a fit
       whose `alpha` would move with another sampling is not `converged`. At most
-      `fitshade.pixel_response.MAX_SUPERSAMPLE` (8).
+      `fitshade.response.MAX_SUPERSAMPLE` (8).
     - `response`: the pixel response as one value, instead of `supersample`: a
       `fs.PixelResponse(K, known)` (for instance one found once with
       `fs.pixel_response(image, scene)` and reused), or `"auto"`.
-    - `layout`: which pixels the compiled program lays out as its rows: `"lit"`
-      (default) those the light can reach, fastest for one fit; `"sphere"` every
-      pixel on the sphere, so that fits of one sphere under any light share one
-      compiled program (as `select`'s candidates do).
+    - `layout`: how the compiled program lays out the fit: `"lit"` (default) as
+      the rows the light can reach, and per-channel colour systems where no colour
+      is grey, fastest for one fit; `"sphere"` every pixel on the sphere and the
+      general colour system, so that fits of one sphere under any light and with
+      any `Free` (of one `light` setting) share one compiled program (as
+      `select`'s candidates do).
 
     **Returns:**
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
-    solver, model, `free` and `layout` whose pixel counts (those the lobe can reach
-    and the rest, each padded to steps 19 % apart) agree; the geometry is cached
-    per scene.
+    solver, model, `layout`, `free.light` and pixel counts (those the lobe can
+    reach and the rest, each padded to steps 19 % apart); with `layout="lit"` the
+    colour freedoms with a grey colour share one program and those without share
+    another. The geometry is cached per scene.
     """
     image = _checks.image_array(image)
     scene.check_image(image)
@@ -431,7 +437,9 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,
                                 free.light or every_row_lit)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
-    arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling)
+    colour_map, free = _colour_layout(free, separable, every_row_lit)
+    arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling,
+              colour_map)
     checked = robust and _geometry_checked(scene)
     if kept_traces.enabled():
         return kept_traces.solve(_solve, _result_template(), arrays,
@@ -442,6 +450,19 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     return _compiled(_split_solver(_solve))(*arrays, solver_arrays, model, free,
                                             separable, solver_rest, max_steps, robust,
                                             checked)
+
+
+def _colour_layout(free: Free, separable: bool, shared: bool):
+    """`(colour map, the Free a compiled fit is keyed on)`. A separable fit takes
+    its colour map as traced values, so that every `Free` with one `light`
+    setting shares a program: per-channel colour systems where no colour is grey
+    (the cheaper path) and, with `shared`, the general path for every `Free`, so
+    that grey and RGB candidates share one program too. The joint fit has one
+    solver parameter per free colour: its `Free` is part of its program."""
+    if not separable:
+        return colour_map_of(free, padded=False), free
+    return (colour_map_of(free, padded=True, per_channel=not shared),
+            Free(light=free.light))
 
 
 def _geometry_checked(scene: Scene) -> bool:
@@ -509,20 +530,22 @@ def fit_batch(
     geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     robust = _robust(uncertainty)
-    arrays = (images, excludes, geometry, light0, colours, init_alpha, sampling)
+    colour_map, static_free = _colour_layout(free, separable, False)
+    arrays = (images, excludes, geometry, light0, colours, init_alpha, sampling,
+              colour_map)
     # The geometry check stays out of the vmapped program (both branches of its
     # `cond` would run for every image); the images that may ask it are fitted
     # one by one below.
     if kept_traces.enabled() and len(devices) == 1:
         result = kept_traces.solve(_solve_stack, _result_template(), arrays,
-                                 (model, free, separable, solver, max_steps, robust,
-                                  False),
-                                 compiler_options())
+                                   (model, static_free, separable, solver, max_steps,
+                                    robust, False),
+                                   compiler_options())
     else:
         solver_arrays, solver_rest = _split(solver)
         result = _compiled(_split_solver(_solve_stack))(
-            *arrays, solver_arrays, model, free, separable, solver_rest, max_steps,
-            robust, False)
+            *arrays, solver_arrays, model, static_free, separable, solver_rest,
+            max_steps, robust, False)
     result = result if groups * size == batch else _first(result, batch)
     if not (robust and _geometry_checked(scene)):
         return result

@@ -21,7 +21,7 @@ import numpy as np
 from . import _checks
 from .fitting import FitResult, Free, fit
 from .models import AbstractSpecular, Blinn, Phong
-from .pixel_response import PixelResponse, resolve
+from .response import PixelResponse, resolve
 from .rendering import Material
 from .scene import Scene
 from .verdict import reason_name

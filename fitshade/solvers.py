@@ -105,7 +105,8 @@ def _quiet(**kwargs) -> None:
 def __getattr__(name):
     # The trust-region classes need JAX; they are defined on first use.
     if name in ("RoundingTolerantTrustRegion", "TolerantDogleg"):
-        globals().update(_trust_region_classes())
+        if name not in globals():  # once: `default_solver` also asks here
+            globals().update(_trust_region_classes())
         return globals()[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 

@@ -60,17 +60,21 @@ def reference_kwargs(case: dict, model: str) -> dict:
 
 class CompileCounter:
     """Counts XLA compilations while active (`with CompileCounter() as c: ...;
-    c.count`), through JAX's public monitoring events."""
+    c.count`), through JAX's public monitoring events; `c.fits` counts the fits'
+    own programs among them (`fit`, `fit_batch`, `select`)."""
 
     _EVENT = "/jax/core/compile/backend_compile_duration"
+    _FIT = "jit(fit_program)"
 
     def __init__(self):
         self.count = 0
+        self.fits = 0
         self._active = False
 
     def _listen(self, event, duration, **kwargs):
         if self._active and event == self._EVENT:
             self.count += 1
+            self.fits += kwargs.get("fun_name") == self._FIT
 
     def __enter__(self):
         import jax.monitoring
@@ -91,7 +95,7 @@ class CompileCounter:
     @staticmethod
     def _dispatch(event, duration, **kwargs):
         for listener in CompileCounter._listeners:
-            listener._listen(event, duration)
+            listener._listen(event, duration, **kwargs)
 
 
 def png_round_trip(folder, linear, *, bits=8, colorspace="srgb") -> LoadedImage:

@@ -15,6 +15,7 @@ import pytest
 
 import data_synth
 import fitshade as fs
+from fitshade._fit.colour_map import colour_map_of
 from fitshade._fit.evaluation import evaluate
 from fitshade._fit.pixels import gather
 from fitshade._fit.pixels import geometry as scene_geometry
@@ -41,7 +42,8 @@ def problem_of(model, alpha):
     image = data_synth.add_noise(linear, 0.01, seed=3).astype(np.float32)
     geometry = scene_geometry(scene, model_named(model), 1, np.float32)
     pixels = gather(jnp.asarray(image), None, geometry)
-    problem = makeproblem_of(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
+    problem = make_problem(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
+                           colour_map_of(fs.Free(), padded=True),
                            model_named(model), fs.Free(), True)
     return problem, geometry
 

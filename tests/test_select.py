@@ -17,6 +17,7 @@ import data_synth as ds
 import fitshade as fs
 from fitshade.images import srgb_decode
 from fitshade.selection import freedoms, select, to_json
+from helpers import CompileCounter
 
 SIZE = 96
 SPHERE = (48.0, 48.0, 0.45 * SIZE)
@@ -218,6 +219,30 @@ def test_refit_and_json():
     chosen = next(c for c in record["candidates"] if c["chosen"])
     assert chosen["score"] == min(c["score"] for c in record["candidates"])
     assert set(record["margins"]) == {"model", "specular", "ambient"}
+
+
+def test_a_new_image_shape_compiles_one_fit_program_per_model():
+    # Every candidate of a model (grey or RGB specular, ambient free or zero)
+    # runs one compiled program: on a shape no other test fits, select with its
+    # eight candidates compiles two fit programs, and a second image none.
+    size, sphere = 44, (22.0, 22.0, 19.0)
+    case = dict(model="phong", alpha=25.0, light=_light(40, -1.0), specular=0.45,
+                diffuse=(0.2, 0.3, 0.25), ambient=0.03)
+    images = [ds.render_sphere(size, size, sphere=sphere, model="phong",
+                               alpha=alpha, specular=case["specular"],
+                               diffuse=case["diffuse"], ambient=case["ambient"],
+                               light=case["light"]).astype(np.float32)
+              for alpha in (25.0, 60.0)]
+    scene = fs.Scene(size, size, fs.Sphere(*sphere), light=fs.Directional(
+        case["light"]))
+    with CompileCounter() as first:
+        s = select(images[0], scene, supersample=1, refit=False)
+    assert len(s.candidates) == 8 and first.fits == 2
+    with CompileCounter() as second:
+        again = select(images[1], scene, supersample=1, refit=False)
+    assert second.fits == 0
+    assert again.best.name == "phong"
+    assert again.best.alpha == pytest.approx(60.0, rel=0.01)
 
 
 def test_fixed_diffuse():

@@ -11,6 +11,7 @@ from test_projection import problem_of
 
 import fitshade as fs
 from fitshade._fit import projection
+from fitshade._fit.colour_map import colour_map_of
 from fitshade._fit.evaluation import evaluate
 from fitshade._fit.small_linalg import spd_solve
 from fitshade._fit.start import vertex
@@ -46,15 +47,20 @@ def test_per_channel_projection_matches_the_9x9_one(free, nonnegative):
     target = colours.T @ bases + 0.01 * rng.normal(size=(3, n))
     gram = jnp.asarray(bases @ bases.T, jnp.float32)
     cross = jnp.asarray(bases @ target.T, jnp.float32)
-    problem = types.SimpleNamespace(
-        free=free, init_colours=jnp.asarray([0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0, 0, 0],
-                                            jnp.float32))
-    blocks = projection.channel_blocks(free)
-    per_channel = projection.project_per_channel(problem, gram, cross, *blocks,
-                                                   nonnegative)
-    tied = projection.project_tied(problem, gram, cross, nonnegative)
-    np.testing.assert_allclose(np.asarray(per_channel), np.asarray(tied),
-                               rtol=2e-3, atol=2e-5)
+    init = jnp.asarray([0.1, 0.1, 0.1, 0.2, 0.3, 0.4, 0, 0, 0], jnp.float32)
+    padded = types.SimpleNamespace(colours=colour_map_of(free, padded=True),
+                                   init_colours=init)
+    compact = types.SimpleNamespace(colours=colour_map_of(free, padded=False),
+                                    init_colours=init)
+    m = padded.colours
+    per_channel = projection.project_per_channel(
+        padded, gram, cross, m.free_bases, m.fixed_bases, nonnegative)
+    # The general path, on the padded map (columns not in use held at zero) and
+    # on the compact one (a column per free colour).
+    for problem in (padded, compact):
+        tied = projection.project_tied(problem, gram, cross, nonnegative)
+        np.testing.assert_allclose(np.asarray(per_channel), np.asarray(tied),
+                                   rtol=2e-3, atol=2e-5)
     if nonnegative:
         assert float(per_channel[8]) == 0.0
 
@@ -63,8 +69,8 @@ def test_per_channel_projection_matches_the_9x9_one(free, nonnegative):
 def test_per_channel_reduced_system_matches_the_9x9_one(alpha):
     problem, _ = problem_of("phong", alpha)
     e = evaluate(problem, jnp.log(jnp.full((1,), alpha, jnp.float32)))
-    blocks = projection.channel_blocks(problem.free)
-    gradient, matrix = projection.reduced_per_channel(e, blocks[0])
+    assert problem.colours.per_channel
+    gradient, matrix = projection.reduced_per_channel(e, problem.colours.free_bases)
     gradient_tied, matrix_tied = projection.reduced_tied(problem, e)
     np.testing.assert_allclose(np.asarray(gradient), np.asarray(gradient_tied),
                                rtol=2e-3, atol=1e-5)
@@ -73,7 +79,9 @@ def test_per_channel_reduced_system_matches_the_9x9_one(alpha):
 
 
 def test_grey_colours_take_the_9x9_path():
-    assert projection.channel_blocks(fs.Free(specular="grey")) is None
+    assert not colour_map_of(fs.Free(specular="grey"), padded=True).per_channel
+    assert colour_map_of(fs.Free(ambient="zero"), padded=True).per_channel
+    assert not colour_map_of(fs.Free(), padded=True, per_channel=False).per_channel
 
 
 def test_starting_exponent_is_the_vertex_of_the_parabola():

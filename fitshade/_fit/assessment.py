@@ -133,7 +133,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     pixels = jnp.sum(problem.pixels.weight)
     n = nonlinear_count(free)
     log_alpha, offset, z = split(problem, params)
-    tie, fixed = colour_map(free, dtype)  # (9, n_colour)
+    tie, fixed = colour_map(problem, dtype)  # (9, n_colour)
     given = None if z is None else tie @ z + fixed * problem.init_colours
     if at_solution is None:
         e = evaluate(problem, params[:n], given)
@@ -141,7 +141,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     else:
         e, f = at_solution, features(problem, params[:n])
     colours = e.colours
-    fisher = _fisher(e, tie, pixels)
+    fisher = _fisher(e, tie, problem.colours.used, pixels)
     alpha = jnp.exp(log_alpha)
     residual = _residual_rows(problem, colours, f)
     robust_var = (_robust_variance(problem, e, f, colours, residual, tiles)[0, 0]
@@ -178,18 +178,22 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         adequate=misfit <= ADEQUATE_MISFIT)
 
 
-def _fisher(e, tie, pixels) -> _Fisher:
+def _fisher(e, tie, used, pixels) -> _Fisher:
     """The Gauss-Newton matrix `JᵀJ` in the full parameter space (log alpha, the
     light offsets, the free colours), whatever the solver saw: its colour block is
     the bases' Gram matrix, and only the ≤ 3 nonlinear directions need
-    derivatives; its inverse and the classical standard errors."""
+    derivatives; its inverse and the classical standard errors. Colour columns
+    not in `used` get a unit diagonal and count for nothing."""
     dtype = e.gram.dtype
+    n = e.d_r.size
     kron = jnp.kron(e.gram, jnp.eye(3, dtype=dtype))
     jtj = jnp.block([[e.d_d, e.x_d @ tie], [tie.T @ e.x_d.T, tie.T @ kron @ tie]])
-    k = jtj.shape[0]
+    eye = jnp.eye(jtj.shape[0], dtype=dtype)
+    keep = jnp.concatenate([jnp.ones(n, bool), used])
+    jtj = jnp.where(keep[:, None] & keep[None, :], jtj, eye)
+    k = n + jnp.sum(used)
     sigma2 = e.squares / jnp.maximum(3 * pixels - k, 1)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
-    eye = jnp.eye(k, dtype=dtype)
     inverse = jnp.linalg.solve(jtj * scale[:, None] * scale + 1e-7 * eye, eye)
     inverse = inverse * scale[:, None] * scale
     free_se = jnp.sqrt(jnp.maximum(jnp.diag(inverse) * sigma2, 0))
@@ -333,8 +337,7 @@ def _robust_variance(problem: Problem, e, f, colours, residual, tiles: Tiles):
     spec = jnp.pad(f.spec, (0, pad))
     d_spec = jnp.pad(f.d_spec, ((0, 0), (0, pad)))
     d = problem.lobe.cos_light if pad else f.diffuse
-    kinds = (problem.free.ambient, problem.free.diffuse, problem.free.specular)
-    free_bases = jnp.array([k in ("rgb", "grey") for k in kinds])
+    free_bases = problem.colours.free_bases
     active = (colours.reshape(3, 3) > 0) & free_bases[:, None]  # (basis, channel)
     right = e.x_d.reshape(n, 3, 3).transpose(1, 0, 2)  # (basis, n, channel)
     eye = jnp.eye(3, dtype=dtype)[:, :, None]

@@ -96,7 +96,7 @@ def geometry_explained(problem: Problem, theta: Array, colours: Array
     jtr = sum(a.T @ against[:, c] for c, a in enumerate(coefficients))
 
     tie, active = active_colours(problem, colours)
-    tie_nine, _ = colour_map(problem.free, dtype)
+    tie_nine, _ = colour_map(problem, dtype)
     k = tie_nine.shape[1]
     to_free = jnp.block([[jnp.eye(q, dtype=dtype), jnp.zeros((q, k), dtype)],
                          [jnp.zeros((9, q), dtype), tie_nine]])

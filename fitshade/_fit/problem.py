@@ -14,6 +14,7 @@ from jaxtyping import Float, Int
 from .._custom_types import Array, Vector
 from .._vectors import normalise, tiny
 from ..models import AbstractSpecular
+from .colour_map import ColourMap
 from .pixels import NO_LOBE, Geometry, Lobe, Pixels, lobe_for
 from .sums import pixel_sums
 
@@ -34,14 +35,15 @@ class Problem(eqx.Module):
     light0: Vector  # the light direction (the start, when it is free)
     tangents: Float[Array, "2 3"]  # directions in which a free light may move
     init_colours: Float[Array, "9"]  # colours held fixed come from here
+    colours: ColourMap  # how the nine colours follow from the free ones
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours
     model: AbstractSpecular
-    free: Any = eqx.field(static=True)  # a `fitshade.Free`
+    free: Any = eqx.field(static=True)  # a `fitshade.Free`: its `light` counts
     separable: bool = eqx.field(static=True)
 
 
-def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model,
-                 free, separable) -> Problem:
+def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours,
+                 colours: ColourMap, model, free, separable) -> Problem:
     dtype = pixels.target.dtype
     light0 = normalise(jnp.asarray(light0, dtype))
     # Two unit tangents perpendicular to the starting light direction.
@@ -52,7 +54,7 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
     )
     t1 = normalise(jnp.cross(light0, helper))
     tangents = jnp.stack([t1, jnp.cross(light0, t1)])
-    colours = jnp.asarray(init_colours, dtype)
+    init = jnp.asarray(init_colours, dtype)
     g = geometry
     const, dark, lit_rows = None, None, None
     if not free.light:
@@ -69,8 +71,8 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours, model
             sums = sums + dark.sums
         const = _absolute_sums(sums, reference)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, g.view,
-                   g.other_view, const, dark, lit_rows, light0, tangents, colours,
-                   g.triples, model, free, separable)
+                   g.other_view, const, dark, lit_rows, light0, tangents, init,
+                   colours, g.triples, model, free, separable)
 
 
 def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:
@@ -203,6 +205,7 @@ def lobe_at(problem: Problem, offset: Array, other: bool = False) -> Lobe:
     return lobe_for(normal, light(problem, offset), problem.model, view)
 
 
-def colour_map(free, dtype):
-    tie, fixed = free.colour_map()
-    return jnp.asarray(tie, dtype), jnp.asarray(fixed, dtype)
+def colour_map(problem: Problem, dtype):
+    """`(tie, fixed)` of the problem's colour map, in `dtype`."""
+    m = problem.colours
+    return jnp.asarray(m.tie, dtype), jnp.asarray(m.fixed, dtype)

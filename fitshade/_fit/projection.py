@@ -2,7 +2,6 @@
 Kaufman's reduction of the Jacobian with the colour directions projected out."""
 
 import jax.numpy as jnp
-import numpy as np
 
 from .._custom_types import Array
 from .._vectors import tiny
@@ -18,50 +17,42 @@ def project(problem: Problem, gram: Array, cross: Array, nonnegative=True) -> Ar
     held at zero and the rest re-solved. The nine colours are ordered `(ambient rgb,
     diffuse rgb, specular rgb)`.
     """
-    blocks = channel_blocks(problem.free)
-    if blocks is not None:
-        return project_per_channel(problem, gram, cross, *blocks, nonnegative)
+    m = problem.colours
+    if m.per_channel:
+        return project_per_channel(problem, gram, cross, m.free_bases,
+                                   m.fixed_bases, nonnegative)
     return project_tied(problem, gram, cross, nonnegative)
 
 
 def project_tied(problem: Problem, gram: Array, cross: Array, nonnegative: bool
                   ) -> Array:
-    """`project` for any colour map, grey colours included: one 9×9 solve."""
+    """`project` for any colour map, grey colours included: one 9×9 solve (the
+    columns not in use held at zero)."""
     dtype = gram.dtype
-    tie, fixed = colour_map(problem.free, dtype)
+    tie, fixed = colour_map(problem, dtype)
+    used = problem.colours.used
     normal_matrix = jnp.kron(gram, jnp.eye(3, dtype=dtype))  # (9, 9)
     fixed_colours = fixed * problem.init_colours
     if tie.shape[1] == 0:
         return fixed_colours
     rhs = cross.reshape(9) - normal_matrix @ fixed_colours
-    a = tie.T @ normal_matrix @ tie
-    b = tie.T @ rhs
     k = tie.shape[1]
+    eye = jnp.eye(k, dtype=dtype)
+    a = jnp.where(used[:, None] & used[None, :], tie.T @ normal_matrix @ tie, eye)
+    b = jnp.where(used, tie.T @ rhs, 0)
     # Unit diagonal, so that a dark basis does not upset the solve.
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(a), tiny(dtype)))
     a = a * scale[:, None] * scale[None, :]
     b = b * scale
-    eye = jnp.eye(k, dtype=dtype)
     z = jnp.linalg.solve(a + 1e-6 * eye, b)
     if nonnegative:
         # One active-set round: colours that came out negative are held at zero and
         # the rest re-solved. (Each solve adds to the compile time, so one round.)
-        keep = z > 0
+        keep = (z > 0) & used
         a_active = jnp.where(keep[:, None] & keep[None, :], a, eye)
         z = jnp.linalg.solve(a_active + 1e-6 * eye, jnp.where(keep, b, 0))
-    z = jnp.maximum(z, 0) * scale
+    z = jnp.where(used, jnp.maximum(z, 0) * scale, 0)
     return tie @ z + fixed_colours
-
-
-def channel_blocks(free):
-    """`(free, fixed)` flags of the bases (ambient, diffuse, specular), when the
-    colour systems fall apart into one `≤ 3×3` system per channel with the bases'
-    Gram matrix; None when a grey colour ties the channels together."""
-    kinds = [free.ambient, free.diffuse, free.specular]
-    if "grey" in kinds:
-        return None
-    return (np.array([k == "rgb" for k in kinds]),
-            np.array([k == "fixed" for k in kinds]))
 
 
 def project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegative):
@@ -70,8 +61,6 @@ def project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegati
     dtype = gram.dtype
     held = jnp.asarray(fixed_bases[:, None], dtype)
     fixed = held * problem.init_colours.reshape(3, 3)  # (basis, channel)
-    if not free_bases.any():
-        return fixed.reshape(9)
     eye = jnp.eye(3, dtype=dtype)
     free = free_bases[:, None]
     a = jnp.where(free & free.T, gram, eye)
@@ -93,8 +82,9 @@ def project_per_channel(problem, gram, cross, free_bases, fixed_bases, nonnegati
 
 def active_colours(problem: Problem, colours: Array):
     """`(tie, active)`: the free-colour map `(9, k)` and which free colours are off
-    their bound (a colour held at zero takes no part in the projection)."""
-    tie, _ = colour_map(problem.free, colours.dtype)
+    their bound (a colour held at zero, or a column not in use, takes no part in
+    the projection)."""
+    tie, _ = colour_map(problem, colours.dtype)
     return tie, jnp.max(tie * colours[:, None], axis=0) > 0
 
 
@@ -102,9 +92,8 @@ def reduced(problem: Problem, e):
     """`(Jᵀr, JᵀJ)` for Kaufman's Jacobian `J = (I − P)·D` of the projected residual:
     the colour directions are projected out of `D` with one small solve. `e` is an
     `evaluation.Evaluation` (not imported: that module builds on this one)."""
-    blocks = channel_blocks(problem.free)
-    if blocks is not None:
-        return reduced_per_channel(e, blocks[0])
+    if problem.colours.per_channel:
+        return reduced_per_channel(e, problem.colours.free_bases)
     return reduced_tied(problem, e)
 
 
@@ -132,7 +121,7 @@ def reduced_tied(problem: Problem, e):
     return gradient, (matrix + matrix.T) / 2
 
 
-def reduced_per_channel(e, free_bases: np.ndarray):
+def reduced_per_channel(e, free_bases: Array):
     """`reduced` with no grey colour: one unrolled system per channel."""
     n = e.d_r.size
     dtype = e.colours.dtype

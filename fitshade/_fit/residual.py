@@ -80,7 +80,7 @@ def compact_loss(theta: Array, problem: Problem) -> Array:
 def joint_residual(params: Array, problem: Problem) -> Array:
     """The full per-pixel residual with the colours among the solver's parameters."""
     log_alpha, offset, z = split(problem, params)
-    tie, fixed = colour_map(problem.free, params.dtype)
+    tie, fixed = colour_map(problem, params.dtype)
     colours = tie @ z + fixed * problem.init_colours
     lobe = lobe_at(problem, offset)
     data = problem.pixels

@@ -68,7 +68,7 @@ def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
     params = base.at[0].set(log_alpha)
     if not problem.separable:
         colours = evaluate(problem, params).colours
-        tie, _ = colour_map(problem.free, dtype)
+        tie, _ = colour_map(problem, dtype)
         z = jnp.linalg.pinv(tie) @ colours
         params = jnp.concatenate([params, z])
     return params

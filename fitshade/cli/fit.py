@@ -365,13 +365,18 @@ def _selected(prepared, scene, args, context) -> dict:
               else (context["model"],))
     free = (freedoms(light=args.light == "auto") if args.free == "auto"
             else context["free"])
-    # `select` takes no assumed sampling: a binned image's K is given as known.
-    supersample = (args.supersample if prepared.factor == 1
-                   else prepared.supersample[0])
+    # A binned image's sampling is given with whether it is exact.
+    supersample, response = args.supersample, None
+    if prepared.factor != 1:
+        per_side, known = prepared.supersample
+        supersample, response = None, fs.PixelResponse(per_side, known=bool(known))
     started = time.perf_counter()
+    # No refit: the record is the chosen candidate's own fit, whose program every
+    # candidate of its model shares (one compiled program per model).
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, supersample=supersample)
+                       max_steps=args.max_steps, supersample=supersample,
+                       response=response, refit=False)
     seconds = prepared.seconds + time.perf_counter() - started
     record = _note_binning(prepared,
                            fit_record(prepared, selection.fit, args, seconds))
