@@ -50,11 +50,11 @@ if TYPE_CHECKING:
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong
-    from .response import PixelResponse as PixelResponse
-    from .response import pixel_response as pixel_response
     from .rendering import Material as Material
     from .rendering import render as render
     from .rendering import shade as shade
+    from .response import PixelResponse as PixelResponse
+    from .response import pixel_response as pixel_response
     from .scene import Directional as Directional
     from .scene import Orthographic as Orthographic
     from .scene import Perspective as Perspective

@@ -18,9 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _checks
+from . import _checks, kept_traces
 from ._custom_types import Array, Scalar, Vector
-from . import kept_traces
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
 from ._fit.cache import BoundedCache, value_key
@@ -35,8 +34,8 @@ from ._fit.residual import (
 )
 from ._fit.start import start
 from .models import AbstractSpecular
-from .response import PixelResponse, resolve
 from .rendering import Material
+from .response import PixelResponse, resolve
 from .scene import Directional, Orthographic, Pinhole, Scene
 from .solvers import default
 from .verdict import Reason

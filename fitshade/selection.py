@@ -21,8 +21,8 @@ import numpy as np
 from . import _checks
 from .fitting import FitResult, Free, fit
 from .models import AbstractSpecular, Blinn, Phong
-from .response import PixelResponse, resolve
 from .rendering import Material
+from .response import PixelResponse, resolve
 from .scene import Scene
 from .verdict import reason_name
 

@@ -9,12 +9,12 @@ import sys
 import jax
 import numpy as np
 import pytest
+from helpers import same_fit
 
 import data_synth
 import fitshade as fs
 from fitshade import kept_traces
 from fitshade.fitting import clear_geometry_cache
-from helpers import same_fit
 
 SIZE = 64
 SPHERE = (32.0, 32.0, 28.0)

@@ -12,12 +12,12 @@ import math
 
 import numpy as np
 import pytest
+from helpers import CompileCounter
 
 import data_synth as ds
 import fitshade as fs
 from fitshade.images import srgb_decode
 from fitshade.selection import freedoms, select, to_json
-from helpers import CompileCounter
 
 SIZE = 96
 SPHERE = (48.0, 48.0, 0.45 * SIZE)

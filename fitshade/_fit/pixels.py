@@ -17,12 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from .. import disc, pinhole
+from .. import disc, kept_traces, pinhole
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
-from .. import kept_traces
 from .cache import BoundedCache, value_key
 from .device import on_device
 
