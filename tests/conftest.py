@@ -28,6 +28,10 @@ def pytest_collection_finish(session):
     # The notebook runs in a kernel of its own for about a minute, compiling on one
     # core: started as soon as its tests are known to run, it runs beside the other
     # tests instead of after them.
+    # Under pytest-xdist every worker collects every test, and which one runs the
+    # notebook's is decided later: a worker starts it when its tests first ask.
+    if hasattr(session.config, "workerinput"):
+        return
     if any(item.path.name == "test_notebook.py" for item in session.items):
         _start_notebook(session.config)
 
