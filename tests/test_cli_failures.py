@@ -7,11 +7,15 @@ JAX compiles the fit once); the broken pipe and the caches need a process of the
 own.
 """
 
+import errno
 import io
 import json
 import os
+import signal
+import stat
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -165,6 +169,138 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
     assert err == ""
     written = [json.loads(line) for line in results.read_text().splitlines()]
     assert [r["image"] for r in written] == balls and written[0] == first
+
+
+def _records(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_output_through_a_link_or_onto_a_fifo(balls, tmp_path, capsys):
+    """-o through a symbolic link writes its target and keeps the link; -o onto a
+    FIFO (as onto /dev/null or /dev/stdout) writes to it, as a shell's > would."""
+    target = tmp_path / "target.jsonl"
+    target.write_text("old\n")
+    link = tmp_path / "link.jsonl"
+    link.symlink_to(target.name)
+    status, out, err = run_cli(capsys, "fit", balls[0], *GIVEN, "--json", "-o", link)
+    assert status == 0, err
+    assert link.is_symlink() and os.readlink(link) == target.name
+    assert _records(target) == [json.loads(out)]
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    received = []
+    reader = threading.Thread(target=lambda: received.append(fifo.read_text()))
+    reader.start()
+    status, out, err = run_cli(capsys, "fit", balls[0], *GIVEN, "--json", "-o", fifo)
+    reader.join(timeout=60)
+    assert status == 0, err
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert [json.loads(line) for line in received[0].splitlines()] == [json.loads(out)]
+    if os.geteuid() == 0:  # only root could replace the device
+        status, _, err = run_cli(capsys, "fit", balls[0], *GIVEN, "-o", os.devnull)
+        assert status == 0, err
+        assert stat.S_ISCHR(os.lstat(os.devnull).st_mode)
+
+
+def test_output_that_names_the_list_is_refused(balls, tmp_path, capsys):
+    listing = tmp_path / "list.txt"
+    listing.write_text(balls[0] + "\n")
+    status, out, err = run_cli(capsys, "fit", "--files-from", listing, "-o", listing)
+    assert status == 2 and out == ""
+    one_line(err, "-o", "input")
+    assert listing.read_text() == balls[0] + "\n"
+
+
+def test_nul_separated_list_and_a_surprise_in_one_file(balls, tmp_path, capsys,
+                                                       monkeypatch):
+    """`find -print0 | fitshade fit --files-from -`: the list is split on NUL
+    bytes; an unexpected error in one file is that file's error, not the run's."""
+    read = prepare.read_image
+
+    def reading(path, *args, **kwargs):
+        if path == balls[1]:
+            raise KeyError("surprise")
+        return read(path, *args, **kwargs)
+
+    monkeypatch.setattr(prepare, "read_image", reading)
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(
+        "\0".join(balls).encode() + b"\0")))
+    results = tmp_path / "r.jsonl"
+    status, out, err = run_cli(capsys, "fit", "--files-from", "-", *GIVEN, "--json",
+                               "-o", results)
+    assert status == 2
+    one_line(err, balls[1], "KeyError")
+    written = _records(results)
+    assert [r["image"] for r in written] == [balls[0], balls[2]]
+    assert [json.loads(line) for line in out.splitlines()] == written
+
+
+class _FullDisk(io.TextIOBase):
+    """A stdout on a full disk, as `> /dev/full` is."""
+
+    def write(self, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_stdout_on_a_full_disk_is_one_line(balls, tmp_path, capsys, monkeypatch):
+    results = tmp_path / "r.jsonl"
+    results.write_text("old\n")
+    monkeypatch.setattr(sys, "stdout", _FullDisk())
+    status, _, err = run_cli(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    assert status == 2
+    one_line(err, "stdout", "No space left")
+    assert [r["image"] for r in _records(results)] == balls
+
+
+def _closing(redirection, *argv):
+    """`python -m fitshade ARGV` run by a shell with `redirection` (e.g. `>&-`)."""
+    return ["sh", "-c", f'exec "$@" {redirection}', "sh", sys.executable, "-m",
+            "fitshade", *map(str, argv)]
+
+
+def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path, cache_home):
+    """`fitshade fit ... >&-` is one line and exit 2, with -o complete;
+    `render` with stderr closed and stdout on /dev/full is exit 2 too."""
+    results = tmp_path / "r.jsonl"
+    result = subprocess.run(
+        _closing(">&-", "fit", balls[0], *GIVEN, "--json", "-o", results),
+        stderr=subprocess.PIPE, text=True, timeout=300, env=_cached(cache_home))
+    assert result.returncode == 2
+    one_line(result.stderr, "stdout", "closed")
+    assert [r["image"] for r in _records(results)] == [balls[0]]
+    if os.path.exists("/dev/full"):
+        result = subprocess.run(
+            _closing("> /dev/full 2>&-", "render", "-o", tmp_path / "x.png",
+                     "--size", "16"), timeout=300, env=_cached(cache_home))
+        assert result.returncode == 2
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum):
+    """SIGINT or SIGTERM after the first record: -o holds exactly the records
+    printed before it (whole JSON Lines), the exit is 128 + the signal with one
+    line; a second signal right after still ends the process cleanly."""
+    results = tmp_path / "r.jsonl"
+    results.write_text("the previous run's\n")
+    # Found spheres: the images are fitted one by one, so the run is under way
+    # when the signal comes.
+    images = [balls[k % len(balls)] for k in range(60)]
+    with subprocess.Popen(
+        [sys.executable, "-m", "fitshade", "fit", *images, "--json", "-o", results],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=_cached(cache_home),
+    ) as process:
+        first = process.stdout.readline()
+        process.send_signal(signum)
+        if signum == signal.SIGINT:
+            process.send_signal(signum)
+        out = first + process.stdout.read()
+        err = process.stderr.read()
+        assert process.wait(timeout=300) == 128 + signum, err
+    one_line(err, "interrupted")
+    printed = [json.loads(line) for line in out.splitlines()]
+    assert 1 <= len(printed) < len(images)
+    assert _records(results) == printed
 
 
 # ----------------------------------------------------------- numbers and sizes

@@ -23,9 +23,11 @@ from .errors import (
     EXIT_BROKEN_PIPE,
     EXIT_INTERNAL,
     EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
     EXIT_USAGE,
     ExitRequest,
     Failure,
+    Interrupted,
     exception_text,
     report,
 )
@@ -35,9 +37,29 @@ __all__ = ["main"]
 
 
 def main(argv=None) -> int:
-    """Run the command line; returns the exit status (0, 2 or 3; 130 when
+    """Run the command line; returns the exit status (0, 2 or 3; 130 or 143 when
     interrupted, 141 when stdout's reader went away, 1 for a bug)."""
+    from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
+    _fill_closed_descriptors()
+    status = _status(argv)
+    try:
+        if sys.stdout is not None:
+            sys.stdout.flush()
+    except BrokenPipeError:
+        silence_stdout()
+    except (OSError, ValueError) as exc:
+        silence_stdout()
+        report(f"stdout: cannot write ({getattr(exc, 'strerror', None) or exc})")
+        status = EXIT_USAGE if status in (0, 3) else status
+    if from_command_line and status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        # What was finished is written; the fit still running in native code is
+        # not waited for.
+        os._exit(status)
+    return status
+
+
+def _status(argv) -> int:
     try:
         try:
             return _main(argv)
@@ -49,6 +71,9 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             report("interrupted")
             return EXIT_INTERRUPTED
+        except Interrupted as signal:
+            report("interrupted")
+            return signal.status
         except BrokenPipeError:
             # The reader went away (`| head`); nothing more to say to it.
             silence_stdout()
@@ -59,6 +84,24 @@ def main(argv=None) -> int:
         report(f"internal error: {type(exc).__name__}: {exception_text(exc)} "
                "(FITSHADE_DEBUG=1 shows the traceback)")
         return EXIT_INTERNAL
+
+
+def _fill_closed_descriptors() -> None:
+    """Open /dev/null on a closed descriptor 0, 1 or 2 (`fitshade ... >&-`), so
+    that no file the command opens takes its number and gets written as stdout
+    or stderr. Python has already set `sys.stdout` (or stdin, stderr) to None,
+    which is how the command sees that stdout is closed."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            try:
+                opened = os.open(os.devnull, os.O_RDWR)
+            except OSError:
+                return
+            if opened != fd:
+                os.dup2(opened, fd)
+                os.close(opened)
 
 
 def _main(argv) -> int:

@@ -4,6 +4,7 @@ import json
 
 from .errors import EXIT_OK, EXIT_UNCONVERGED
 from .jax_setup import configure_jax
+from .output import say
 from .records import json_float
 
 
@@ -41,13 +42,13 @@ def convert_command(args) -> int:
         "converged": converged,
     }
     if args.json:
-        print(json.dumps(record))
+        say(json.dumps(record))
     else:
         source, target = args.source.capitalize(), args.target.capitalize()
         note = "" if converged else "   (the match did NOT converge)"
         rule = "4x" if args.source == "phong" else "1/4x"
         law_name = "4*cos(theta/2)" if args.source == "phong" else "1/(4*cos(theta/2))"
-        print(
+        say(
             f"{source} alpha {args.alpha:g}, light {args.light_angle:g} deg from "
             f"the viewer:\n"
             f"  {target} alpha {equivalent:10.4g}   best match (rms {rms:.2g} of the "

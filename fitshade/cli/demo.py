@@ -8,7 +8,7 @@ from ..detect import estimate_light, find_sphere
 from ..images import ImageError, read_image, write_image
 from .errors import EXIT_OK, EXIT_UNCONVERGED, Failure
 from .jax_setup import configure_jax
-from .output import check_output
+from .output import check_output, say
 from .prepare import AUTO_MARGIN
 from .records import fmt
 
@@ -59,18 +59,18 @@ def demo_command(args) -> int:
 
     light = np.asarray(DEMO_LIGHT) / np.linalg.norm(DEMO_LIGHT)
     theta = math.degrees(math.acos(light[2]))
-    print(f"fitshade demo: a Phong sphere, {size}x{size}, alpha {DEMO_ALPHA:g}, "
+    say(f"fitshade demo: a Phong sphere, {size}x{size}, alpha {DEMO_ALPHA:g}, "
           f"light {fmt(light, 2)} ({theta:.1f} deg from the viewer),\n"
           f"  saved as 8-bit sRGB PNG and read back; found sphere {fmt(found, 2)} "
           f"(true {fmt(sphere, 2)})")
-    print(f"  {'':14s}{'alpha':>9s}   {'specular':18s} {'light':20s} rms")
-    print(f"  {'true  phong':14s}{DEMO_ALPHA:9.2f}   {fmt(DEMO_SPECULAR):18s} "
+    say(f"  {'':14s}{'alpha':>9s}   {'specular':18s} {'light':20s} rms")
+    say(f"  {'true  phong':14s}{DEMO_ALPHA:9.2f}   {fmt(DEMO_SPECULAR):18s} "
           f"{fmt(light)}")
     panels = [target]
     for name, (model, result, seconds) in fits.items():
         m = result.material
         flag = "" if bool(result.converged) else "  (not converged)"
-        print(f"  {'fit   ' + name:14s}{float(m.alpha):9.2f}   "
+        say(f"  {'fit   ' + name:14s}{float(m.alpha):9.2f}   "
               f"{fmt(np.asarray(m.specular)):18s} {fmt(np.asarray(result.light)):20s}"
               f" {float(result.rms):.2g}  {seconds:.1f} s{flag}")
         fitted = fs.Scene(size, size, fs.Sphere(*found),
@@ -78,7 +78,7 @@ def demo_command(args) -> int:
         panels.append(np.asarray(fs.render(fitted, m, model, supersample=4)))
     blinn_alpha = float(fits["blinn"][1].material.alpha)
     law = 4 * math.cos(math.radians(theta) / 2)
-    print(f"  equivalent Blinn alpha: {blinn_alpha:.4g} (fitted); "
+    say(f"  equivalent Blinn alpha: {blinn_alpha:.4g} (fitted); "
           f"4*cos(theta/2) law {law * DEMO_ALPHA:.4g}; folklore 4x "
           f"{4 * DEMO_ALPHA:.4g}")
     # Where the two lobes differ, free of the target's 8-bit quantisation noise.
@@ -88,7 +88,7 @@ def demo_command(args) -> int:
         write_image(out, picture, bits=8, colorspace="srgb")
     except ImageError as exc:
         raise Failure("", str(exc)) from None
-    print(f"wrote {out}: target | Phong fit | Blinn fit | |Blinn - Phong| x10")
+    say(f"wrote {out}: target | Phong fit | Blinn fit | |Blinn - Phong| x10")
     converged = all(bool(f[1].converged) for f in fits.values())
     return EXIT_OK if converged else EXIT_UNCONVERGED
 

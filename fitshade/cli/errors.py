@@ -12,6 +12,7 @@ EXIT_INTERNAL = 1  # a bug, still reported in one line
 EXIT_USAGE = 2  # bad usage or bad input
 EXIT_UNCONVERGED = 3  # a fit ran but did not converge, or alpha is not identifiable
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports `| head`
 
 
@@ -20,6 +21,20 @@ class Failure(Exception):
 
     def __init__(self, where, problem):
         super().__init__(f"{where}: {problem}" if where else problem)
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived: the command stops with status 128 + `signum`.
+    (A `BaseException`, as `KeyboardInterrupt`, so that no `except Exception`
+    takes it for a file's error.)"""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+    @property
+    def status(self) -> int:
+        return 128 + self.signum
 
 
 class ExitRequest(Exception):
@@ -36,13 +51,20 @@ def escaped(text) -> str:
 
 
 def report(message) -> None:
-    """Write `fitshade: message` as one line on stderr."""
+    """Write `fitshade: message` as one line on stderr (nothing where stderr is
+    closed or cannot be written: the exit status still tells)."""
     try:
-        sys.stdout.flush()
-    except (BrokenPipeError, ValueError):
+        if sys.stdout is not None:
+            sys.stdout.flush()
+    except (OSError, ValueError):
         pass  # stdout's reader went away: the message still goes to stderr
-    sys.stderr.write(f"fitshade: {escaped(message)}\n")
-    sys.stderr.flush()
+    if sys.stderr is None:
+        return
+    try:
+        sys.stderr.write(f"fitshade: {escaped(message)}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
 
 
 def exception_text(exc) -> str:

@@ -28,10 +28,12 @@ from .errors import (
     EXIT_UNCONVERGED,
     EXIT_USAGE,
     Failure,
+    Interrupted,
     exception_text,
     report,
 )
 from .inputs import folder_failure, image_paths
+from .interrupts import interruptible, signals_held
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
@@ -52,9 +54,9 @@ class _Run:
         self.args = args
         self.stdout = Stdout()
         # The bar is cleared for a record only where the record goes to its terminal.
-        self.shares_terminal = sys.stdout.isatty()
+        self.shares_terminal = _is_terminal(sys.stdout)
         self.progress = Progress(total, progress.wanted(
-            args.json, self.shares_terminal, sys.stderr.isatty()))
+            args.json, self.shares_terminal, _is_terminal(sys.stderr)))
         self.records: list[dict] = []
         self.bad = 0
         self.context = None  # the JAX objects, made when the first image is ready
@@ -64,8 +66,10 @@ class _Run:
 
     @property
     def finished(self) -> bool:
-        """Nothing more to do for anyone: stdout's reader left and there is no -o."""
-        return self.stdout.broken and self.args.output is None
+        """Nothing more to do for anyone: stdout's reader left (or stdout cannot
+        be written) and there is no -o."""
+        return ((self.stdout.broken or self.stdout.error is not None)
+                and self.args.output is None)
 
     # Output holds OUTPUT_LOCK: the threads reading images may be collecting what
     # a decoder prints to the process's descriptors.
@@ -100,29 +104,49 @@ class _Run:
     def status(self) -> int:
         if self.stdout.broken:
             return EXIT_BROKEN_PIPE
-        if self.bad:
+        if self.bad or self.stdout.error is not None:
             return EXIT_USAGE
         return EXIT_OK if all(fitted(r) for r in self.records) else EXIT_UNCONVERGED
+
+
+def _is_terminal(stream) -> bool:
+    """Whether `stream` is open on a terminal (a closed one is `None`)."""
+    try:
+        return stream is not None and stream.isatty()
+    except (OSError, ValueError):
+        return False
 
 
 def fit_command(args) -> int:
     paths = image_paths(args.images, args.files_from)
     if args.output is not None:
         check_output(args.output, "-o")
-        check_not_an_input(args.output, paths, "-o")
+        listed = [args.files_from] if args.files_from not in (None, "-") else []
+        check_not_an_input(args.output, [*paths, *listed], "-o")
     run = _Run(args, len(paths))
-    run.show_progress()
-    try:
-        # Decoders' and XLA's own messages stay off the terminal and the JSON.
-        with native_output_discarded():
-            _fit_all(run, paths)
-    finally:
-        run.fitter.shutdown(wait=True, cancel_futures=True)
-        with OUTPUT_LOCK:
-            run.progress.clear()
-    if args.output is not None:
-        write_text_atomic(args.output,
-                          "".join(json.dumps(r) + "\n" for r in run.records))
+    interrupted = None
+    with interruptible():
+        run.show_progress()
+        try:
+            # Decoders' and XLA's own messages stay off the terminal and the JSON.
+            with native_output_discarded():
+                _fit_all(run, paths)
+        except Interrupted as signal:
+            interrupted = signal
+        finally:
+            # After a signal the fit that runs is not waited for.
+            run.fitter.shutdown(wait=interrupted is None, cancel_futures=True)
+            with OUTPUT_LOCK:
+                run.progress.clear()
+        if args.output is not None:
+            with signals_held():
+                write_text_atomic(args.output,
+                                  "".join(json.dumps(r) + "\n" for r in run.records))
+    if interrupted is not None:
+        report("interrupted")
+        return interrupted.status
+    if run.stdout.error is not None:
+        report(run.stdout.error)
     return run.status()
 
 
@@ -142,6 +166,9 @@ def _prepare(path, args) -> PreparedImage:
         if os.path.isdir(path):
             raise folder_failure(path) from None
         raise
+    except Exception as exc:  # noqa: BLE001 - any surprise is this file's error
+        raise Failure(path, f"cannot be read ({type(exc).__name__}: "
+                      f"{exception_text(exc)})") from None
 
 
 def _fit_all(run, paths) -> None:
@@ -234,11 +261,9 @@ def _fit_group(run, group) -> list:
         pending = _start(group, run.args, run.fit_context())
         records = _records(group, pending, run.args, started)
     except Exception as exc:  # noqa: BLE001 - sorted below
-        if _out_of_memory(exc) and len(group) > 1:
+        # Any surprise is these images' error: the others are still fitted.
+        if len(group) > 1:
             return [_fit_group(run, [prepared])[0] for prepared in group]
-        if not (_out_of_memory(exc) or isinstance(exc, ValueError | TypeError
-                                                  | RuntimeError)):
-            raise
         problem = ("out of memory while fitting it" if _out_of_memory(exc)
                    else f"the fit failed ({exception_text(exc)})")
         return [f"{prepared.path}: {problem}" for prepared in group]

@@ -4,8 +4,10 @@
 `shots/` (sorted by name), then those listed in `more.txt`, in that order. A
 folder contributes its files with a readable image extension; a list gives one path
 per line (blank lines skipped, `-` reads the list from stdin), for sets larger than
-the command line can hold. A path that does not exist, or a folder without images,
-stays in the list: it is that input's error when it is read, like a bad file.
+the command line can hold; a list that holds a NUL byte is split on NUL bytes
+instead (`find -print0`, `xargs -0`), since no path holds one. A path that does
+not exist, or a folder without images, stays in the list: it is that input's
+error when it is read, like a bad file.
 """
 
 import os
@@ -59,11 +61,17 @@ def folder_failure(folder: str) -> Failure:
 
 
 def listed_paths(source: str) -> list[str]:
-    """The paths in the list file `source` (`"-"`: stdin), one a line; blank lines
-    are skipped and a line's own spaces are kept (a name may hold them)."""
+    """The paths in the list file `source` (`"-"`: stdin), one a line, or, in a
+    list that holds a NUL byte, one per NUL-terminated entry; blank entries are
+    skipped and an entry's own spaces are kept (a name may hold them)."""
     try:
         if source == "-":
-            text = sys.stdin.read()
+            if sys.stdin is None:
+                raise Failure("--files-from", "-: stdin is closed")
+            stdin = getattr(sys.stdin, "buffer", sys.stdin)
+            text = stdin.read()
+            if isinstance(text, bytes):
+                text = text.decode("utf-8", errors="surrogateescape")
         else:
             with open(source, encoding="utf-8", errors="surrogateescape") as file:
                 text = file.read()
@@ -72,4 +80,6 @@ def listed_paths(source: str) -> list[str]:
                       f"({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise Failure(source, "the list of files is not text") from None
+    if "\0" in text:
+        return [entry for entry in text.split("\0") if entry.strip()]
     return [line.rstrip("\r") for line in text.split("\n") if line.strip()]

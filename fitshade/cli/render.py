@@ -5,7 +5,7 @@ import math
 from ..images import SUPPORTED_WRITE, ImageError, write_image
 from .errors import EXIT_OK, Failure
 from .jax_setup import configure_jax
-from .output import check_output
+from .output import check_output, say
 from .records import fmt
 
 # The renderer holds every one of the W x H x K x K samples at once (about 32
@@ -69,7 +69,7 @@ def render_command(args) -> int:
         clipped = int(np.count_nonzero(np.any(image > 1, axis=-1)))
         if clipped:
             kind += f", {clipped} pixels clipped at 1"
-    print(f"wrote {args.out} ({width}x{height} {kind}; {args.model} alpha "
+    say(f"wrote {args.out} ({width}x{height} {kind}; {args.model} alpha "
           f"{args.alpha:g}, {_described(args)})")
     return EXIT_OK
 
