@@ -196,6 +196,11 @@ def test_output_through_a_link_or_onto_a_fifo(balls, tmp_path, capsys):
     assert status == 0, err
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
     assert [json.loads(line) for line in received[0].splitlines()] == [json.loads(out)]
+    picture = tmp_path / "picture.png"
+    picture.symlink_to(target.name)
+    status, _, err = run_cli(capsys, "render", "-o", picture, "--size", "16")
+    assert status == 0, err
+    assert picture.is_symlink() and read_image(target).shape == (16, 16)
     if os.geteuid() == 0:  # only root could replace the device
         status, _, err = run_cli(capsys, "fit", balls[0], *GIVEN, "-o", os.devnull)
         assert status == 0, err

@@ -10,14 +10,15 @@ def atomic_write(name, write) -> None:
     """Call `write(tmp)` on a new file beside `name`, then rename it to `name`.
 
     On any failure the temporary file is removed and an `ImageError` naming `name`
-    is raised; a file already at `name` is left as it was.
+    is raised; a file already at `name` is left as it was. A symbolic link at
+    `name` is kept: its target is the file replaced.
     """
-    folder, base = os.path.split(name)
+    folder, base = os.path.split(os.path.realpath(name))
     tmp = None
     try:
         tmp = _new_file(folder, base)
         write(tmp)
-        os.replace(tmp, name)
+        os.replace(tmp, os.path.join(folder, base))
         tmp = None
     except OSError as exc:
         raise image_error(name, f"cannot write ({exc.strerror or exc})") from None

@@ -39,7 +39,8 @@ def read_png(name, file, size, colorspace, max_pixels) -> LoadedImage:
     if colorspace == "auto":
         colorspace = _colorspace(chunks)
     with decoding(name):
-        samples, bits = _decode_fast(data, chunks) or _decode(name, data, width, height)
+        samples, bits = (_decode_fast(data, chunks)
+                         or _decode(name, _bounded(name, chunks), width, height))
         return from_codes(name, samples, bits, colorspace)
 
 
@@ -103,6 +104,62 @@ def _decode_fast(data, chunks) -> tuple[np.ndarray, int] | None:
     width, height, bits, colour_type = struct.unpack(">IIBB", chunks[0][1][:10])
     samples = opencv_png.decode(data, width, height, bits, colour_type)
     return None if samples is None else (samples, bits)
+
+
+_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # by colour type
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4),
+          (1, 0, 2, 2), (0, 1, 1, 2))  # x start, y start, x step, y step
+
+
+def _inflated_size(header) -> int:
+    """The bytes of filtered scanlines that the IHDR `header` allows."""
+    width, height, bits, colour_type, _, _, interlace = struct.unpack(">IIBBBBB",
+                                                                       header[:13])
+    channels = _CHANNELS.get(colour_type, 4)
+    passes = _ADAM7 if interlace else ((0, 0, 1, 1),)
+    total = 0
+    for x0, y0, dx, dy in passes:
+        columns = max(0, -(-(width - x0) // dx))
+        rows = max(0, -(-(height - y0) // dy))
+        if columns and rows:
+            total += rows * (1 + -(-(columns * channels * bits) // 8))
+    return total
+
+
+def _bounded(name, chunks) -> bytes:
+    """The PNG of `chunks` with its image data inflated no further than the header
+    allows (a small header must not let a long stream inflate: a decompression
+    bomb), stored again uncompressed for the decoder."""
+    limit = _inflated_size(chunks[0][1])
+    inflate = zlib.decompressobj()
+    parts, size = [], 0
+    try:
+        for ctype, body in chunks:
+            if ctype != b"IDAT" or size > limit:
+                continue
+            # Input is fed in slices, so that the output of each call, whose size
+            # is bounded, is all that a slice can produce.
+            for start in range(0, len(body), 2**16):
+                piece = inflate.decompress(body[start : start + 2**16],
+                                           limit + 1 - size)
+                parts.append(piece)
+                size += len(piece)
+                if size > limit:
+                    break
+                while inflate.unconsumed_tail and size <= limit:
+                    piece = inflate.decompress(inflate.unconsumed_tail,
+                                               limit + 1 - size)
+                    parts.append(piece)
+                    size += len(piece)
+                if size > limit:
+                    break
+    except zlib.error as exc:
+        raise image_error(name, f"corrupt PNG ({exc})") from None
+    raw = b"".join(parts)[:limit]
+    rest = b"".join(_chunk(ctype, body) for ctype, body in chunks
+                    if ctype not in (b"IDAT", b"IEND") and ctype != b"IHDR")
+    return (SIGNATURE + _chunk(b"IHDR", chunks[0][1]) + rest
+            + _chunk(b"IDAT", zlib.compress(raw, 0)) + _chunk(b"IEND", b""))
 
 
 def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
