@@ -45,6 +45,27 @@ def direction(value, what: str) -> None:
     if not length > 0 or not np.isfinite(np.float32(length)) or np.float32(
             length) == 0:
         raise ValueError(f"{what} must have a non-zero length, got {_show(x)}")
+    # Normalising in float32 squares the components, and a squared length below
+    # `_vectors.tiny` counts as zero there: the command line's own check.
+    squared = np.sum(np.square(np.asarray(x, np.float64)))
+    least, most = float(np.finfo(np.float32).tiny) ** 0.5, np.finfo(np.float32).max
+    if not least <= squared <= most:
+        raise ValueError(f"{what} {_show(x)} cannot be normalised in float32 (its "
+                         f"squared length {squared:.3g} is outside "
+                         f"[{least:.3g}, {most:.3g}]): scale it")
+
+
+def whole_number(value, what: str, *, least: int | None = None) -> int:
+    """`value` as an `int` (at least `least`, unless None): a `TypeError` for a
+    float, a bool or anything else that is not a whole number, a `ValueError`
+    below `least`."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value,
+                                                             int | np.integer):
+        raise TypeError(f"{what} must be a whole number (an int), got "
+                        f"{value!r} of type {type(value).__name__}")
+    if least is not None and value < least:
+        raise ValueError(f"{what} must be at least {least}, got {value}")
+    return int(value)
 
 
 def image_array(image, what: str = "image") -> np.ndarray | jax.Array:
@@ -66,3 +87,56 @@ def image_array(image, what: str = "image") -> np.ndarray | jax.Array:
 
 def _show(x: np.ndarray) -> str:
     return str(x.tolist() if x.ndim else x.item())
+
+
+MAX_SUPERSAMPLE = 8
+"""The largest `K` of a fit's `K×K` pixel sampling (as the command's
+`--supersample`): the fit's work and memory grow as `K²`."""
+
+
+def fit_arguments(images, exclude, max_steps, supersample, *, batched: bool) -> None:
+    """Refuse, at the call, the arguments of `fit` / `fit_batch` that cannot give a
+    fit: a step limit that is not a whole number >= 1, a sampling above
+    `MAX_SUPERSAMPLE`, an empty stack, an `exclude` that is not boolean, and an
+    image with no pixel to fit (every one non-finite or excluded)."""
+    whole_number(max_steps, "max_steps", least=1)
+    if (not isinstance(supersample, str | bool | None | np.bool_)
+            and isinstance(supersample, int | np.integer)
+            and supersample > MAX_SUPERSAMPLE):
+        raise ValueError(f"supersample must be at most {MAX_SUPERSAMPLE} (the work "
+                         f"grows as K²), got {supersample}")
+    if batched and images.ndim >= 1 and images.shape[0] == 0:
+        raise ValueError("images is an empty stack: nothing to fit")
+    if exclude is not None:
+        kind = getattr(exclude, "dtype", None) or np.asarray(exclude).dtype
+        if not (np.issubdtype(kind, np.bool_) or np.issubdtype(kind, np.integer)):
+            raise TypeError(f"exclude must be a boolean mask, got dtype {kind}")
+    _some_pixel(images, exclude, batched)
+
+
+def _some_pixel(images, exclude, batched: bool) -> None:
+    """A `ValueError` for an image (of a stack: naming its index) that has no
+    finite, not excluded pixel. Only for images on the host, whose check costs
+    a pass over them."""
+    if not isinstance(images, np.ndarray) or images.ndim != 3 + batched:
+        return
+    mask = concrete(exclude) if exclude is not None else None
+    if mask is not None and mask.shape != images.shape[:-1]:
+        return  # the shape's own error comes later
+    stack = images if batched else images[None]
+    flat = stack.reshape(len(stack), -1)
+    masks = (None if mask is None
+             else (mask if batched else mask[None]).reshape(len(stack), -1))
+    # An image with every pixel excluded is found from the mask alone; of the
+    # others only those whose sum is not finite need a pixel-by-pixel pass.
+    empty = (np.zeros(len(stack), bool) if masks is None
+             else masks.astype(bool, copy=False).all(axis=1))
+    for index in np.flatnonzero(~empty & ~np.isfinite(flat.sum(axis=1))):
+        usable = np.isfinite(stack[index]).all(axis=-1).ravel()
+        if masks is not None:
+            usable &= ~masks[index].astype(bool, copy=False)
+        empty[index] = not usable.any()
+    if empty.any():
+        which = f"images[{np.flatnonzero(empty)[0]}]" if batched else "image"
+        raise ValueError(f"{which} has no pixel to fit (every pixel is non-finite "
+                         f"or excluded)")

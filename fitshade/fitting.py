@@ -19,7 +19,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from . import _checks
+from . import _checks, _level
 from ._custom_types import Array, Scalar, Vector
 from ._fit import exported as _exported
 from ._fit import pixels as _pixels
@@ -381,6 +381,7 @@ def _check_image(image, scene: Scene, batched: bool):
         )
 
 
+@_level.levelled(batched=False)
 def fit(
     image,
     scene: Scene,
@@ -434,7 +435,19 @@ def fit(
       outline is point-sampled, partial coverage along it tells `K`. A given or
       found sampling is *known*: `converged` then does not ask whether `alpha`
       hangs on it. `None` (default) fits pixel centres as an assumption, and a fit
-      whose `alpha` would move with another sampling is not `converged`.
+      whose `alpha` would move with another sampling is not `converged`. `K` is
+      at most 8.
+
+    An image whose peak is far from 1 (outside [2⁻¹⁰, 2²⁰]) is fitted multiplied
+    by the power of two that brings it near 1, and its colours, their errors, the
+    rms and the noise are given back in its own units: any positive scale that
+    float32 holds gives the same `alpha`.
+
+    **Raises:**
+
+    `ValueError` / `TypeError` naming the argument: a shape that does not match
+    the scene, `max_steps` not a whole number >= 1, `supersample` above 8, an
+    `exclude` that is not boolean, an image with no finite pixel left to fit.
 
     **Returns:**
 
@@ -444,6 +457,7 @@ def fit(
     """
     image = _checks.image_array(image)
     _check_image(image, scene, batched=False)
+    _checks.fit_arguments(image, exclude, max_steps, supersample, batched=False)
     return _fit(image, scene, model, solver=solver, free=free, init=init,
                 exclude=exclude, separable=separable, max_steps=max_steps,
                 sampling=_sampling(image, scene, supersample),
@@ -491,6 +505,7 @@ def _geometry_checked(scene: Scene) -> bool:
                                                                  Directional)
 
 
+@_level.levelled(batched=True)
 def fit_batch(
     images,
     scene: Scene,
@@ -524,6 +539,7 @@ def fit_batch(
     """
     images = _checks.image_array(images, "images")
     _check_image(images, scene, batched=True)
+    _checks.fit_arguments(images, exclude, max_steps, supersample, batched=True)
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
     supersample, sampling = _sampling(images, scene, supersample,
                                       batched=True)

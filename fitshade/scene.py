@@ -298,6 +298,8 @@ class Scene(eqx.Module):
     background: Vector = eqx.field(converter=_vector, default=(0.0, 0.0, 0.0))
 
     def __check_init__(self):
+        _checks.whole_number(self.width, "Scene width")
+        _checks.whole_number(self.height, "Scene height")
         if self.width < 1 or self.height < 1:
             raise ValueError(f"image size must be at least 1x1, got "
                              f"{self.width}x{self.height}")

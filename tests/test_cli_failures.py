@@ -308,6 +308,63 @@ def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum
     assert _records(results) == printed
 
 
+@pytest.mark.parametrize("scale", [1e-20, 1e30])
+def test_any_scale_float32_holds_gives_the_same_alpha(tmp_path, capsys, scale):
+    """An OpenEXR of the same sphere times 1e-20 or 1e30: the sphere is found
+    and alpha is as at scale 1; the colours come in the file's units."""
+    from fitshade.images import write_image
+
+    case = ds.make_case("scaled", size=SIZE, alpha=30.0, sphere=SPHERE, light=LIGHT,
+                        ambient=0.02)
+    records = []
+    for factor in (1.0, scale):
+        path = tmp_path / f"x{factor:g}.exr"
+        write_image(path, (case.linear * factor).astype(np.float32))
+        status, out, err = run_cli(capsys, "fit", path, "--json")
+        assert status == 0, err
+        records.append(json.loads(out))
+    plain, scaled = records
+    assert abs(scaled["alpha"] / plain["alpha"] - 1) < 1e-3
+    assert abs(plain["alpha"] / 30 - 1) < 0.03
+    np.testing.assert_allclose(np.divide(scaled["specular"], scale),
+                               case.truth["specular"], rtol=0.03)
+    np.testing.assert_allclose(scaled["sphere"], plain["sphere"], atol=1e-3)
+
+
+def test_non_utf8_names_and_notes_in_order(balls, tmp_path, capsys, monkeypatch):
+    """A name that is not UTF-8 is escaped in the JSON as in the messages; the
+    note about a second sphere comes out just before its image's record, in
+    input order (the images are read ahead, in threads)."""
+    from fitshade.cli import fit as fit_command
+    from fitshade.cli import output
+
+    two = _two_spheres(tmp_path)
+    odd = os.fsdecode(os.path.join(os.fsencode(str(tmp_path)), b"caf\xe9.png"))
+    with open(balls[0], "rb") as f:
+        data = f.read()
+    with open(odd, "wb") as f:
+        f.write(data)
+    said = []
+    monkeypatch.setattr(output, "say", lambda text: said.append(("out", text)))
+    monkeypatch.setattr(fit_command, "report", lambda text: said.append(("err", text)))
+    status, _, _ = run_cli(capsys, "fit", odd, balls[1], two, "--json")
+    assert status == 0, said
+    assert [kind for kind, _ in said] == ["out", "out", "err", "out"]
+    first = json.loads(said[0][1])
+    assert first["image"].endswith("caf\\udce9.png")
+    said[0][1].encode("utf-8")  # no lone surrogates
+    assert said[2][1].startswith(two) and "2 separate spheres" in said[2][1]
+    assert json.loads(said[3][1])["image"] == two
+
+
+def test_demo_out_naming_a_file(tmp_path, capsys):
+    out = tmp_path / "picture.png"
+    out.write_text("")
+    status, _, err = run_cli(capsys, "demo", "--out", out)
+    assert status == 2
+    one_line(err, "--out", "is a file")
+
+
 # ----------------------------------------------------------- numbers and sizes
 
 
@@ -319,6 +376,8 @@ def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum
         (["render", "-o", "x.png", "--alpha", "1e-40"], ["--alpha", "underflows"]),
         (["render", "-o", "x.png", "--light", "1e-300,0,1e-300"], ["--light"]),
         (["render", "-o", "x.png", "--light", "1e-30,0,1e-30"],
+         ["--light", "zero length"]),
+        (["render", "-o", "x.png", "--light", "1e-10,0,1e-10"],
          ["--light", "zero length"]),
         (["render", "-o", "x.png", "--light", "1e30,0,1"], ["--light", "too long"]),
         (["render", "-o", "x.png", "--specular", "1e39"], ["--specular", "overflows"]),
@@ -334,7 +393,12 @@ def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum
         (["render", "-o", "x.png", "--size", "16384"], ["--size", "samples"]),
         (["render", "-o", "x.png", "--size", "4096", "--supersample", "4"],
          ["--size", "--supersample"]),
+        (["render", "-o", "x.png", "--size", "8192", "--supersample", "1"],
+         ["--size", "16,777,216 pixels"]),
         (["fit", "x.png", "--max-pixels", "0"], ["--max-pixels"]),
+        (["render", "-o", "x.png", "--fov", "179.9999"], ["--fov", "0.5 to 179"]),
+        (["render", "-o", "x.png", "--fov", "1e-30"], ["--fov", "0.5 to 179"]),
+        (["fit", "x.png", "--fov", "0.1"], ["--fov", "0.5 to 179"]),
         (["fit", "x.png", "--max-pixels", "many"], ["--max-pixels", "whole number"]),
     ],
 )
@@ -350,7 +414,9 @@ def test_what_float32_or_memory_cannot_hold_is_refused(tmp_path, capsys,
 def test_render_limit_is_in_the_help(capsys):
     status, out, _ = run_cli(capsys, "render", "--help")
     assert status == 0
-    assert f"{parser.MAX_RENDER_SAMPLES:,}" in " ".join(out.split())
+    text = " ".join(out.split())
+    assert f"{parser.MAX_RENDER_SAMPLES:,}" in text
+    assert f"{parser.MAX_RENDER_PIXELS:,}" in text and "2.5 GiB" in text
 
 
 def test_max_pixels_is_parsed_documented_and_applied(balls, capsys):

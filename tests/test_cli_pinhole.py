@@ -127,9 +127,9 @@ def _usage(capsys, *argv):
 @pytest.mark.parametrize(
     "options, words",
     [
-        (("--fov", "0"), "--fov: must be above 0 and below 180"),
-        (("--fov", "180"), "--fov: must be above 0 and below 180"),
-        (("--fov", "-20"), "--fov: must be above 0 and below 180"),
+        (("--fov", "0"), "--fov: must be from 0.5 to 179 degrees"),
+        (("--fov", "180"), "--fov: must be from 0.5 to 179 degrees"),
+        (("--fov", "-20"), "--fov: must be from 0.5 to 179 degrees"),
         (("--fov", "40", "--sphere-centre", "0,0,3"), "behind the camera"),
         (("--fov", "40", "--sphere-centre", "0,0,-0.5"), "inside the sphere"),
         (("--light", "0,0,1", "--light-position", "1,2,3"), "not both"),

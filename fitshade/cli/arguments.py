@@ -60,9 +60,10 @@ def direction(text) -> tuple[float, float, float]:
     vector = numbers(text, (3,), "X,Y,Z")
     if not any(vector):
         raise argparse.ArgumentTypeError("the zero vector has no direction")
-    # Normalising in float32 squares the components.
+    # Normalising in float32 squares the components, and counts a squared length
+    # below the square root of the smallest normal number as zero.
     squared = sum(_float32(v, text) ** 2 for v in vector)
-    if squared < FLOAT32_TINY:
+    if squared < FLOAT32_TINY**0.5:
         raise argparse.ArgumentTypeError(
             f"{text!r} has zero length in float32 (scale it up)"
         )
@@ -91,12 +92,20 @@ def sphere(text):
     return "auto" if text == "auto" else sphere_values(text)
 
 
+FOV_RANGE = (0.5, 179.0)
+"""The pinhole fields of view (degrees) the command takes: outside them the
+float32 ray-sphere intersection loses the outline (a narrower view puts the
+sphere hundreds of radii away, a wider one puts the camera at its surface)."""
+
+
 def fov(text) -> float:
-    """A pinhole camera's horizontal field of view, degrees in (0, 180)."""
+    """A pinhole camera's horizontal field of view, degrees in `FOV_RANGE`."""
     (value,) = numbers(text, (1,), "")
-    if not 0 < value < 180:
+    least, most = FOV_RANGE
+    if not least <= value <= most:
         raise argparse.ArgumentTypeError(
-            f"must be above 0 and below 180 degrees, got {text!r}"
+            f"must be from {least:g} to {most:g} degrees (the range float32 "
+            f"renders and fits), got {text!r}"
         )
     return value
 

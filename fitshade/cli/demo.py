@@ -21,6 +21,9 @@ DEMO_LIGHT = (-0.3, 0.4, 1.0)
 
 
 def demo_command(args) -> int:
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise Failure("--out", f"{args.out} is a file; --out names the folder the "
+                      "picture is written to")
     out = os.path.join(args.out, "fitshade-demo.png")
     check_output(out, "--out")
     configure_jax(args.no_cache)

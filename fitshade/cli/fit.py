@@ -80,6 +80,12 @@ class _Run:
         self.bad += 1
         self.progress.advance()
 
+    def note(self, message: str) -> None:
+        """Say `message` on stderr, where the image's record comes out."""
+        with OUTPUT_LOCK:
+            self.progress.clear()
+            report(message)
+
     def emit(self, record: dict, text: str) -> None:
         """Print `record` (as `text`, made with `record_text`) and keep it."""
         self.records.append(record)
@@ -201,7 +207,8 @@ class _Dispatched:
     or where its record is among the results of `fits` (one `_Fit` per scene)."""
 
     def __init__(self):
-        self.entries: list = []  # ("failure", message) or ("fit", scene key, index)
+        # ("failure", message) or ("fit", scene key, index, notes)
+        self.entries: list = []
         self.fits: dict = {}
 
 
@@ -216,7 +223,7 @@ def _dispatch(run, chunk, together) -> _Dispatched:
         key = (item.loaded.shape if together and item.factor == 1
                else ("alone", len(groups)))
         groups.setdefault(key, []).append(item)
-        dispatched.entries.append(("fit", key, len(groups[key]) - 1))
+        dispatched.entries.append(("fit", key, len(groups[key]) - 1, item.notes))
     dispatched.fits = {key: _Fit(run, group) for key, group in groups.items()}
     return dispatched
 
@@ -231,8 +238,10 @@ def _finish(run, dispatched) -> None:
         if entry[0] == "failure":
             run.fail(entry[1])
         else:
-            _, key, index = entry
+            _, key, index, notes = entry
             outcome = dispatched.fits[key].outcome(index)
+            for note in notes:
+                run.note(note)
             if isinstance(outcome, str):
                 run.fail(outcome)
             else:

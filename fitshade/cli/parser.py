@@ -16,7 +16,12 @@ from ..solvers import SOLVER_NAMES
 from . import arguments
 from .errors import ExitRequest, Failure
 from .records import fmt
-from .render import BYTES_PER_SAMPLE, MAX_RENDER_SAMPLES, default_centre
+from .render import (
+    MAX_RENDER_PIXELS,
+    MAX_RENDER_SAMPLES,
+    RENDER_MEMORY,
+    default_centre,
+)
 
 # The models' names, without importing JAX; `fitshade.models.model_named` maps them
 # to the models (the tests check that the two agree).
@@ -321,17 +326,17 @@ def build_parser(bench=False):
                metavar="R,G,B", help="multiplies diffuse and specular (default: 1,1,1)")
     render.add("--size", type=arguments.size, default=(256, 256),
                metavar="W[xH]",
-               help="image size in pixels (default: 256); W x H x K x K may be at "
-               f"most {MAX_RENDER_SAMPLES:,} samples (about "
-               f"{MAX_RENDER_SAMPLES * BYTES_PER_SAMPLE / 2**30:.1f} GiB of working "
-               "memory)")
+               help="image size in pixels (default: 256); W x H may be at most "
+               f"{MAX_RENDER_PIXELS:,} pixels and W x H x K x K at most "
+               f"{MAX_RENDER_SAMPLES:,} samples (either about "
+               f"{RENDER_MEMORY / 2**30:.1f} GiB of memory at its peak)")
     render.add("--sphere", type=arguments.sphere_values, default=None,
                metavar="CX,CY,R",
                help="outline centre and radius in pixels (default: centred, radius "
                "0.45 x the shorter side); orthographic camera only")
     render.add("--fov", type=arguments.fov, default=None, metavar="DEG",
-               help="a pinhole camera of this horizontal field of view, degrees in "
-               "(0, 180) (default: the orthographic camera)")
+               help="a pinhole camera of this horizontal field of view, degrees from "
+               "0.5 to 179 (default: the orthographic camera)")
     render.add("--sphere-centre", type=arguments.sphere_centre, default=None,
                metavar="X,Y,Z",
                help="with --fov: the sphere's centre in eye space, sphere radii "
@@ -385,7 +390,7 @@ def build_parser(bench=False):
             "from its outline)")
     fit.add("--fov", type=arguments.fov, default=None, metavar="DEG",
             help="the images are a pinhole camera's of this horizontal field of "
-            "view, degrees in (0, 180) (default: the orthographic camera)")
+            "view, degrees from 0.5 to 179 (default: the orthographic camera)")
     fit.add("--sphere-centre", type=arguments.sphere_centre, default=None,
             metavar="X,Y,Z",
             help="with --fov: the sphere's centre in eye space, sphere radii, held "

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from .. import _level
 from ..detect import (
     DetectionError,
     estimate_light,
@@ -49,6 +50,7 @@ class PreparedImage:
     light_position: tuple | None = None  # a point light, as given
     factor: int = 1  # `loaded` holds the means of factor x factor pixels of the file
     supersample: tuple | None = None  # (K, known) for a binned image
+    notes: tuple = ()  # one-line notes for stderr, said in input order
 
     @property
     def fit_sphere(self) -> tuple:
@@ -101,6 +103,12 @@ def _prepare(path, args) -> PreparedImage:
     loaded, factor = reduced(loaded, args.sphere, requested)
     height, width = loaded.shape
     image = loaded.linear
+    notes: list[str] = []  # said on stderr when the image's record comes out
+    # The detectors see the image at a standard level (as the fit does): an
+    # OpenEXR in absolute units, or scaled by 1e-20, has the same outline.
+    level = _level.factors(image, batched=False)
+    if level is not None:
+        image = image * level[0]
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
@@ -108,7 +116,7 @@ def _prepare(path, args) -> PreparedImage:
     if args.fov is not None:
         centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
     elif args.sphere == "auto":
-        sphere = _find_sphere(path, image, loaded.coverage, factor)
+        sphere = _find_sphere(path, image, loaded.coverage, factor, notes)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
@@ -140,7 +148,8 @@ def _prepare(path, args) -> PreparedImage:
     supersample = None if factor == 1 else binned_sampling(
         full, full_sphere, factor, args.supersample)
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
-                         centre, args.light_position, factor, supersample)
+                         centre, args.light_position, factor, supersample,
+                         tuple(notes))
 
 
 @functools.lru_cache(maxsize=4)
@@ -188,10 +197,10 @@ def _towards(path, position, centre) -> tuple:
     return tuple(float(c) for c in offset / distance)
 
 
-def _find_sphere(path, image, coverage, factor=1):
+def _find_sphere(path, image, coverage, factor=1, notes=None):
     """The largest sphere in the image; a one-line note when there are others
     (which gives the sphere in the file's pixels: `image` holds the means of
-    `factor` x `factor` of them)."""
+    `factor` x `factor` of them), appended to `notes` (None: reported at once)."""
     try:
         sphere = find_sphere(image, coverage=coverage)
     except DetectionError as exc:
@@ -199,9 +208,13 @@ def _find_sphere(path, image, coverage, factor=1):
     others = count_other_spheres(image, coverage, sphere)
     if others:
         more = "+" if others + 1 >= _MAX_SPHERES else ""
-        with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
-            report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
-                   f"the largest, {fmt([v * factor for v in sphere], 1)}")
+        note = (f"{path}: {others + 1}{more} separate spheres in the image; fitting "
+                f"the largest, {fmt([v * factor for v in sphere], 1)}")
+        if notes is not None:
+            notes.append(note)
+        else:
+            with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
+                report(note)
     return sphere
 
 

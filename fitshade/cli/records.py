@@ -27,6 +27,14 @@ def num(value, spec) -> str:
     return "nan" if value is None else format(value, spec)
 
 
+def json_name(path: str) -> str:
+    """A file name for a record: the bytes of a name that is not UTF-8 (decoded
+    by Python as lone surrogates, which no JSON reader takes) written as the error
+    messages write them (`\\udcff`)."""
+    return "".join(repr(c)[1:-1] if "\ud800" <= c <= "\udfff" else c
+                   for c in path)
+
+
 def fit_record(prepared, result, args, seconds) -> dict:
     """The JSON record of one image's fit.
 
@@ -86,7 +94,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
     for k, image in enumerate(prepared):
         value = {name: column[k] for name, column in fields.items()}
         records.append({
-            "image": image.path,
+            "image": json_name(image.path),
             "model": args.model,
             **{name: value[name] for name in (
                 "alpha", "alpha_stderr", "specular", "diffuse", "ambient", "light")},

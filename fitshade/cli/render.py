@@ -8,22 +8,37 @@ from .jax_setup import configure_jax
 from .output import check_output, say
 from .records import fmt
 
-# The renderer holds every one of the W x H x K x K samples at once (about 32
-# bytes each in float32, with the output and the file's encoding on top): beyond
-# this the work would not fit in a common machine's memory, and XLA would fail.
+# Peak memory is about BYTES_PER_PIXEL per pixel (the image, its encoding and the
+# renderer's per-pixel work) plus BYTES_PER_SAMPLE per further sub-sample, as measured
+# with `/usr/bin/time -f %M fitshade render --size W --supersample K` (the
+# README's failure table gives the runs). The two limits keep a render near
+# RENDER_MEMORY either way: a 4096x4096 image, or 1024x1024 at K = 8.
 MAX_RENDER_SAMPLES = 2**26
-BYTES_PER_SAMPLE = 40
+MAX_RENDER_PIXELS = 2**24
+BYTES_PER_PIXEL = 160
+BYTES_PER_SAMPLE = 32
+RENDER_MEMORY = MAX_RENDER_PIXELS * BYTES_PER_PIXEL
+
+
+def render_memory(width: int, height: int, supersample: int) -> int:
+    """The bytes a render's work is expected to take at its peak."""
+    pixels = width * height
+    return pixels * BYTES_PER_PIXEL + pixels * (supersample**2 - 1) * BYTES_PER_SAMPLE
 
 
 def check_render_size(width: int, height: int, supersample: int) -> None:
-    """Refuse a render whose samples would not fit the documented limit."""
+    """Refuse a render beyond the documented limits on samples and pixels."""
     samples = width * height * supersample**2
+    gib = render_memory(width, height, supersample) / 2**30
     if samples > MAX_RENDER_SAMPLES:
-        gib = samples * BYTES_PER_SAMPLE / 2**30
         raise Failure("--size", f"{width}x{height} with --supersample "
-                      f"{supersample} is {samples:,} samples (about {gib:.0f} GiB "
+                      f"{supersample} is {samples:,} samples (about {gib:.1f} GiB "
                       f"of memory); at most {MAX_RENDER_SAMPLES:,} (W x H x K x K): "
                       "use a smaller --size or --supersample")
+    if width * height > MAX_RENDER_PIXELS:
+        raise Failure("--size", f"{width}x{height} is {width * height:,} pixels "
+                      f"(about {gib:.1f} GiB of memory); at most "
+                      f"{MAX_RENDER_PIXELS:,} pixels (W x H): use a smaller --size")
 
 
 def default_centre(width: int, height: int, fov: float) -> tuple[float, float, float]:

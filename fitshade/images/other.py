@@ -29,6 +29,7 @@ def read_other(name, colorspace, saturation, max_pixels) -> LoadedImage:
             with iio.imopen(name, "r", plugin="pillow") as image:
                 height, width = image.properties(index=0).shape[:2]
                 check_pixels(name, width, height, max_pixels)
+                _check_mode(name)
                 array = image.read(index=0)
             return from_array(name, array, colorspace, saturation)
     except ImageError:
@@ -42,6 +43,23 @@ def read_other(name, colorspace, saturation, max_pixels) -> LoadedImage:
             # imageio's text goes on about plugins to install; the point is this:
             message = "not an image format that can be read here"
         raise image_error(name, f"unreadable image ({message})") from None
+
+
+# Pillow modes whose four or more channels are not RGB(A): read as RGBA they would
+# take a colour for coverage.
+_NOT_RGB = {"CMYK": "CMYK", "YCbCr": "YCbCr", "LAB": "CIE L*a*b*"}
+
+
+def _check_mode(name) -> None:
+    """An `ImageError` for an image whose channels are not RGB: converting CMYK
+    (or Lab) to linear RGB needs the colour profile it was made for."""
+    from PIL import Image
+
+    with Image.open(name) as probe:
+        mode = probe.mode
+    if mode in _NOT_RGB:
+        raise image_error(name, f"is a {_NOT_RGB[mode]} image, not RGB: convert it "
+                          "to RGB (with its colour profile) first")
 
 
 def _cause(exc, kind) -> BaseException | None:
