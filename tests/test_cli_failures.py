@@ -365,6 +365,25 @@ def test_demo_out_naming_a_file(tmp_path, capsys):
     one_line(err, "--out", "is a file")
 
 
+@pytest.mark.parametrize("radius, status", [(SPHERE[2], 0), (0.9 * SPHERE[2], 3),
+                                            (1.1 * SPHERE[2], 3)])
+def test_a_wrong_sphere_with_the_light_found_is_not_converged(balls, capsys, radius,
+                                                             status):
+    """--sphere given, --light auto: the light can absorb part of a wrong radius,
+    so the outline in the image decides; the right sphere still converges."""
+    sphere = f"{SPHERE[0]},{SPHERE[1]},{radius}"
+    code, out, err = run_cli(capsys, "fit", balls[0], "--sphere", sphere, "--json")
+    assert code == status, err
+    record = json.loads(out)
+    assert record["converged"] is (status == 0)
+    if status:
+        one_line(err, balls[0], "disagrees with the outline")
+        assert "outline" in record["sphere_mismatch"]
+    else:
+        assert err == "" and "sphere_mismatch" not in record
+        assert abs(record["alpha"] / 20 - 1) < 0.03
+
+
 # ----------------------------------------------------------- numbers and sizes
 
 

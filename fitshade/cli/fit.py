@@ -377,6 +377,7 @@ def _records(group, pending, args, started) -> list[dict]:
                           [prepared.seconds + share for prepared in group])
     for prepared, record in zip(group, records):
         _note_binning(prepared, record)
+        _note_mismatch(prepared, record)
     return records
 
 
@@ -387,6 +388,17 @@ def _note_binning(prepared, record) -> dict:
         from .reduce import describe_binning
 
         record.update(describe_binning(prepared, record))
+    return record
+
+
+def _note_mismatch(prepared, record) -> dict:
+    """A given sphere that the image's outline contradicts: not converged, however
+    the fit went (the light, fitted too, can absorb part of a wrong radius)."""
+    if prepared.mismatch is not None:
+        record["converged"] = False
+        record["sphere_mismatch"] = prepared.mismatch
+        if "reason" in record:
+            record["reason"] = "sphere_mismatch"
     return record
 
 
@@ -407,8 +419,8 @@ def _selected(prepared, scene, args, context) -> dict:
                        exclude=prepared.exclude, solver=context["solver"],
                        max_steps=args.max_steps, supersample=supersample)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = _note_binning(prepared,
-                           fit_record(prepared, selection.fit, args, seconds))
+    record = _note_mismatch(prepared, _note_binning(
+        prepared, fit_record(prepared, selection.fit, args, seconds)))
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

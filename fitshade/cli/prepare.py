@@ -51,6 +51,7 @@ class PreparedImage:
     factor: int = 1  # `loaded` holds the means of factor x factor pixels of the file
     supersample: tuple | None = None  # (K, known) for a binned image
     notes: tuple = ()  # one-line notes for stderr, said in input order
+    mismatch: str | None = None  # how a given --sphere disagrees with the outline
 
     @property
     def fit_sphere(self) -> tuple:
@@ -147,9 +148,43 @@ def _prepare(path, args) -> PreparedImage:
         full_sphere = tuple(value * factor for value in sphere)
     supersample = None if factor == 1 else binned_sampling(
         full, full_sphere, factor, args.supersample)
+    mismatch = None
+    if args.fov is None and args.sphere != "auto" and args.light == "auto":
+        mismatch = outline_mismatch(image, loaded.coverage, sphere, factor)
+        if mismatch is not None:
+            notes.append(f"{path}: {mismatch}; not converged")
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
                          centre, args.light_position, factor, supersample,
-                         tuple(notes))
+                         tuple(notes), mismatch)
+
+
+# How far a given sphere may lie from the outline found in the image (px, or a
+# share of the radius) before the fit is not converged.
+OUTLINE_TOLERANCE_PX = 1.5
+OUTLINE_TOLERANCE_SHARE = 0.02
+
+
+def outline_mismatch(image, coverage, sphere, factor=1) -> str | None:
+    """How the given `sphere` (cx, cy, r in `image`'s pixels, which are the means
+    of `factor` x `factor` of the file's) disagrees with the outline that
+    `find_sphere` sees, or None when they agree or no outline is found.
+
+    With the light fitted too, a sphere drawn too small or too large is partly
+    absorbed by the light's direction, and the fit can converge on a wrong
+    `alpha`; the silhouette tells the sphere independently of the shading.
+    """
+    try:
+        found = find_sphere(image, coverage=coverage)
+    except Exception:  # noqa: BLE001 - no outline to compare with: no verdict
+        return None
+    tolerance = max(OUTLINE_TOLERANCE_PX / factor,
+                    OUTLINE_TOLERANCE_SHARE * sphere[2])
+    if max(abs(a - b) for a, b in zip(found, sphere)) <= tolerance:
+        return None
+    given = fmt([v * factor for v in sphere], 1)
+    seen = fmt([v * factor for v in found], 1)
+    return (f"--sphere {given} disagrees with the outline in the image ({seen}) "
+            f"by more than {tolerance * factor:.1f} px")
 
 
 @functools.lru_cache(maxsize=4)
