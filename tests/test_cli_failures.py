@@ -16,6 +16,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -284,7 +285,7 @@ def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path, cache_home):
 def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum):
     """SIGINT or SIGTERM after the first record: -o holds exactly the records
     printed before it (whole JSON Lines), the exit is 128 + the signal with one
-    line; a second signal right after still ends the process cleanly."""
+    line; a second SIGINT 50 ms later ends the process as cleanly."""
     results = tmp_path / "r.jsonl"
     results.write_text("the previous run's\n")
     # Found spheres: the images are fitted one by one, so the run is under way
@@ -298,6 +299,7 @@ def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum
         first = process.stdout.readline()
         process.send_signal(signum)
         if signum == signal.SIGINT:
+            time.sleep(0.05)
             process.send_signal(signum)
         out = first + process.stdout.read()
         err = process.stderr.read()

@@ -132,8 +132,8 @@ def fit_command(args) -> int:
     run = _Run(args, len(paths))
     interrupted = None
     with interruptible():
-        run.show_progress()
         try:
+            run.show_progress()
             # Decoders' and XLA's own messages stay off the terminal and the JSON.
             with native_output_discarded():
                 _fit_all(run, paths)
@@ -144,12 +144,13 @@ def fit_command(args) -> int:
             run.fitter.shutdown(wait=interrupted is None, cancel_futures=True)
             with OUTPUT_LOCK:
                 run.progress.clear()
-        if args.output is not None:
-            with signals_held():
+        with signals_held():
+            if args.output is not None:
                 write_text_atomic(args.output,
                                   "".join(json.dumps(r) + "\n" for r in run.records))
+            if interrupted is not None:
+                report("interrupted")
     if interrupted is not None:
-        report("interrupted")
         return interrupted.status
     if run.stdout.error is not None:
         report(run.stdout.error)

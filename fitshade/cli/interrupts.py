@@ -3,10 +3,14 @@
 While `interruptible()` runs, the first SIGINT or SIGTERM raises `Interrupted` in
 the main thread, so the command can write the results finished so far and exit
 with 128 + the signal's number. From then on a further signal ends the process at
-once with that status (`os._exit`): waiting for a fit that runs in native code, or
-unwinding the interpreter around it, is what the user asked to skip. Writing the
-results runs with the signals held back (`signals_held`), so a file is never left
-half replaced.
+once with that status (`os._exit`), as soon as the results finished before the
+first are written: waiting for a fit that runs in native code, or unwinding the
+interpreter around it, is what the user asked to skip. Writing the results runs
+with the signals held back (`signals_held`), so a file is never left half
+replaced; the command enters that block after an interruption whether or not it
+has a file to write. (Holding is a flag the handlers read rather than a signal mask: in
+a process with threads, a masked main thread would only pass the signal to
+another thread, whose arrival Python still hands to the main thread's handler.)
 """
 
 import contextlib
@@ -19,8 +23,14 @@ from .errors import Interrupted
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
+_holding = False  # inside `signals_held`
+_pending: list[int] = []  # signals that came meanwhile
+
 
 def _exit_now(signum, frame) -> None:
+    if _holding:
+        _pending.append(signum)
+        return
     for stream in (sys.stdout, sys.stderr):
         try:
             if stream is not None:
@@ -31,8 +41,15 @@ def _exit_now(signum, frame) -> None:
 
 
 def _raise_interrupted(signum, frame) -> None:
+    global _holding
     for each in SIGNALS:
         signal.signal(each, _exit_now)
+    if _holding:
+        _pending.append(signum)
+        return
+    # Further signals wait for the finished records to be written (the command's
+    # `signals_held` block), then exit.
+    _holding = True
     raise Interrupted(signum)
 
 
@@ -56,21 +73,22 @@ def interruptible():
 
 @contextlib.contextmanager
 def signals_held():
-    """SIGINT and SIGTERM wait until the block is done (where the platform can
-    hold them back)."""
-    if (threading.current_thread() is not threading.main_thread()
-            or not hasattr(signal, "pthread_sigmask")):
+    """SIGINT and SIGTERM wait until the block is done: then the first of them
+    that came exits at once, or, where none had come before, raises
+    `Interrupted`."""
+    global _holding
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
+    before = signal.getsignal(SIGNALS[0])  # _exit_now once interrupted
+    _holding = True
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
-
-
-def exit_now_on_signal() -> None:
-    """From here on, SIGINT or SIGTERM ends the process at once."""
-    if threading.current_thread() is threading.main_thread():
-        for each in SIGNALS:
-            signal.signal(each, _exit_now)
+        _holding = False
+        if _pending:
+            signum = _pending[0]
+            _pending.clear()
+            if before is _exit_now:
+                _exit_now(signum, None)
+            raise Interrupted(signum)

@@ -45,14 +45,15 @@ class Prepared:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc_info):
-        self.close()
+    def __exit__(self, kind, value, traceback):
+        # Interrupted (Ctrl-C, SIGTERM): the reads under way are not waited for.
+        self.close(wait=kind is None or issubclass(kind, Exception))
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         for _, future in self._queued:
             future.cancel()
         self._queued.clear()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.shutdown(wait=wait, cancel_futures=True)
 
     def __iter__(self):
         self._fill()
