@@ -54,9 +54,19 @@ def check_not_an_input(path, inputs, where) -> None:
                           "overwrite it")
 
 
+# Names of a process's own descriptors: whatever they are open on (a pipe, or a
+# regular file the shell redirected them to), they are written, never replaced.
+_DESCRIPTOR_NAMES = ("/dev/stdout", "/dev/stderr", "/dev/stdin")
+_DESCRIPTOR_FOLDERS = ("/dev/fd/", "/proc/self/fd/")
+
+
 def is_stream(path) -> bool:
     """Whether `path` exists and is not a regular file (following links): a device,
-    a FIFO, a socket or a terminal, which are written to, never replaced."""
+    a FIFO, a socket or a terminal, or names a descriptor (`/dev/stdout`), which
+    are written to, never replaced."""
+    name = os.fspath(path)
+    if name in _DESCRIPTOR_NAMES or name.startswith(_DESCRIPTOR_FOLDERS):
+        return os.path.exists(name)
     try:
         mode = os.stat(path).st_mode
     except (OSError, ValueError):
