@@ -94,11 +94,13 @@ MAX_SUPERSAMPLE = 8
 `--supersample`): the fit's work and memory grow as `K²`."""
 
 
-def fit_arguments(images, exclude, max_steps, supersample, *, batched: bool) -> None:
+def fit_arguments(images, exclude, max_steps, supersample, *, batched: bool,
+                  peaks: np.ndarray | None = None) -> None:
     """Refuse, at the call, the arguments of `fit` / `fit_batch` that cannot give a
     fit: a step limit that is not a whole number >= 1, a sampling above
     `MAX_SUPERSAMPLE`, an empty stack, an `exclude` that is not boolean, and an
-    image with no pixel to fit (every one non-finite or excluded)."""
+    image with no pixel to fit (every one non-finite or excluded). `peaks`:
+    `image_peaks` of the images, where known."""
     whole_number(max_steps, "max_steps", least=1)
     if (not isinstance(supersample, str | bool | None | np.bool_)
             and isinstance(supersample, int | np.integer)
@@ -111,27 +113,37 @@ def fit_arguments(images, exclude, max_steps, supersample, *, batched: bool) -> 
         kind = getattr(exclude, "dtype", None) or np.asarray(exclude).dtype
         if not (np.issubdtype(kind, np.bool_) or np.issubdtype(kind, np.integer)):
             raise TypeError(f"exclude must be a boolean mask, got dtype {kind}")
-    _some_pixel(images, exclude, batched)
+    _some_pixel(images, exclude, batched, peaks)
 
 
-def _some_pixel(images, exclude, batched: bool) -> None:
-    """A `ValueError` for an image (of a stack: naming its index) that has no
-    finite, not excluded pixel. Only for images on the host, whose check costs
-    a pass over them."""
+def image_peaks(images, batched: bool) -> np.ndarray | None:
+    """Per image of a host array `(H, W, 3)` (or a stack of them), its largest
+    value, NaN where it holds a NaN: one pass over the pixels. None for an array
+    of another shape or on a device."""
     if not isinstance(images, np.ndarray) or images.ndim != 3 + batched:
+        return None
+    if not batched:
+        return np.array([images.max()]) if images.size else None
+    return images.reshape(len(images), -1).max(axis=1) if images.size else None
+
+
+def _some_pixel(images, exclude, batched: bool, peaks=None) -> None:
+    """A `ValueError` for an image (of a stack: naming its index) that has no
+    finite, not excluded pixel. Only for images on the host: only an image whose
+    peak is not finite, or whose mask is all set, needs a look at its pixels."""
+    if peaks is None:
+        peaks = image_peaks(images, batched)
+    if peaks is None:
         return
     mask = concrete(exclude) if exclude is not None else None
     if mask is not None and mask.shape != images.shape[:-1]:
         return  # the shape's own error comes later
     stack = images if batched else images[None]
-    flat = stack.reshape(len(stack), -1)
     masks = (None if mask is None
              else (mask if batched else mask[None]).reshape(len(stack), -1))
-    # An image with every pixel excluded is found from the mask alone; of the
-    # others only those whose sum is not finite need a pixel-by-pixel pass.
     empty = (np.zeros(len(stack), bool) if masks is None
              else masks.astype(bool, copy=False).all(axis=1))
-    for index in np.flatnonzero(~empty & ~np.isfinite(flat.sum(axis=1))):
+    for index in np.flatnonzero(~empty & ~np.isfinite(peaks)):
         usable = np.isfinite(stack[index]).all(axis=-1).ravel()
         if masks is not None:
             usable &= ~masks[index].astype(bool, copy=False)

@@ -10,6 +10,7 @@ met: the command line's readers use `factors` on NumPy images before JAX starts.
 """
 
 import functools
+import inspect
 
 import numpy as np
 
@@ -18,18 +19,22 @@ LOWEST_PEAK = 2.0**-10
 HIGHEST_PEAK = 2.0**20
 
 
-def factors(images, batched: bool) -> np.ndarray | None:
+def factors(images, batched: bool, peaks=None) -> np.ndarray | None:
     """Per image, the power of two that brings its peak (largest finite value)
-    to about 1, or `None` where every image is inside the standard range."""
+    to about 1, or `None` where every image is inside the standard range.
+    `peaks`: `_checks.image_peaks` of host images, where known."""
+    from . import _checks
+
     stack = images if batched else images[None]
     if isinstance(stack, np.ndarray):
-        peaks = stack.reshape(len(stack), -1).max(axis=1)
+        if peaks is None:
+            peaks = _checks.image_peaks(images, batched)
+        peaks = np.array(peaks, np.float64)
         for index in np.flatnonzero(~np.isfinite(peaks)):
             finite = stack[index][np.isfinite(stack[index])]
             peaks[index] = finite.max() if finite.size else 1.0
     else:
-        peaks = np.asarray(_peaks()(stack))
-    peaks = np.asarray(peaks, np.float64)
+        peaks = np.asarray(_peaks()(stack), np.float64)
     inside = (peaks <= 0) | ((peaks >= LOWEST_PEAK) & (peaks <= HIGHEST_PEAK))
     if np.all(inside):
         return None
@@ -94,24 +99,33 @@ def _colours_times(material, factor):
 
 
 def levelled(batched: bool):
-    """Decorate `fit` (or, `batched`, `fit_batch`) to fit at the standard level."""
+    """Decorate `fit` (or, `batched`, `fit_batch`): its arguments checked at the
+    call (`_checks.fit_arguments`) and the image fitted at the standard level.
+    One pass over a host image serves both."""
 
     def decorate(function):
+        defaults = {name: parameter.default for name, parameter
+                    in inspect.signature(function).parameters.items()}
+
         @functools.wraps(function)
         def wrapper(*args, **options):
             from . import _checks
 
-            name = "images" if batched else "image"
             if not args:
                 return function(**options)  # the function names what is missing
-            images = _checks.image_array(args[0], name)
-            init = options.pop("init", None)
+            images = _checks.image_array(args[0], "images" if batched else "image")
+            given = {**defaults, **options}
             factor = None
-            if images.ndim == 3 + batched and images.shape[0] > 0:
-                factor = factors(images, batched)
+            if images.ndim == 3 + batched:
+                peaks = _checks.image_peaks(images, batched)
+                _checks.fit_arguments(images, given["exclude"], given["max_steps"],
+                                      given["supersample"], batched=batched,
+                                      peaks=peaks)
+                factor = factors(images, batched, peaks)
             if factor is not None:
-                images, init = scaled(images, init, factor, batched)
-            result = function(images, *args[1:], init=init, **options)
+                images, options["init"] = scaled(images, given["init"], factor,
+                                                 batched)
+            result = function(images, *args[1:], **options)
             return result if factor is None else restored(result, factor, batched)
 
         return wrapper

@@ -457,7 +457,6 @@ def fit(
     """
     image = _checks.image_array(image)
     _check_image(image, scene, batched=False)
-    _checks.fit_arguments(image, exclude, max_steps, supersample, batched=False)
     return _fit(image, scene, model, solver=solver, free=free, init=init,
                 exclude=exclude, separable=separable, max_steps=max_steps,
                 sampling=_sampling(image, scene, supersample),
@@ -539,7 +538,6 @@ def fit_batch(
     """
     images = _checks.image_array(images, "images")
     _check_image(images, scene, batched=True)
-    _checks.fit_arguments(images, exclude, max_steps, supersample, batched=True)
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
     supersample, sampling = _sampling(images, scene, supersample,
                                       batched=True)

@@ -12,7 +12,8 @@ Modules, one job each: `arguments` (argument types), `parser` (options and help)
 handed on in order), `prepare` (an image read and made ready to fit), `reduce`
 (photo-sized images binned), `fit`, `render`, `convert`, `demo`
 (the commands), `records` (JSON records and the text summary), `output` (stdout
-and atomic files), `progress` (the progress bar).
+and atomic files), `interrupts` (SIGINT and SIGTERM: keep what is finished),
+`progress` (the progress bar).
 """
 
 import os
