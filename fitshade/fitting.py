@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _checks, kept_traces
+from . import _checks, _level, kept_traces
 from ._custom_types import Array, Scalar, Vector
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
@@ -320,6 +320,7 @@ def _check_exclude(exclude, shape):
     return _pixels.on_device(mask, bool)
 
 
+@_level.levelled(batched=False)
 def fit(
     image,
     scene: Scene,
@@ -387,6 +388,17 @@ def fit(
       any `Free` (of one `light` setting) share one compiled program (as
       `select`'s candidates do).
 
+    An image whose peak is far from 1 (outside [2⁻¹⁰, 2²⁰]) is fitted multiplied
+    by the power of two that brings it near 1, and its colours, their errors, the
+    rms and the noise are given back in its own units: any positive scale that
+    float32 holds gives the same `alpha`.
+
+    **Raises:**
+
+    `ValueError` / `TypeError` naming the argument: a shape that does not match
+    the scene, `max_steps` not a whole number >= 1, `supersample` above 8, an
+    `exclude` that is not boolean, an image with no finite pixel left to fit.
+
     **Returns:**
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
@@ -409,13 +421,6 @@ def _every_row_lit(layout) -> bool:
     return layout == "sphere"
 
 
-def _check_steps(max_steps) -> int:
-    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or (
-            max_steps < 1):
-        raise ValueError(f"max_steps must be a whole number >= 1, got {max_steps!r}")
-    return int(max_steps)
-
-
 def _robust(uncertainty) -> bool:
     if uncertainty not in ("robust", "white"):
         raise ValueError(f"uncertainty must be 'robust' or 'white', got "
@@ -430,7 +435,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     the light. `image` has been checked (`_checks.image_array`, `_check_image`) by
     the caller."""
     supersample, sampling = response.supersample, response.as_array()
-    max_steps = _check_steps(max_steps)
+    max_steps = int(max_steps)  # checked at the call (`_level.levelled`)
     exclude = _check_exclude(exclude, image.shape[:-1])
     image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,
@@ -472,6 +477,7 @@ def _geometry_checked(scene: Scene) -> bool:
                                                                  Directional)
 
 
+@_level.levelled(batched=True)
 def fit_batch(
     images,
     scene: Scene,
@@ -507,13 +513,10 @@ def fit_batch(
     """
     images = _checks.image_array(images, "images")
     scene.check_image(images, batched=True)
-    if images.shape[0] == 0:
-        raise ValueError("images is an empty stack: fit_batch needs at least one "
-                         "image")
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
     response = resolve(supersample, response, images, scene, batched=True)
     supersample, sampling = response.supersample, response.as_array()
-    max_steps = _check_steps(max_steps)
+    max_steps = int(max_steps)
     given = dict(images=images, excludes=excludes, solver=solver, init=init)
     batch = images.shape[0]
     devices = jax.local_devices()

@@ -7,11 +7,16 @@ JAX compiles the fit once); the broken pipe and the caches need a process of the
 own.
 """
 
+import errno
 import io
 import json
 import os
+import signal
+import stat
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -167,6 +172,220 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
     assert [r["image"] for r in written] == balls and written[0] == first
 
 
+def _records(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_output_through_a_link_or_onto_a_fifo(balls, tmp_path, capsys):
+    """-o through a symbolic link writes its target and keeps the link; -o onto a
+    FIFO (as onto /dev/null or /dev/stdout) writes to it, as a shell's > would."""
+    target = tmp_path / "target.jsonl"
+    target.write_text("old\n")
+    link = tmp_path / "link.jsonl"
+    link.symlink_to(target.name)
+    status, out, err = run_cli(capsys, "fit", balls[0], *GIVEN, "--json", "-o", link)
+    assert status == 0, err
+    assert link.is_symlink() and os.readlink(link) == target.name
+    assert _records(target) == [json.loads(out)]
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    received = []
+    reader = threading.Thread(target=lambda: received.append(fifo.read_text()))
+    reader.start()
+    status, out, err = run_cli(capsys, "fit", balls[0], *GIVEN, "--json", "-o", fifo)
+    reader.join(timeout=60)
+    assert status == 0, err
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    assert [json.loads(line) for line in received[0].splitlines()] == [json.loads(out)]
+    picture = tmp_path / "picture.png"
+    picture.symlink_to(target.name)
+    status, _, err = run_cli(capsys, "render", "-o", picture, "--size", "16")
+    assert status == 0, err
+    assert picture.is_symlink() and read_image(target).shape == (16, 16)
+    if os.geteuid() == 0:  # only root could replace the device
+        status, _, err = run_cli(capsys, "fit", balls[0], *GIVEN, "-o", os.devnull)
+        assert status == 0, err
+        assert stat.S_ISCHR(os.lstat(os.devnull).st_mode)
+
+
+def test_output_that_names_the_list_is_refused(balls, tmp_path, capsys):
+    listing = tmp_path / "list.txt"
+    listing.write_text(balls[0] + "\n")
+    status, out, err = run_cli(capsys, "fit", "--files-from", listing, "-o", listing)
+    assert status == 2 and out == ""
+    one_line(err, "-o", "input")
+    assert listing.read_text() == balls[0] + "\n"
+
+
+def test_nul_separated_list_and_a_surprise_in_one_file(balls, tmp_path, capsys,
+                                                       monkeypatch):
+    """`find -print0 | fitshade fit --files-from -`: the list is split on NUL
+    bytes; an unexpected error in one file is that file's error, not the run's."""
+    read = prepare.read_image
+
+    def reading(path, *args, **kwargs):
+        if path == balls[1]:
+            raise KeyError("surprise")
+        return read(path, *args, **kwargs)
+
+    monkeypatch.setattr(prepare, "read_image", reading)
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(
+        "\0".join(balls).encode() + b"\0")))
+    results = tmp_path / "r.jsonl"
+    status, out, err = run_cli(capsys, "fit", "--files-from", "-", *GIVEN, "--json",
+                               "-o", results)
+    assert status == 2
+    one_line(err, balls[1], "KeyError")
+    written = _records(results)
+    assert [r["image"] for r in written] == [balls[0], balls[2]]
+    assert [json.loads(line) for line in out.splitlines()] == written
+
+
+class _FullDisk(io.TextIOBase):
+    """A stdout on a full disk, as `> /dev/full` is."""
+
+    def write(self, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_stdout_on_a_full_disk_is_one_line(balls, tmp_path, capsys, monkeypatch):
+    results = tmp_path / "r.jsonl"
+    results.write_text("old\n")
+    monkeypatch.setattr(sys, "stdout", _FullDisk())
+    status, _, err = run_cli(capsys, "fit", *balls, *GIVEN, "--json", "-o", results)
+    assert status == 2
+    one_line(err, "stdout", "No space left")
+    assert [r["image"] for r in _records(results)] == balls
+
+
+def _closing(redirection, *argv):
+    """`python -m fitshade ARGV` run by a shell with `redirection` (e.g. `>&-`)."""
+    return ["sh", "-c", f'exec "$@" {redirection}', "sh", sys.executable, "-m",
+            "fitshade", *map(str, argv)]
+
+
+def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path, cache_home):
+    """`fitshade fit ... >&-` is one line and exit 2, with -o complete;
+    `render` with stderr closed and stdout on /dev/full is exit 2 too."""
+    results = tmp_path / "r.jsonl"
+    result = subprocess.run(
+        _closing(">&-", "fit", balls[0], *GIVEN, "--json", "-o", results),
+        stderr=subprocess.PIPE, text=True, timeout=300, env=_cached(cache_home))
+    assert result.returncode == 2
+    one_line(result.stderr, "stdout", "closed")
+    assert [r["image"] for r in _records(results)] == [balls[0]]
+    if os.path.exists("/dev/full"):
+        result = subprocess.run(
+            _closing("> /dev/full 2>&-", "render", "-o", tmp_path / "x.png",
+                     "--size", "16"), timeout=300, env=_cached(cache_home))
+        assert result.returncode == 2
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum):
+    """SIGINT or SIGTERM after the first record: -o holds exactly the records
+    printed before it (whole JSON Lines), the exit is 128 + the signal with one
+    line; a second SIGINT 50 ms later ends the process as cleanly."""
+    results = tmp_path / "r.jsonl"
+    results.write_text("the previous run's\n")
+    # Found spheres: the images are fitted one by one, so the run is under way
+    # when the signal comes.
+    images = [balls[k % len(balls)] for k in range(60)]
+    with subprocess.Popen(
+        [sys.executable, "-m", "fitshade", "fit", *images, "--json", "-o", results],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=_cached(cache_home),
+    ) as process:
+        first = process.stdout.readline()
+        process.send_signal(signum)
+        if signum == signal.SIGINT:
+            time.sleep(0.05)
+            process.send_signal(signum)
+        out = first + process.stdout.read()
+        err = process.stderr.read()
+        assert process.wait(timeout=300) == 128 + signum, err
+    one_line(err, "interrupted")
+    printed = [json.loads(line) for line in out.splitlines()]
+    assert 1 <= len(printed) < len(images)
+    assert _records(results) == printed
+
+
+@pytest.mark.parametrize("scale", [1e-20, 1e30])
+def test_any_scale_float32_holds_gives_the_same_alpha(tmp_path, capsys, scale):
+    """An OpenEXR of the same sphere times 1e-20 or 1e30: the sphere is found
+    and alpha is as at scale 1; the colours come in the file's units."""
+    from fitshade.images import write_image
+
+    case = ds.make_case("scaled", size=SIZE, alpha=30.0, sphere=SPHERE, light=LIGHT,
+                        ambient=0.02)
+    records = []
+    for factor in (1.0, scale):
+        path = tmp_path / f"x{factor:g}.exr"
+        write_image(path, (case.linear * factor).astype(np.float32))
+        status, out, err = run_cli(capsys, "fit", path, "--json")
+        assert status == 0, err
+        records.append(json.loads(out))
+    plain, scaled = records
+    assert abs(scaled["alpha"] / plain["alpha"] - 1) < 1e-3
+    assert abs(plain["alpha"] / 30 - 1) < 0.03
+    np.testing.assert_allclose(np.divide(scaled["specular"], scale),
+                               case.truth["specular"], rtol=0.03)
+    np.testing.assert_allclose(scaled["sphere"], plain["sphere"], atol=1e-3)
+
+
+def test_non_utf8_names_and_notes_in_order(balls, tmp_path, capsys, monkeypatch):
+    """A name that is not UTF-8 is escaped in the JSON as in the messages; the
+    note about a second sphere comes out just before its image's record, in
+    input order (the images are read ahead, in threads)."""
+    from fitshade.cli import fit as fit_command
+    from fitshade.cli import output
+
+    two = _two_spheres(tmp_path)
+    odd = os.fsdecode(os.path.join(os.fsencode(str(tmp_path)), b"caf\xe9.png"))
+    with open(balls[0], "rb") as f:
+        data = f.read()
+    with open(odd, "wb") as f:
+        f.write(data)
+    said = []
+    monkeypatch.setattr(output, "say", lambda text: said.append(("out", text)))
+    monkeypatch.setattr(fit_command, "report", lambda text: said.append(("err", text)))
+    status, _, _ = run_cli(capsys, "fit", odd, balls[1], two, "--json")
+    assert status == 0, said
+    assert [kind for kind, _ in said] == ["out", "out", "err", "out"]
+    first = json.loads(said[0][1])
+    assert first["image"].endswith("caf\\udce9.png")
+    said[0][1].encode("utf-8")  # no lone surrogates
+    assert said[2][1].startswith(two) and "2 separate spheres" in said[2][1]
+    assert json.loads(said[3][1])["image"] == two
+
+
+def test_demo_out_naming_a_file(tmp_path, capsys):
+    out = tmp_path / "picture.png"
+    out.write_text("")
+    status, _, err = run_cli(capsys, "demo", "--out", out)
+    assert status == 2
+    one_line(err, "--out", "is a file")
+
+
+@pytest.mark.parametrize("radius, status", [(SPHERE[2], 0), (0.9 * SPHERE[2], 3),
+                                            (1.1 * SPHERE[2], 3)])
+def test_a_wrong_sphere_with_the_light_found_is_not_converged(balls, capsys, radius,
+                                                             status):
+    """--sphere given, --light auto: the light can absorb part of a wrong radius,
+    so the outline in the image decides; the right sphere still converges."""
+    sphere = f"{SPHERE[0]},{SPHERE[1]},{radius}"
+    code, out, err = run_cli(capsys, "fit", balls[0], "--sphere", sphere, "--json")
+    assert code == status, err
+    record = json.loads(out)
+    assert record["converged"] is (status == 0)
+    if status:
+        one_line(err, balls[0], "disagrees with the outline")
+        assert "outline" in record["sphere_mismatch"]
+    else:
+        assert err == "" and "sphere_mismatch" not in record
+        assert abs(record["alpha"] / 20 - 1) < 0.03
+
+
 # ----------------------------------------------------------- numbers and sizes
 
 
@@ -178,6 +397,8 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
         (["render", "-o", "x.png", "--alpha", "1e-40"], ["--alpha", "underflows"]),
         (["render", "-o", "x.png", "--light", "1e-300,0,1e-300"], ["--light"]),
         (["render", "-o", "x.png", "--light", "1e-30,0,1e-30"],
+         ["--light", "zero length"]),
+        (["render", "-o", "x.png", "--light", "1e-10,0,1e-10"],
          ["--light", "zero length"]),
         (["render", "-o", "x.png", "--light", "1e30,0,1"], ["--light", "too long"]),
         (["render", "-o", "x.png", "--specular", "1e39"], ["--specular", "overflows"]),
@@ -193,7 +414,12 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
         (["render", "-o", "x.png", "--size", "16384"], ["--size", "samples"]),
         (["render", "-o", "x.png", "--size", "4096", "--supersample", "4"],
          ["--size", "--supersample"]),
+        (["render", "-o", "x.png", "--size", "8192", "--supersample", "1"],
+         ["--size", "16,777,216 pixels"]),
         (["fit", "x.png", "--max-pixels", "0"], ["--max-pixels"]),
+        (["render", "-o", "x.png", "--fov", "179.9999"], ["--fov", "0.5 to 179"]),
+        (["render", "-o", "x.png", "--fov", "1e-30"], ["--fov", "0.5 to 179"]),
+        (["fit", "x.png", "--fov", "0.1"], ["--fov", "0.5 to 179"]),
         (["fit", "x.png", "--max-pixels", "many"], ["--max-pixels", "whole number"]),
     ],
 )
@@ -209,7 +435,9 @@ def test_what_float32_or_memory_cannot_hold_is_refused(tmp_path, capsys,
 def test_render_limit_is_in_the_help(capsys):
     status, out, _ = run_cli(capsys, "render", "--help")
     assert status == 0
-    assert f"{parser.MAX_RENDER_SAMPLES:,}" in " ".join(out.split())
+    text = " ".join(out.split())
+    assert f"{parser.MAX_RENDER_SAMPLES:,}" in text
+    assert f"{parser.MAX_RENDER_PIXELS:,}" in text and "2.5 GiB" in text
 
 
 def test_max_pixels_is_parsed_documented_and_applied(balls, capsys):

@@ -28,10 +28,12 @@ from .errors import (
     EXIT_UNCONVERGED,
     EXIT_USAGE,
     Failure,
+    Interrupted,
     exception_text,
     report,
 )
 from .inputs import folder_failure, image_paths
+from .interrupts import interruptible, signals_held
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
@@ -52,9 +54,9 @@ class _Run:
         self.args = args
         self.stdout = Stdout()
         # The bar is cleared for a record only where the record goes to its terminal.
-        self.shares_terminal = sys.stdout.isatty()
+        self.shares_terminal = _is_terminal(sys.stdout)
         self.progress = Progress(total, progress.wanted(
-            args.json, self.shares_terminal, sys.stderr.isatty()))
+            args.json, self.shares_terminal, _is_terminal(sys.stderr)))
         self.records: list[dict] = []
         self.bad = 0
         self.context = None  # the JAX objects, made when the first image is ready
@@ -64,8 +66,10 @@ class _Run:
 
     @property
     def finished(self) -> bool:
-        """Nothing more to do for anyone: stdout's reader left and there is no -o."""
-        return self.stdout.broken and self.args.output is None
+        """Nothing more to do for anyone: stdout's reader left (or stdout cannot
+        be written) and there is no -o."""
+        return ((self.stdout.broken or self.stdout.error is not None)
+                and self.args.output is None)
 
     # Output holds OUTPUT_LOCK: the threads reading images may be collecting what
     # a decoder prints to the process's descriptors.
@@ -75,6 +79,12 @@ class _Run:
             report(message)
         self.bad += 1
         self.progress.advance()
+
+    def note(self, message: str) -> None:
+        """Say `message` on stderr, where the image's record comes out."""
+        with OUTPUT_LOCK:
+            self.progress.clear()
+            report(message)
 
     def emit(self, record: dict, text: str) -> None:
         """Print `record` (as `text`, made with `record_text`) and keep it."""
@@ -100,29 +110,50 @@ class _Run:
     def status(self) -> int:
         if self.stdout.broken:
             return EXIT_BROKEN_PIPE
-        if self.bad:
+        if self.bad or self.stdout.error is not None:
             return EXIT_USAGE
         return EXIT_OK if all(fitted(r) for r in self.records) else EXIT_UNCONVERGED
+
+
+def _is_terminal(stream) -> bool:
+    """Whether `stream` is open on a terminal (a closed one is `None`)."""
+    try:
+        return stream is not None and stream.isatty()
+    except (OSError, ValueError):
+        return False
 
 
 def fit_command(args) -> int:
     paths = image_paths(args.images, args.files_from)
     if args.output is not None:
         check_output(args.output, "-o")
-        check_not_an_input(args.output, paths, "-o")
+        listed = [args.files_from] if args.files_from not in (None, "-") else []
+        check_not_an_input(args.output, [*paths, *listed], "-o")
     run = _Run(args, len(paths))
-    run.show_progress()
-    try:
-        # Decoders' and XLA's own messages stay off the terminal and the JSON.
-        with native_output_discarded():
-            _fit_all(run, paths)
-    finally:
-        run.fitter.shutdown(wait=True, cancel_futures=True)
-        with OUTPUT_LOCK:
-            run.progress.clear()
-    if args.output is not None:
-        write_text_atomic(args.output,
-                          "".join(json.dumps(r) + "\n" for r in run.records))
+    interrupted = None
+    with interruptible():
+        try:
+            run.show_progress()
+            # Decoders' and XLA's own messages stay off the terminal and the JSON.
+            with native_output_discarded():
+                _fit_all(run, paths)
+        except Interrupted as signal:
+            interrupted = signal
+        finally:
+            # After a signal the fit that runs is not waited for.
+            run.fitter.shutdown(wait=interrupted is None, cancel_futures=True)
+            with OUTPUT_LOCK:
+                run.progress.clear()
+        with signals_held():
+            if args.output is not None:
+                write_text_atomic(args.output,
+                                  "".join(json.dumps(r) + "\n" for r in run.records))
+            if interrupted is not None:
+                report("interrupted")
+    if interrupted is not None:
+        return interrupted.status
+    if run.stdout.error is not None:
+        report(run.stdout.error)
     return run.status()
 
 
@@ -142,6 +173,9 @@ def _prepare(path, args) -> PreparedImage:
         if os.path.isdir(path):
             raise folder_failure(path) from None
         raise
+    except Exception as exc:  # noqa: BLE001 - any surprise is this file's error
+        raise Failure(path, f"cannot be read ({type(exc).__name__}: "
+                      f"{exception_text(exc)})") from None
 
 
 def _fit_all(run, paths) -> None:
@@ -174,7 +208,8 @@ class _Dispatched:
     or where its record is among the results of `fits` (one `_Fit` per scene)."""
 
     def __init__(self):
-        self.entries: list = []  # ("failure", message) or ("fit", scene key, index)
+        # ("failure", message) or ("fit", scene key, index, notes)
+        self.entries: list = []
         self.fits: dict = {}
 
 
@@ -189,7 +224,7 @@ def _dispatch(run, chunk, together) -> _Dispatched:
         key = (item.loaded.shape if together and item.factor == 1
                else ("alone", len(groups)))
         groups.setdefault(key, []).append(item)
-        dispatched.entries.append(("fit", key, len(groups[key]) - 1))
+        dispatched.entries.append(("fit", key, len(groups[key]) - 1, item.notes))
     dispatched.fits = {key: _Fit(run, group) for key, group in groups.items()}
     return dispatched
 
@@ -204,8 +239,10 @@ def _finish(run, dispatched) -> None:
         if entry[0] == "failure":
             run.fail(entry[1])
         else:
-            _, key, index = entry
+            _, key, index, notes = entry
             outcome = dispatched.fits[key].outcome(index)
+            for note in notes:
+                run.note(note)
             if isinstance(outcome, str):
                 run.fail(outcome)
             else:
@@ -234,11 +271,9 @@ def _fit_group(run, group) -> list:
         pending = _start(group, run.args, run.fit_context())
         records = _records(group, pending, run.args, started)
     except Exception as exc:  # noqa: BLE001 - sorted below
-        if _out_of_memory(exc) and len(group) > 1:
+        # Any surprise is these images' error: the others are still fitted.
+        if len(group) > 1:
             return [_fit_group(run, [prepared])[0] for prepared in group]
-        if not (_out_of_memory(exc) or isinstance(exc, ValueError | TypeError
-                                                  | RuntimeError)):
-            raise
         problem = ("out of memory while fitting it" if _out_of_memory(exc)
                    else f"the fit failed ({exception_text(exc)})")
         return [f"{prepared.path}: {problem}" for prepared in group]
@@ -343,6 +378,7 @@ def _records(group, pending, args, started) -> list[dict]:
                           [prepared.seconds + share for prepared in group])
     for prepared, record in zip(group, records):
         _note_binning(prepared, record)
+        _note_mismatch(prepared, record)
     return records
 
 
@@ -353,6 +389,16 @@ def _note_binning(prepared, record) -> dict:
         from .reduce import describe_binning
 
         record.update(describe_binning(prepared, record))
+    return record
+
+
+def _note_mismatch(prepared, record) -> dict:
+    """A given sphere that the image's outline contradicts: not converged, however
+    the fit went (the light, fitted too, can absorb part of a wrong radius)."""
+    if prepared.mismatch is not None:
+        record["converged"] = False
+        record["sphere_mismatch"] = prepared.mismatch
+        record["reason"] = "sphere_mismatch"
     return record
 
 
@@ -378,8 +424,8 @@ def _selected(prepared, scene, args, context) -> dict:
                        max_steps=args.max_steps, supersample=supersample,
                        response=response, refit=False)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = _note_binning(prepared,
-                           fit_record(prepared, selection.fit, args, seconds))
+    record = _note_mismatch(prepared, _note_binning(
+        prepared, fit_record(prepared, selection.fit, args, seconds)))
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

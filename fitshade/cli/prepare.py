@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from .. import _level
 from ..detect import (
     DetectionError,
     estimate_light,
@@ -49,6 +50,8 @@ class PreparedImage:
     light_position: tuple | None = None  # a point light, as given
     factor: int = 1  # `loaded` holds the means of factor x factor pixels of the file
     supersample: tuple | None = None  # (K, known) for a binned image
+    notes: tuple = ()  # one-line notes for stderr, said in input order
+    mismatch: str | None = None  # how a given --sphere disagrees with the outline
 
     @property
     def fit_sphere(self) -> tuple:
@@ -101,6 +104,12 @@ def _prepare(path, args) -> PreparedImage:
     loaded, factor = reduced(loaded, args.sphere, requested)
     height, width = loaded.shape
     image = loaded.linear
+    notes: list[str] = []  # said on stderr when the image's record comes out
+    # The detectors see the image at a standard level (as the fit does): an
+    # OpenEXR in absolute units, or scaled by 1e-20, has the same outline.
+    level = _level.factors(image, batched=False)
+    if level is not None:
+        image = image * level[0]
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
@@ -108,7 +117,7 @@ def _prepare(path, args) -> PreparedImage:
     if args.fov is not None:
         centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
     elif args.sphere == "auto":
-        sphere = locate_sphere(path, image, loaded.coverage, factor)
+        sphere = locate_sphere(path, image, loaded.coverage, factor, notes)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
@@ -139,8 +148,43 @@ def _prepare(path, args) -> PreparedImage:
         full_sphere = tuple(value * factor for value in sphere)
     supersample = None if factor == 1 else binned_sampling(
         full, full_sphere, factor, args.supersample)
+    mismatch = None
+    if args.fov is None and args.sphere != "auto" and args.light == "auto":
+        mismatch = outline_mismatch(image, loaded.coverage, sphere, factor)
+        if mismatch is not None:
+            notes.append(f"{path}: {mismatch}; not converged")
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
-                         centre, args.light_position, factor, supersample)
+                         centre, args.light_position, factor, supersample,
+                         tuple(notes), mismatch)
+
+
+# How far a given sphere may lie from the outline found in the image (px, or a
+# share of the radius) before the fit is not converged.
+OUTLINE_TOLERANCE_PX = 1.5
+OUTLINE_TOLERANCE_SHARE = 0.02
+
+
+def outline_mismatch(image, coverage, sphere, factor=1) -> str | None:
+    """How the given `sphere` (cx, cy, r in `image`'s pixels, which are the means
+    of `factor` x `factor` of the file's) disagrees with the outline that
+    `find_sphere` sees, or None when they agree or no outline is found.
+
+    With the light fitted too, a sphere drawn too small or too large is partly
+    absorbed by the light's direction, and the fit can converge on a wrong
+    `alpha`; the silhouette tells the sphere independently of the shading.
+    """
+    try:
+        found = find_sphere(image, coverage=coverage)
+    except Exception:  # noqa: BLE001 - no outline to compare with: no verdict
+        return None
+    tolerance = max(OUTLINE_TOLERANCE_PX / factor,
+                    OUTLINE_TOLERANCE_SHARE * sphere[2])
+    if max(abs(a - b) for a, b in zip(found, sphere)) <= tolerance:
+        return None
+    given = fmt([v * factor for v in sphere], 1)
+    seen = fmt([v * factor for v in found], 1)
+    return (f"--sphere {given} disagrees with the outline in the image ({seen}) "
+            f"by more than {tolerance * factor:.1f} px")
 
 
 @functools.lru_cache(maxsize=4)
@@ -188,10 +232,10 @@ def _towards(path, position, centre) -> tuple:
     return tuple(float(c) for c in offset / distance)
 
 
-def locate_sphere(path, image, coverage, factor=1):
+def locate_sphere(path, image, coverage, factor=1, notes=None):
     """The largest sphere in the image; a one-line note when there are others
     (which gives the sphere in the file's pixels: `image` holds the means of
-    `factor` x `factor` of them)."""
+    `factor` x `factor` of them), appended to `notes` (None: reported at once)."""
     try:
         sphere = find_sphere(image, coverage=coverage)
     except DetectionError as exc:
@@ -199,9 +243,13 @@ def locate_sphere(path, image, coverage, factor=1):
     others = count_other_spheres(image, coverage, sphere)
     if others:
         more = "+" if others + 1 >= _MAX_SPHERES else ""
-        with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
-            report(f"{path}: {others + 1}{more} separate spheres in the image; fitting "
-                   f"the largest, {fmt([v * factor for v in sphere], 1)}")
+        note = (f"{path}: {others + 1}{more} separate spheres in the image; fitting "
+                f"the largest, {fmt([v * factor for v in sphere], 1)}")
+        if notes is not None:
+            notes.append(note)
+        else:
+            with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
+                report(note)
     return sphere
 
 
