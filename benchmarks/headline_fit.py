@@ -29,10 +29,25 @@ ROUNDS, PER_ROUND = 15, 20
 
 
 def _fit_function():
-    """The headline fit as a function of nothing, compiled (the first call)."""
-    from fitshade.bench import headline
+    """The headline fit as a function of nothing (its first call compiles), built
+    from what every version of the bench has (`HEADLINE`, `cases`), so that older
+    checkouts run it too."""
+    import jax
+    import jax.numpy as jnp
 
-    return headline.headline_fit()
+    import fitshade as fs
+    from fitshade.bench import cases, headline
+
+    case = headline.HEADLINE
+    image, exclude = cases.target(case)
+    image = jax.device_put(jnp.asarray(image, jnp.float32))
+    exclude = jax.device_put(jnp.asarray(exclude))
+    scene, model = cases.scene(case), cases.model(case.model)
+
+    def fit():
+        return jax.block_until_ready(fs.fit(image, scene, model, exclude=exclude))
+
+    return fit
 
 
 def _times(fit, count: int) -> list[float]:

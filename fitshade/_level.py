@@ -5,8 +5,9 @@ tolerances) are set for images whose brightest pixels are near 1. An image far
 from that (an OpenEXR in absolute units, or one scaled by 1e-20) is fitted at a
 standard level instead: multiplied by a power of two that brings its peak near 1,
 which float32 does exactly, and the fitted colours, their errors, the rms and
-the noise are divided by it again. (JAX is imported only where a JAX array is
-met: the command line's readers use `factors` on NumPy images before JAX starts.)
+the noise are divided by it again. The compiled fit does this itself
+(`in_program`, no extra pass or dispatch); the command line's detection uses
+`factors` on NumPy images before JAX starts.
 """
 
 import functools
@@ -20,21 +21,19 @@ HIGHEST_PEAK = 2.0**20
 
 
 def factors(images, batched: bool, peaks=None) -> np.ndarray | None:
-    """Per image, the power of two that brings its peak (largest finite value)
-    to about 1, or `None` where every image is inside the standard range.
-    `peaks`: `_checks.image_peaks` of host images, where known."""
+    """Per image of a host array, the power of two that brings its peak (largest
+    finite value) to about 1, or `None` where every image is inside the standard
+    range. `peaks`: `_checks.image_peaks` of the images, where known."""
     from . import _checks
 
+    images = np.asarray(images)
     stack = images if batched else images[None]
-    if isinstance(stack, np.ndarray):
-        if peaks is None:
-            peaks = _checks.image_peaks(images, batched)
-        peaks = np.array(peaks, np.float64)
-        for index in np.flatnonzero(~np.isfinite(peaks)):
-            finite = stack[index][np.isfinite(stack[index])]
-            peaks[index] = finite.max() if finite.size else 1.0
-    else:
-        peaks = np.asarray(_peaks()(stack), np.float64)
+    if peaks is None:
+        peaks = _checks.image_peaks(images, batched)
+    peaks = np.array(peaks, np.float64)
+    for index in np.flatnonzero(~np.isfinite(peaks)):
+        finite = stack[index][np.isfinite(stack[index])]
+        peaks[index] = finite.max() if finite.size else 1.0
     inside = (peaks <= 0) | ((peaks >= LOWEST_PEAK) & (peaks <= HIGHEST_PEAK))
     if np.all(inside):
         return None
@@ -42,50 +41,31 @@ def factors(images, batched: bool, peaks=None) -> np.ndarray | None:
     return np.exp2(powers).astype(np.float32)
 
 
-@functools.cache
-def _peaks():
-    """The largest finite value of each image of a stack on the device (1 for
-    one without any), compiled."""
-    import jax
+def in_program(image):
+    """`(image at the standard level, its factor)` inside a compiled fit: the power
+    of two that brings the peak (largest finite value) near 1, exactly 1 where it
+    lies in [LOWEST_PEAK, HIGHEST_PEAK] (or no value is finite and positive)."""
     import jax.numpy as jnp
 
-    @jax.jit
-    def peaks(stack):
-        finite = jnp.where(jnp.isfinite(stack), stack, -jnp.inf)
-        largest = jnp.max(finite.reshape(stack.shape[0], -1), axis=1)
-        return jnp.where(jnp.isfinite(largest), largest, 1.0)
-
-    return peaks
-
-
-def scaled(images, init, factor: np.ndarray, batched: bool):
-    """`images` and the colours of `init` (None: none) at the standard level."""
-    import jax.numpy as jnp
-
-    per_image = factor.reshape((-1, 1, 1, 1) if batched else ())
-    images = images * (per_image if isinstance(images, np.ndarray)
-                       else jnp.asarray(per_image))
-    if init is not None:
-        if batched and len(set(factor.tolist())) > 1:
-            raise ValueError("init's colours are one set for the whole stack, whose "
-                             "images differ in level by powers of two beyond "
-                             f"[{LOWEST_PEAK:g}, {HIGHEST_PEAK:g}]: fit them apart")
-        init = _colours_times(init, float(factor.reshape(-1)[0]))
-    return images, init
+    finite = jnp.where(jnp.isfinite(image), image, -jnp.inf)
+    peak = jnp.max(finite)
+    inside = ~(peak > 0) | ((peak >= LOWEST_PEAK) & (peak <= HIGHEST_PEAK))
+    power = jnp.where(inside, 0.0, -jnp.round(jnp.log2(jnp.where(peak > 0, peak, 1))))
+    factor = jnp.exp2(power).astype(image.dtype)
+    return image * factor, factor
 
 
-def restored(result, factor: np.ndarray, batched: bool):
-    """`result` (a `FitResult`) in the image's own units again."""
+def restored(result, factor):
+    """`result` (a `FitResult` of an image fitted at `factor` times its level)
+    in the image's own units again: its colours, their errors, rms and noise."""
     import equinox as eqx
-    import jax.numpy as jnp
 
-    back = jnp.asarray(1 / factor if batched else 1 / factor.reshape(()))
-    vector = back[:, None] if batched else back
+    back = 1 / factor
     result = eqx.tree_at(lambda r: (r.rms, r.noise), result,
                          (result.rms * back, result.noise * back))
     return eqx.tree_at(lambda r: (r.material, r.stderr), result,
-                       (_colours_times(result.material, vector),
-                        _colours_times(result.stderr, vector)))
+                       (_colours_times(result.material, back),
+                        _colours_times(result.stderr, back)))
 
 
 def _colours_times(material, factor):
@@ -98,10 +78,10 @@ def _colours_times(material, factor):
          material.ambient * factor))
 
 
-def levelled(batched: bool):
+def checked(batched: bool):
     """Decorate `fit` (or, `batched`, `fit_batch`): its arguments checked at the
-    call (`_checks.fit_arguments`) and the image fitted at the standard level.
-    One pass over a host image serves both."""
+    call (`_checks.fit_arguments`), one pass over a host image. (The level is
+    set inside the compiled fit, `in_program`.)"""
 
     def decorate(function):
         defaults = {name: parameter.default for name, parameter
@@ -115,18 +95,11 @@ def levelled(batched: bool):
                 return function(**options)  # the function names what is missing
             images = _checks.image_array(args[0], "images" if batched else "image")
             given = {**defaults, **options}
-            factor = None
             if images.ndim == 3 + batched:
-                peaks = _checks.image_peaks(images, batched)
                 _checks.fit_arguments(images, given["exclude"], given["max_steps"],
                                       given["supersample"], batched=batched,
-                                      peaks=peaks)
-                factor = factors(images, batched, peaks)
-            if factor is not None:
-                images, options["init"] = scaled(images, given["init"], factor,
-                                                 batched)
-            result = function(images, *args[1:], **options)
-            return result if factor is None else restored(result, factor, batched)
+                                      peaks=_checks.image_peaks(images, batched))
+            return function(images, *args[1:], **options)
 
         return wrapper
 

@@ -153,9 +153,11 @@ def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, sampling, colours,
     model, free, separable, solver, max_steps, robust=True, geometry_check=False,
 ) -> FitResult:
+    # At the standard level: any positive scale float32 holds fits alike.
+    image, level = _level.in_program(image)
     pixels = _pixels.gather(image, exclude, geometry)
-    problem = make_problem(pixels, geometry, light0, init_colours, colours, model,
-                           free, separable)
+    problem = make_problem(pixels, geometry, light0, init_colours * level, colours,
+                           model, free, separable)
     params0 = start(problem, geometry.start, init_alpha, _ALPHA_GRID)
     if separable:
         residual, loss = compact_residual, compact_loss
@@ -181,12 +183,12 @@ def _solve(
         )
     a = assess(problem, solution.value, solution.result, at_solution,
                sampling[1] > 0, robust, geometry.tiles, geometry_check)
-    return FitResult(
+    return _level.restored(FitResult(
         material=a.material, stderr=a.stderr, light=a.light, rms=a.rms,
         pixels=a.pixels, steps=solution.stats["num_steps"], result=solution.result,
         identifiable=a.identifiable, converged=a.converged, noise=a.noise,
         misfit=a.misfit, adequate=a.adequate, supersample=sampling[0],
-        reason=a.reason)
+        reason=a.reason), level)
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
@@ -308,11 +310,17 @@ def clear_geometry_cache() -> None:
     _pixels.clear_geometry()
 
 
+@functools.lru_cache(maxsize=8)
+def _nothing_excluded(shape: tuple):
+    """An all-False mask of `shape` on the device, made once per shape."""
+    return _pixels.on_device(np.zeros(shape, bool))
+
+
 def _check_exclude(exclude, shape):
     """`exclude` on the device as a boolean mask of `shape` (none excluded for
     None: one compiled program serves fits with and without a mask)."""
     if exclude is None:
-        return _pixels.on_device(np.zeros(shape, bool))
+        return _nothing_excluded(tuple(shape))
     mask = exclude if isinstance(exclude, jax.Array) else np.asarray(exclude)
     if tuple(mask.shape) != tuple(shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
@@ -320,7 +328,7 @@ def _check_exclude(exclude, shape):
     return _pixels.on_device(mask, bool)
 
 
-@_level.levelled(batched=False)
+@_level.checked(batched=False)
 def fit(
     image,
     scene: Scene,
@@ -435,7 +443,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     the light. `image` has been checked (`_checks.image_array`, `_check_image`) by
     the caller."""
     supersample, sampling = response.supersample, response.as_array()
-    max_steps = int(max_steps)  # checked at the call (`_level.levelled`)
+    max_steps = int(max_steps)  # checked at the call (`_level.checked`)
     exclude = _check_exclude(exclude, image.shape[:-1])
     image = _pixels.on_device(image)
     geometry = _pixels.geometry(scene, model, supersample, image.dtype,
@@ -463,10 +471,18 @@ def _colour_layout(free: Free, separable: bool, shared: bool):
     (the cheaper path) and, with `shared`, the general path for every `Free`, so
     that grey and RGB candidates share one program too. The joint fit has one
     solver parameter per free colour: its `Free` is part of its program."""
+    return _colour_layout_of(free.specular, free.diffuse, free.ambient, free.light,
+                             separable, shared)
+
+
+@functools.cache
+def _colour_layout_of(specular, diffuse, ambient, light, separable, shared):
+    """`_colour_layout`, its map on the device once per layout."""
+    free = Free(specular=specular, diffuse=diffuse, ambient=ambient, light=light)
     if not separable:
-        return colour_map_of(free, padded=False), free
-    return (colour_map_of(free, padded=True, per_channel=not shared),
-            Free(light=free.light))
+        return jax.device_put(colour_map_of(free, padded=False)), free
+    return (jax.device_put(colour_map_of(free, padded=True, per_channel=not shared)),
+            Free(light=light))
 
 
 def _geometry_checked(scene: Scene) -> bool:
@@ -477,7 +493,7 @@ def _geometry_checked(scene: Scene) -> bool:
                                                                  Directional)
 
 
-@_level.levelled(batched=True)
+@_level.checked(batched=True)
 def fit_batch(
     images,
     scene: Scene,

@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from . import _level
 from .scene import Pinhole, Scene
 
 # The largest K×K sampling a fit models: the fit's cost and memory grow as K² (a
@@ -76,6 +77,10 @@ def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelRespon
     else:
         sphere = (float(s.cx), float(s.cy), float(s.radius))
     stack = np.asarray(image) if batched else np.asarray(image)[None]
+    # The outline is read at the standard level, as the fit sees the image.
+    level = _level.factors(stack, batched=True)
+    if level is not None:
+        stack = stack * level[:, None, None, None]
     picks = np.unique(np.linspace(0, stack.shape[0] - 1, _SAMPLED_IMAGES).astype(int))
     found = []
     for i in picks:
