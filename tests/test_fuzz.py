@@ -199,16 +199,16 @@ def test_opencv_and_pypng_decode_damaged_files_alike(originals):
     def check(damage):
         _, data = damage
         try:
-            width, height = png._header_size("x.png", data[: png._IHDR_END])
+            width, height = png.header_size("x.png", data[: png.IHDR_END])
             check_pixels("x.png", width, height, 10**6)
-            chunks = png._chunks("x.png", data)
+            chunks = png.chunks_of("x.png", data)
         except ImageError:
             return  # refused before either decoder runs
         if width == 0 or height == 0:
             return
-        fast = png._decode_fast(data, chunks)
+        fast = png.decode_fast(data, chunks)
         try:
-            reference = png._decode("x.png", data, width, height)
+            reference = png.decode_pure("x.png", data, width, height)
         except ImageError:
             # Only damage past the last row, which libpng never reads, may differ.
             return

@@ -616,7 +616,7 @@ def test_opencv_decodes_bit_for_bit_as_pypng(bits, planes, writer):
     else:
         data = _pypng_bytes(samples, bits, interlace=True)
     fast = opencv_png.decode(data, 17, 13, bits, COLOUR_TYPES[planes])
-    reference, reference_bits = png._decode("x.png", data, 17, 13)
+    reference, reference_bits = png.decode_pure("x.png", data, 17, 13)
     assert fast is not None and reference_bits == bits
     assert fast.dtype == (np.uint8 if bits == 8 else np.uint16)
     np.testing.assert_array_equal(fast, reference)

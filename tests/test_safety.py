@@ -14,7 +14,7 @@ import pytest
 
 import fitshade as fs
 from fitshade.images import read_image
-from fitshade.images.png import SIGNATURE, _chunk
+from fitshade.images.png import SIGNATURE, chunk
 
 # ------------------------------------------------------------------- PNG bombs
 
@@ -23,10 +23,10 @@ def _bomb(width, height, inflated, transparent, interlace=0) -> bytes:
     """A PNG whose header says `width` x `height` and whose image data inflates to
     `inflated` zero bytes (far more than the header allows)."""
     header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, interlace)
-    key = [_chunk(b"tRNS", bytes(6))] if transparent else []
+    key = [chunk(b"tRNS", bytes(6))] if transparent else []
     data = zlib.compress(bytes(inflated), 9)
-    return b"".join([SIGNATURE, _chunk(b"IHDR", header), *key, _chunk(b"IDAT", data),
-                     _chunk(b"IEND", b"")])
+    return b"".join([SIGNATURE, chunk(b"IHDR", header), *key, chunk(b"IDAT", data),
+                     chunk(b"IEND", b"")])
 
 
 @pytest.mark.parametrize("transparent, interlace", [(False, 0), (True, 0), (True, 1)])
@@ -112,15 +112,15 @@ def test_the_library_refuses_at_the_call(make, error, words):
 
 def test_the_checks_leave_usable_images_alone():
     """NaN on part of an image, or most of it excluded, is still a fit's input."""
-    from fitshade import _checks
-
     image = IMAGE.copy()
     image[:20] = np.nan
-    exclude = np.ones((32, 32), bool)
-    exclude[25, 3] = False
-    _checks.fit_arguments(image, exclude, 1, 8, batched=False)
-    _checks.fit_arguments(np.stack([image, IMAGE]), np.stack([exclude, exclude]), 5,
-                          "auto", batched=True)
+    exclude = np.zeros((32, 32), bool)
+    exclude[:, :8] = True
+    result = fs.fit(image, SCENE, fs.Phong(), exclude=exclude)
+    assert 0 < int(result.pixels) < np.count_nonzero(~exclude)
+    batch = fs.fit_batch(np.stack([image, IMAGE]), SCENE, fs.Phong(),
+                         exclude=np.stack([exclude, exclude]))
+    assert np.all(np.asarray(batch.pixels) > 0)
     assert fs.Directional((1e-9, 0, 0)).direction(None)[0] > 0.99
 
 

@@ -3,6 +3,11 @@
 Reading takes 1/2/4/8/16-bit greyscale, 8/16-bit RGB, with or without alpha, and
 palette images. (imageio/Pillow would quietly turn 16-bit RGB into 8 bits.) The
 colour space comes from the `sRGB`, `iCCP` and `gAMA` chunks.
+
+The reader's stages are public so that they can be checked one against another:
+`header_size` (the IHDR's size, read before anything is decoded), `chunks_of`
+(framing and CRCs), `decode_fast` (libpng through OpenCV, where it applies) and
+`decode_pure` (pypng, the reference).
 """
 
 import io
@@ -23,30 +28,30 @@ SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # gAMA stores gamma x 100000; PNG writers round 1.0 differently, so allow a little.
 _GAMMA_ONE = 100000
 _GAMMA_TOLERANCE = 100
-_IHDR_END = len(SIGNATURE) + 8 + 13
+IHDR_END = len(SIGNATURE) + 8 + 13
 
 
 def read_png(name, file, size, colorspace, max_pixels) -> LoadedImage:
     """Read the PNG open as `file` (`size` bytes); see `read_image`."""
     file.seek(0)
-    width, height = _header_size(name, file.read(_IHDR_END))
+    width, height = header_size(name, file.read(IHDR_END))
     if width == 0 or height == 0:
         raise image_error(name, f"image has zero width or height ({width}x{height})")
     check_pixels(name, width, height, max_pixels)
     file.seek(0)
     data = read_at_most(name, file, size)
-    chunks = _chunks(name, data)
+    chunks = chunks_of(name, data)
     if colorspace == "auto":
         colorspace = _colorspace(chunks)
     with decoding(name):
-        samples, bits = (_decode_fast(data, chunks)
-                         or _decode(name, _bounded(name, chunks), width, height))
+        samples, bits = (decode_fast(data, chunks)
+                         or decode_pure(name, _bounded(name, chunks), width, height))
         return from_codes(name, samples, bits, colorspace)
 
 
-def _header_size(name, head) -> tuple[int, int]:
+def header_size(name, head) -> tuple[int, int]:
     """`(width, height)` from the IHDR chunk at the start of `head`."""
-    if len(head) < _IHDR_END:
+    if len(head) < IHDR_END:
         raise image_error(name, "truncated PNG (unexpected end of data)")
     length, ctype = struct.unpack(">I4s", head[8:16])
     if ctype != b"IHDR" or length != 13:
@@ -54,7 +59,7 @@ def _header_size(name, head) -> tuple[int, int]:
     return struct.unpack(">II", head[16:24])
 
 
-def _chunks(name, data) -> list[tuple[bytes, bytes]]:
+def chunks_of(name, data) -> list[tuple[bytes, bytes]]:
     """The `(type, body)` chunks of a PNG up to IEND, checking framing and CRCs.
 
     Both decoders check CRCs too, but libpng only warns of a bad one in an ancillary
@@ -97,8 +102,8 @@ def _colorspace(chunks) -> str:
     return "srgb"
 
 
-def _decode_fast(data, chunks) -> tuple[np.ndarray, int] | None:
-    """As `_decode`, through OpenCV where it applies; `None` where it does not."""
+def decode_fast(data, chunks) -> tuple[np.ndarray, int] | None:
+    """As `decode_pure`, through OpenCV where it applies; `None` where it does not."""
     if any(ctype == b"tRNS" for ctype, _ in chunks):
         return None
     width, height, bits, colour_type = struct.unpack(">IIBB", chunks[0][1][:10])
@@ -156,13 +161,13 @@ def _bounded(name, chunks) -> bytes:
     except zlib.error as exc:
         raise image_error(name, f"corrupt PNG ({exc})") from None
     raw = b"".join(parts)[:limit]
-    rest = b"".join(_chunk(ctype, body) for ctype, body in chunks
+    rest = b"".join(chunk(ctype, body) for ctype, body in chunks
                     if ctype not in (b"IDAT", b"IEND") and ctype != b"IHDR")
-    return (SIGNATURE + _chunk(b"IHDR", chunks[0][1]) + rest
-            + _chunk(b"IDAT", zlib.compress(raw, 0)) + _chunk(b"IEND", b""))
+    return (SIGNATURE + chunk(b"IHDR", chunks[0][1]) + rest
+            + chunk(b"IDAT", zlib.compress(raw, 0)) + chunk(b"IEND", b""))
 
 
-def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
+def decode_pure(name, data, width, height) -> tuple[np.ndarray, int]:
     """Integer samples `(H, W, C)` and their bit depth, palettes and tRNS applied."""
     import png
 
@@ -202,7 +207,8 @@ def _decode(name, data, width, height) -> tuple[np.ndarray, int]:
     return samples, bits
 
 
-def _chunk(ctype, body) -> bytes:
+def chunk(ctype, body) -> bytes:
+    """One PNG chunk: length, type, body and CRC."""
     crc = zlib.crc32(body, zlib.crc32(ctype))
     return struct.pack(">I", len(body)) + ctype + body + struct.pack(">I", crc)
 
@@ -223,10 +229,10 @@ def encode_png(image, bits, colorspace) -> bytes:
     # pypng can write gAMA but not sRGB, so both colour chunks are spliced in here,
     # right after IHDR (they must come before IDAT).
     data = buffer.getvalue()
-    pos = _IHDR_END + 4
+    pos = IHDR_END + 4
     gamma = 45455 if colorspace == "srgb" else _GAMMA_ONE
-    extra = _chunk(b"gAMA", struct.pack(">I", gamma))
+    extra = chunk(b"gAMA", struct.pack(">I", gamma))
     if colorspace == "srgb":
         # Rendering intent 0, perceptual.
-        extra = _chunk(b"sRGB", b"\x00") + extra
+        extra = chunk(b"sRGB", b"\x00") + extra
     return data[:pos] + extra + data[pos:]
