@@ -21,6 +21,8 @@ a few numbers of bookkeeping per step instead of three per pixel. Minimisers see
 The data flow one way, a module each:
 
 - `pixels`: the pixels a fit uses and their geometry, computed once per scene;
+- `colour_map`: how the nine colours follow from the free ones, as traced values;
+- `device`: host arrays onto the device;
 - `problem`: the problem set up once per image (fixed sums, parameter layout);
 - `sums`: sums over the pixels (where their rounding is decided);
 - `projection`: the colours in closed form and Kaufman's reduced Jacobian;
