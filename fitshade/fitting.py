@@ -440,8 +440,8 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
          response: PixelResponse, every_row_lit=False, robust=True) -> FitResult:
     """`fit` with its arguments resolved. With `every_row_lit` every pixel counts
     as lit, so that the compiled code's shapes depend on the sphere alone, not on
-    the light. `image` has been checked (`_checks.image_array`, `_check_image`) by
-    the caller."""
+    the light. The caller has checked `image` (`_checks.image_array`,
+    `Scene.check_image`)."""
     supersample, sampling = response.supersample, response.as_array()
     max_steps = int(max_steps)  # checked at the call (`_level.checked`)
     exclude = _check_exclude(exclude, image.shape[:-1])
