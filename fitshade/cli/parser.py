@@ -188,9 +188,11 @@ _FIT_EPILOG = """\
 output: a summary per image, or with --json one JSON object per line (JSON
 Lines) with the fields image, model, alpha, alpha_stderr, specular [r,g,b],
 diffuse [r,g,b], ambient [r,g,b], light [x,y,z] (unit), sphere [cx,cy,r],
-colorspace, rms, converged, identifiable, solver, steps, seconds, supersample
-(the K used), noise (the image's noise sigma, linear), misfit (rms over the
-noise), adequate, camera ({"kind": "orthographic"} or {"kind": "pinhole",
+colorspace, rms, converged, identifiable, reason (the check that decided
+converged: converged, not_identifiable, solver_failed, not_stationary,
+sampling_dependent, imprecise, or sphere_mismatch), solver, steps, seconds,
+supersample (the K used), noise (the image's noise sigma, linear), misfit (rms
+over the noise), adequate, camera ({"kind": "orthographic"} or {"kind": "pinhole",
 "fov": DEG}), and also specular_stderr, diffuse_stderr, ambient_stderr, pixels,
 clipped, light_auto, sphere_auto. With --fov, sphere_centre [x,y,z] is the
 sphere's eye-space centre (given or found) and sphere is the smallest circle
