@@ -24,7 +24,7 @@ SIZE = 96  # every fitted image has this shape: one compilation serves them all
 FIELDS = (
     "image", "model", "alpha", "alpha_stderr", "specular", "diffuse", "ambient",
     "light", "sphere", "colorspace", "rms", "converged", "identifiable", "solver",
-    "steps", "seconds", "supersample", "noise", "misfit", "adequate",
+    "steps", "seconds", "supersample", "noise", "misfit", "adequate", "reason",
 )
 
 
@@ -69,6 +69,7 @@ def test_fit_recovers_alpha_light_and_sphere(files, capsys):
     assert set(FIELDS) <= set(record)
     assert record["image"] == path and record["colorspace"] == "srgb"
     assert record["converged"] and record["identifiable"]
+    assert record["reason"] == "converged"
     assert abs(record["alpha"] / truth["alpha"] - 1) < 0.03
     np.testing.assert_allclose(record["specular"], truth["specular"], atol=0.02)
     np.testing.assert_allclose(record["diffuse"], truth["diffuse"], atol=0.02)
@@ -114,6 +115,7 @@ def test_no_highlight_exits_3_with_the_result(files, capsys):
         assert status == 3, model
         record = json.loads(out)
         assert record["identifiable"] is False and record["converged"] is False
+        assert record["reason"] == "not_identifiable"
         if model == "auto":
             assert not any(c["identifiable"]
                            for c in record["selection"]["candidates"])

@@ -115,6 +115,8 @@ def test_masked_highlight_is_not_identifiable():
     hidden = spec.max(-1) > 1e-4
     result = fs.fit(image, scene(), fs.Phong(), exclude=hidden)
     assert not bool(result.identifiable)
+    assert fs.reason_name(result.reason) == "not_identifiable"
+    assert "does not determine alpha" in fs.Reason[result.reason]
 
 
 def test_well_posed_fits_are_identifiable(noisy_fits):
@@ -255,6 +257,10 @@ def test_batch_matches_single_fits():
         assert same_fit(batch.material.alpha[i], single.material.alpha,
                         single.stderr.alpha)
         assert bool(batch.converged[i]) == bool(single.converged)
+        # The reason is the verdict's: converged exactly where it says so.
+        assert fs.reason_name(batch.reason)[i] == fs.reason_name(single.reason)
+        assert (fs.reason_name(single.reason) == "converged") == bool(
+            single.converged)
 
 
 def test_batch_of_several_groups_comes_back_in_order():
