@@ -18,9 +18,6 @@ import warnings
 
 from .errors import report
 
-_JAX_CACHE_LOGGERS = ("jax._src.compilation_cache", "jax._src.compiler",
-                      "jax._src.lru_cache")
-
 
 def cache_base() -> str:
     """`$XDG_CACHE_HOME/fitshade`, or `~/.cache/fitshade`."""
@@ -74,13 +71,6 @@ def unusable(folder: str) -> str | None:
     return None
 
 
-class _CacheWarnings(logging.Filter):
-    """Drops JAX's log records about its compilation cache below errors."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return record.levelno >= logging.ERROR
-
-
 # JAX's words for an entry it could not use; it then compiles again, but never
 # replaces the entry (it writes only where no file is), so it is removed here.
 _DAMAGED = re.compile(r"Error reading persistent compilation cache entry for "
@@ -107,10 +97,11 @@ def _quieten_cache(folder: str) -> None:
             shown(message, category, filename, lineno, file, line)
 
     warnings.showwarning = show
-    for name in _JAX_CACHE_LOGGERS:
-        logger = logging.getLogger(name)
-        if not any(isinstance(f, _CacheWarnings) for f in logger.filters):
-            logger.addFilter(_CacheWarnings())
+    # JAX logs a warning per cache entry it cannot read or write, from loggers
+    # under its package's public name: the command keeps only errors of them.
+    jax_logger = logging.getLogger("jax")
+    if jax_logger.getEffectiveLevel() < logging.ERROR:
+        jax_logger.setLevel(logging.ERROR)
 
 
 def _remove_entries(folder: str, name: str) -> None:
