@@ -89,24 +89,13 @@ def _show(x: np.ndarray) -> str:
     return str(x.tolist() if x.ndim else x.item())
 
 
-MAX_SUPERSAMPLE = 8
-"""The largest `K` of a fit's `K×K` pixel sampling (as the command's
-`--supersample`): the fit's work and memory grow as `K²`."""
-
-
-def fit_arguments(images, exclude, max_steps, supersample, *, batched: bool,
+def fit_arguments(images, exclude, max_steps, *, batched: bool,
                   peaks: np.ndarray | None = None) -> None:
     """Refuse, at the call, the arguments of `fit` / `fit_batch` that cannot give a
-    fit: a step limit that is not a whole number >= 1, a sampling above
-    `MAX_SUPERSAMPLE`, an empty stack, an `exclude` that is not boolean, and an
-    image with no pixel to fit (every one non-finite or excluded). `peaks`:
-    `image_peaks` of the images, where known."""
+    fit: a step limit that is not a whole number >= 1, an empty stack, an
+    `exclude` that is not boolean, and an image with no pixel to fit (every one
+    non-finite or excluded). `peaks`: `image_peaks` of the images, where known."""
     whole_number(max_steps, "max_steps", least=1)
-    if (not isinstance(supersample, str | bool | None | np.bool_)
-            and isinstance(supersample, int | np.integer)
-            and supersample > MAX_SUPERSAMPLE):
-        raise ValueError(f"supersample must be at most {MAX_SUPERSAMPLE} (the work "
-                         f"grows as K²), got {supersample}")
     if batched and images.ndim >= 1 and images.shape[0] == 0:
         raise ValueError("images is an empty stack: nothing to fit")
     if exclude is not None:

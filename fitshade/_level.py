@@ -34,11 +34,21 @@ def factors(images, batched: bool, peaks=None) -> np.ndarray | None:
     for index in np.flatnonzero(~np.isfinite(peaks)):
         finite = stack[index][np.isfinite(stack[index])]
         peaks[index] = finite.max() if finite.size else 1.0
-    inside = (peaks <= 0) | ((peaks >= LOWEST_PEAK) & (peaks <= HIGHEST_PEAK))
-    if np.all(inside):
+    if np.all(_inside(peaks)):
         return None
-    powers = np.where(inside, 0.0, -np.round(np.log2(np.where(peaks > 0, peaks, 1))))
-    return np.exp2(powers).astype(np.float32)
+    return _factor(peaks, np).astype(np.float32)
+
+
+def _inside(peaks):
+    """Whether each peak is fitted as it is: no positive value, or one in range."""
+    return ~(peaks > 0) | ((peaks >= LOWEST_PEAK) & (peaks <= HIGHEST_PEAK))
+
+
+def _factor(peaks, xp):
+    """The power of two that brings each peak near 1 (1 inside the range), with
+    `xp` NumPy on the host or `jax.numpy` in a compiled fit."""
+    power = -xp.round(xp.log2(xp.where(peaks > 0, peaks, 1)))
+    return xp.exp2(xp.where(_inside(peaks), 0.0, power))
 
 
 def in_program(image):
@@ -47,11 +57,8 @@ def in_program(image):
     lies in [LOWEST_PEAK, HIGHEST_PEAK] (or no value is finite and positive)."""
     import jax.numpy as jnp
 
-    finite = jnp.where(jnp.isfinite(image), image, -jnp.inf)
-    peak = jnp.max(finite)
-    inside = ~(peak > 0) | ((peak >= LOWEST_PEAK) & (peak <= HIGHEST_PEAK))
-    power = jnp.where(inside, 0.0, -jnp.round(jnp.log2(jnp.where(peak > 0, peak, 1))))
-    factor = jnp.exp2(power).astype(image.dtype)
+    peak = jnp.max(jnp.where(jnp.isfinite(image), image, -jnp.inf))
+    factor = _factor(peak, jnp).astype(image.dtype)
     return image * factor, factor
 
 
@@ -80,7 +87,8 @@ def _colours_times(material, factor):
 
 def checked(batched: bool):
     """Decorate `fit` (or, `batched`, `fit_batch`): its arguments checked at the
-    call (`_checks.fit_arguments`), one pass over a host image. (The level is
+    call (`_checks.fit_arguments`; the pixel response is checked as it is made,
+    `fitshade.response.PixelResponse`), one pass over a host image. (The level is
     set inside the compiled fit, `in_program`.)"""
 
     def decorate(function):
@@ -97,7 +105,7 @@ def checked(batched: bool):
             given = {**defaults, **options}
             if images.ndim == 3 + batched:
                 _checks.fit_arguments(images, given["exclude"], given["max_steps"],
-                                      given["supersample"], batched=batched,
+                                      batched=batched,
                                       peaks=_checks.image_peaks(images, batched))
             return function(images, *args[1:], **options)
 

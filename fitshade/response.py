@@ -17,9 +17,9 @@ import numpy as np
 from . import _level
 from .scene import Pinhole, Scene
 
-# The largest K×K sampling a fit models: the fit's cost and memory grow as K² (a
-# 64×64 image at K = 64 would hold 17 million samples per channel and basis);
-# the command line takes the same bound.
+# The largest K of the K×K sampling a fit models: the fit's cost and memory grow
+# as K² (a 64×64 image at K = 64 would hold 17 million samples per channel and
+# basis); the command line takes the same bound.
 MAX_SUPERSAMPLE = 8
 _SAMPLED_IMAGES = 8  # images of a stack whose outlines decide its pixel response
 _UNREADABLE = 2  # the sampling fitted where no outline can be read (not known)
