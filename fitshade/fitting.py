@@ -186,7 +186,8 @@ def _solve(
     return _level.restored(FitResult(
         material=a.material, stderr=a.stderr, light=a.light, rms=a.rms,
         pixels=a.pixels, steps=solution.stats["num_steps"], result=solution.result,
-        identifiable=a.identifiable, converged=a.converged, noise=a.noise,
+        identifiable=a.identifiable, converged=a.reason == Reason.converged,
+        noise=a.noise,
         misfit=a.misfit, adequate=a.adequate, supersample=sampling[0],
         reason=a.reason), level)
 

@@ -96,8 +96,7 @@ class Assessment(eqx.Module):
     rms: Array
     pixels: Array
     identifiable: Array
-    converged: Array
-    reason: Reason
+    reason: Reason  # converged where it is `Reason.converged`
     noise: Array
     misfit: Array
     adequate: Array
@@ -173,8 +172,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         material=Material(alpha, colours[6:9], colours[3:6], colours[0:3]),
         stderr=Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3]),
         light=light(problem, offset), rms=rms, pixels=pixels,
-        identifiable=identifiable, converged=reason == Reason.converged,
-        reason=reason, noise=noise, misfit=misfit,
+        identifiable=identifiable, reason=reason, noise=noise, misfit=misfit,
         adequate=misfit <= ADEQUATE_MISFIT)
 
 
