@@ -1,0 +1,72 @@
+"""Whether the image resolves the fitted highlight, and what it says of alpha when
+it does not.
+
+A highlight narrower than the pixel response (the pixel itself, or the lens's
+blur) reaches the image as the response's own shape: a narrower lobe with a
+higher peak looks the same once averaged, so the image no longer tells `alpha`,
+and what decides the fitted value is whatever the model leaves out (the lamp's
+size, the blur's true shape, clipping). `alpha` is then not identifiable, and the
+honest statement is a bound: the smallest `alpha` the image does not rule out.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .._custom_types import Array
+from .evaluation import evaluate
+from .problem import Problem, lobe_at, split
+
+# The half-width (at half maximum, px) of a highlight the response resolves: a
+# pixel's, or the blur's (a Gaussian's half-width is 1.1774 σ), whichever is larger.
+LEAST_HALF_WIDTH = 1.0
+_GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
+# The bound's scan: log alpha below the solution in steps of a quarter octave, over
+# a factor of 2^6.
+_SCAN_STEPS = 24
+_SCAN_STEP = jnp.log(2.0) / 4
+BOUND_SIGMAS = 3.0  # the bound rules out what is this many standard errors away
+
+
+def half_width(problem: Problem, theta: Array) -> Array:
+    """The fitted lobe's half-width at half maximum in pixels, `√(A/π)` for `A` the
+    image area where the point-sampled lobe exceeds half its peak (1): the count of
+    sub-samples there over the samples per pixel, which holds for any sampling
+    whose samples cover the image evenly (a `K×K` grid, or one spread by a blur)."""
+    _, offset, _ = split(problem, theta)
+    log_cosine = lobe_at(problem, offset).log_cosine  # (S, L), padding NO_LOBE
+    alpha = jnp.exp(theta[0])
+    samples = jnp.sum(log_cosine > -jnp.log(2.0) / alpha)
+    area = samples / log_cosine.shape[0]
+    return jnp.sqrt(area / jnp.pi)
+
+
+def resolved_width(blur: Array) -> Array:
+    """The least half-width (px) the response resolves, for a blur of σ `blur` px."""
+    return jnp.maximum(LEAST_HALF_WIDTH, _GAUSSIAN_HALF_WIDTH * blur)
+
+
+def lower_bound(problem: Problem, theta: Array, squares: Array, variance: Array
+                ) -> Array:
+    """The smallest `alpha` whose fit is within `BOUND_SIGMAS` standard errors of
+    the solution `theta` (sum of squares `squares`): the loss, its colours
+    projected again and the light held, rises by `BOUND_SIGMAS²·variance` going
+    down from the solution, interpolated in log alpha between the scan's points.
+    `variance` is the residual's per value, widened as far as a misfit correlated
+    over the sphere widens alpha's error. The scan's end where it never rises."""
+    limit = BOUND_SIGMAS**2 * variance
+
+    def rise(k):
+        at = theta.at[0].add(-k * _SCAN_STEP)
+        return evaluate(problem, at).squares - squares
+
+    ks = jnp.arange(1, _SCAN_STEPS + 1, dtype=theta.dtype)
+    rises = jax.lax.map(rise, ks)
+    over = rises > limit
+    first = jnp.argmax(over)  # the first point ruled out
+    ruled_out = jnp.any(over)
+    before = jnp.where(first > 0, rises[jnp.maximum(first - 1, 0)], 0.0)
+    after = rises[first]
+    # The crossing between the last point allowed (`first` steps down is ruled out).
+    share = jnp.clip((limit - before) / jnp.maximum(after - before, 1e-30), 0, 1)
+    steps = jnp.where(ruled_out, first + share, _SCAN_STEPS)
+    return jnp.exp(theta[0] - steps * _SCAN_STEP)
