@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import _cone, _outline
+from . import _cone, _edge_spread, _outline
 from ._input import DetectionError, check_image
 
 _CANDIDATES = (1, 2, 3, 4)  # what a fit may use; a box filter fits as the last
@@ -78,36 +78,56 @@ def estimate_supersample(linear, sphere, *, coverage=None, fov=None
     `DetectionError` for an image that cannot hold a sphere, or a bad `sphere`.
     """
     image = check_image(linear)
-    signal = _signal(image, coverage)
+    reading = _read_sampling(_signal(image, coverage), _outline_of(image, sphere, fov))
+    return reading.supersample, reading.decided
+
+
+class _Reading(NamedTuple):
+    """What the unblurred samplings make of the outline: the `K` to fit with,
+    whether the evidence decides it, which of `_SAMPLINGS` scored best, and the
+    refined outline (None where the outline cannot be read)."""
+
+    supersample: int
+    decided: bool
+    best: int
+    outline: object
+
+
+_UNREAD = _Reading(_DEFAULT, False, _CANDIDATES.index(_DEFAULT), None)
+
+
+def _outline_of(image, sphere, fov):
     if fov is None:
-        outline = _outline.circle(_check_sphere(sphere))
-    else:
-        outline = _outline.pinhole(*image.shape[1::-1], _cone.check_fov(fov),
-                                   _cone.check_centre(sphere))
+        return _outline.circle(_check_sphere(sphere))
+    return _outline.pinhole(*image.shape[1::-1], _cone.check_fov(fov),
+                            _cone.check_centre(sphere))
+
+
+def _read_sampling(signal, outline) -> _Reading:
     band = None if outline.radius < _MIN_RADIUS else _gather(signal, outline)
     if band is None:
-        return _DEFAULT, False
+        return _UNREAD
     # The shading model is refitted each time the outline moves: depths read off a
     # an outline 0.2 px off skew it, and it would hold the outline there.
     sigma = None
     for error, steps in _PLACING:
         edge = _fit_edge(band, outline, _EDGE + error, _PLACER_SPREAD, sigma)
         if edge is None:
-            return _DEFAULT, False
+            return _UNREAD
         sigma = edge.sigma
         outline = _refine(edge, outline, steps)
     edge = _fit_edge(band, outline, _EDGE, _SCORED_SPREADS, sigma)
     if edge is None:
-        return _DEFAULT, False
+        return _UNREAD
     scores, informative = _scores(edge, outline)
     if informative < _MIN_INFORMATIVE:
-        return _DEFAULT, False
+        return _UNREAD
     # The last score is the box filter's, which fits as the finest candidate.
     choice = np.minimum(np.arange(len(scores)), len(_CANDIDATES) - 1)
     best = int(np.argmin(scores))
     rivals = scores[choice != choice[best]]
     decided = bool(np.min(rivals) - scores[best] >= _MIN_MARGIN)
-    return _CANDIDATES[choice[best]], decided
+    return _Reading(_CANDIDATES[choice[best]], decided, best, outline)
 
 
 def _signal(image, coverage):
@@ -194,13 +214,15 @@ class _Edge(NamedTuple):
     clipped: bool  # as `_Band.clipped`
 
 
-def _gather(signal, outline) -> _Band | None:
-    """The pixels whose centres lie within the band of depths the model reads, for
-    any outline up to `_SEARCH` px from this one, inside the image; None when the
+def _gather(signal, outline, depths=(_OUTER[0] - _SEARCH, _INNER[1] + _SEARCH),
+            ring=_OUTER[1] - _SEARCH) -> _Band | None:
+    """The pixels whose centres lie within the band of `depths` the model reads
+    (by default for any outline up to `_SEARCH` px from this one), inside the
+    image; the background is read where the depth is below `ring`. None when the
     background ring outside is (nearly) missing."""
     (cx, cy), r = outline.centre, outline.radius
     height, width = signal.shape[:2]
-    outer = r - _OUTER[0] + _SEARCH
+    outer = r - depths[0]
     top, bottom = max(0, int(cy - outer)), min(height, int(np.ceil(cy + outer)) + 1)
     left, right = max(0, int(cx - outer)), min(width, int(np.ceil(cx + outer)) + 1)
     if top >= bottom or left >= right:
@@ -208,12 +230,11 @@ def _gather(signal, outline) -> _Band | None:
     y = np.arange(top, bottom) + 0.5
     x = np.arange(left, right) + 0.5
     depth = outline.depth(x[None, :], y[:, None])
-    rows, cols = np.nonzero((depth >= _OUTER[0] - _SEARCH)
-                            & (depth <= _INNER[1] + _SEARCH))
+    rows, cols = np.nonzero((depth >= depths[0]) & (depth <= depths[1]))
     x, y = x[cols], y[rows]
     values = signal[rows + top, cols + left]
     depth = depth[rows, cols]
-    outside = values[(depth <= _OUTER[1] - _SEARCH)]
+    outside = values[depth <= ring]
     if len(outside) < _MIN_BACKGROUND:
         return None
     background = np.median(outside, axis=0)
@@ -419,3 +440,290 @@ def _shading_model(values, profile, curvature, arc, sector, sectors):
         rhs[:, :, channels + 1:] * coef[:, None, 4]
     )
     return coef, -(inverse @ pull)
+
+
+# --- the lens's blur ----------------------------------------------------------------
+
+_BLUR_DEPTH = 12.0  # px each side of the outline the blur's fit reads
+_BLUR_RING = -8.0  # the background's noise is read outside this depth
+_BLUR_PIXELS = 2500  # band pixels read at most
+_COARSE = np.linspace(0.0, 4.0, 17)  # the σ (px) tried first, up to the largest
+_FINE_STEP = 0.05  # then this finely, a quarter pixel either side of the best
+_FINE_REACH = 0.25
+_SECTOR_MINIMUM = (6, 3, 6)  # pixels per sector outside, on and inside the outline
+_OUTLIER = 25.0  # a pixel this many times the median χ² is not the outline's
+_ARC_MISFIT = 2.0  # nor an arc this many times the median χ² per pixel
+_PLACING_STEPS = 8
+_SHARP = 0.3  # a blur below this (px) leaves the unblurred samplings' answer
+
+
+class Response(NamedTuple):
+    """How an image's pixels were sampled, read off the sphere's outline.
+
+    - `supersample`: `K` of the `K×K` point samples per pixel (1 … 4; 4 stands
+      for a box filter too).
+    - `known`: whether the outline decides the response (see `estimate_response`).
+    - `blur`: σ (px) of the Gaussian point-spread that follows the sampling.
+    - `blur_stderr`: its standard error (px); `inf` where `known` is False.
+    """
+
+    supersample: int
+    known: bool
+    blur: float
+    blur_stderr: float
+
+
+def estimate_response(linear, sphere, *, coverage=None, fov=None) -> Response:
+    """The pixel response, `K×K` samples then a Gaussian blur of σ px, from the
+    sphere's outline.
+
+    The samplings are first compared unblurred, as `estimate_supersample` does.
+    Then each of them is fitted again with a Gaussian point-spread of σ (0 to 4
+    px) over a band 12 px either side of the outline: per short arc, the
+    background and the rim's shading (`a + a'·s + b·t + (c + c'·s)·√(t(2 − t/r))`
+    at depth `t`) are linear in the blurred profile and solved in closed form
+    for each σ, and σ minimises χ² (a fine grid, a parabola at its minimum). Only
+    arcs where the sphere stands out from the background (8 noise sigmas, as
+    for the sampling) and that the image holds on both sides of the outline are
+    read, so a shadowed limb or a frame that cuts the sphere leaves σ unbiased.
+    The standard error is the χ² curvature's, scaled by the reduced χ².
+
+    Where the best σ is under 0.3 px, `K` and its `known` are those of the
+    unblurred comparison and `blur` is the small σ fitted for that sampling.
+    Above, the sampling and σ are those that fit best together; a rival
+    sampling explains the outline then only with a σ that gives about the same
+    spread, so `known` is True.
+
+    **Arguments:** as `estimate_supersample`.
+
+    **Returns:**
+
+    A `Response`. Where the outline cannot be read (a dark limb on a dark
+    background, a sphere that fills the image, a radius under 8 px), it is
+    `Response(2, False, 0.0, inf)`.
+
+    **Raises:**
+
+    `DetectionError` for an image that cannot hold a sphere, or a bad `sphere`.
+    """
+    image = check_image(linear)
+    signal = _signal(image, coverage)
+    given = _outline_of(image, sphere, fov)
+    reading = _read_sampling(signal, given)
+    unknown = Response(reading.supersample, False, 0.0, float("inf"))
+    fit = None if given.radius < _MIN_RADIUS else _fit_blur(
+        signal, given if reading.outline is None else reading.outline)
+    if fit is None:
+        return unknown
+    sigma, stderr, chi2 = fit
+    if reading.outline is not None and sigma[reading.best] < _SHARP:
+        return Response(reading.supersample, reading.decided,
+                        float(sigma[reading.best]), float(stderr[reading.best]))
+    best = int(np.argmin(chi2))
+    k = _CANDIDATES[min(best, len(_CANDIDATES) - 1)]
+    return Response(k, True, float(sigma[best]), float(stderr[best]))
+
+
+class _BlurBand(NamedTuple):
+    """The band's pixels the blur is fitted to, with their samples' depths."""
+
+    x: np.ndarray  # (n,) pixel centres
+    y: np.ndarray
+    depths: np.ndarray  # (n, samples of `_SCORED`) px inside the outline
+    arc: np.ndarray  # (n,)
+    sector: np.ndarray  # (n,), sorted
+    sectors: int
+    values: np.ndarray  # (n, channels)
+    radius: float
+    clipped: bool
+
+
+def _fit_blur(signal, outline):
+    """Per sampling of `_SAMPLINGS`, the σ (px) that fits the outline best, its
+    standard error and its χ² `(3 × (samplings,))`; None when too few arcs of the
+    outline stand out to read it."""
+    band = _gather(signal, outline, (-_BLUR_DEPTH - _SEARCH, _BLUR_DEPTH + _SEARCH),
+                   _BLUR_RING)
+    if band is None:
+        return None
+    keep = _spaced(np.arange(len(band.x)), _BLUR_PIXELS)
+    x, y = band.x[keep], band.y[keep]
+    blur_band = _BlurBand(x, y, _sample_depths(outline, x, y), band.arc[keep],
+                          band.sector[keep], band.sectors, band.values[keep],
+                          outline.radius, band.clipped)
+    # The noise where the image holds little of it (a render): the model's misfit.
+    levels = np.abs(band.values - band.background)
+    noise = np.maximum(band.spread, max(2e-3 * float(np.max(levels)), 1e-6))
+    weight = _readable(blur_band, noise)
+    if weight is None:
+        return None
+    readable = weight
+    for _ in range(2):
+        coarse = _grid(blur_band, _COARSE, noise, weight)
+        best = np.unravel_index(np.argmin(coarse), coarse.shape)
+        weight = _explained(blur_band, _COARSE[best[0]], best[1], noise, readable)
+        if outline is not None:
+            outline = _place(blur_band, outline, _COARSE[np.argmin(coarse[:, -1])],
+                             noise, weight)
+            blur_band = blur_band._replace(depths=_sample_depths(outline, x, y))
+            outline = None  # placed once; then the grid is read again
+    starts = _COARSE[np.argmin(coarse, axis=0)]
+    fine = np.arange(max(starts.min() - _FINE_REACH, 0.0),
+                     min(starts.max() + _FINE_REACH, _COARSE[-1]) + 1e-9, _FINE_STEP)
+    chi2 = _grid(blur_band, fine, noise, weight)
+    # Each arc's background and shading: six coefficients per channel.
+    used = np.unique(blur_band.sector[weight > 0])
+    dof = max(int(np.sum(weight > 0)) * len(noise) - 6 * len(used) * len(noise), 1)
+    results = [_parabola_minimum(fine, chi2[:, i]) for i in range(chi2.shape[1])]
+    sigma, curvature, least = (np.array(v) for v in zip(*results))
+    stderr = np.sqrt(2.0 / np.maximum(curvature, 1e-300) * least / dof)
+    return sigma, np.where(curvature > 0, stderr, np.inf), least
+
+
+def _sample_depths(outline, x, y):
+    offset_x, offset_y = _SCORED[:2]
+    return outline.depth(x[:, None] + offset_x, y[:, None] + offset_y)
+
+
+def _grid(band, sigmas, noise, weight):
+    """χ² `(sigmas, samplings)`."""
+    return np.array([_chi2(band, s, noise, weight)[0] for s in sigmas])
+
+
+def _explained(band, sigma, index, noise, weight):
+    """The weights less the pixels, and the arcs, that the model at this blur and
+    sampling does not explain: a highlight or a speck, the shading's kink where
+    the terminator crosses the band."""
+    share = _chi2(band, sigma, noise, weight)[1][:, index]
+    typical = max(float(np.median(share[weight > 0])), 1e-12)
+    weight = weight * (share <= _OUTLIER * typical)
+    count = np.bincount(band.sector, weight, minlength=band.sectors)
+    total = np.bincount(band.sector, weight * share, minlength=band.sectors)
+    per_pixel = total / np.maximum(count, 1)
+    usual = np.median(per_pixel[count > 0])
+    return weight * (per_pixel <= _ARC_MISFIT * usual)[band.sector]
+
+
+def _place(band, outline, sigma, noise, weight):
+    """The outline moved `(δx, δy, δr)` to fit the box filter blurred by σ (at
+    least 0.1 px, so that the profile has a slope): Gauss-Newton, each arc's
+    background and shading solved again at each step."""
+    sigma = max(sigma, 0.1)
+    step = 0.05  # px: the profile's slope by central differences
+    for _ in range(_PLACING_STEPS):
+        depths = _sample_depths(outline, band.x, band.y)
+        at = band._replace(depths=depths)
+        basis = _blur_basis(at, sigma)[:, -1]
+        coef = _sector_solve(basis, band.values, band.sector, band.sectors, weight)
+        per_pixel = coef[band.sector]
+        prediction = np.einsum("nf,nfc->nc", basis, per_pixel)
+        slope = (_blur_basis(band._replace(depths=depths + step), sigma)[:, -1]
+                 - _blur_basis(band._replace(depths=depths - step), sigma)[:, -1])
+        rate = np.einsum("nf,nfc->nc", slope / (2 * step), per_pixel) / noise
+        residual = ((band.values - prediction) / noise).ravel()
+        geometry = np.concatenate([outline.normal(band.x, band.y),
+                                   np.ones((len(band.x), 1))], axis=-1)
+        jacobian = (rate[:, :, None] * geometry[:, None, :]).reshape(-1, 3)
+        weights = np.repeat(weight, len(noise))
+        normal = (jacobian * weights[:, None]).T @ jacobian
+        rhs = (jacobian * weights[:, None]).T @ residual
+        ridge = 1e-9 * np.trace(normal) + 1e-30
+        shift = np.linalg.solve(normal + ridge * np.eye(3), rhs)
+        outline = outline.moved(np.clip(shift, -_SEARCH, _SEARCH))
+    return outline
+
+
+def _readable(band: _BlurBand, noise):
+    """Weights (1 read, 0 not) of the pixels of the arcs that stand out from the
+    background and that the image holds on both sides of the outline; None when
+    too few do."""
+    centre = band.depths.mean(axis=1)
+    counts = [np.bincount(band.sector[where], minlength=band.sectors)
+              for where in (centre < -3.0, np.abs(centre) < 1.0, centre > 3.0)]
+    whole = np.all([c >= m for c, m in zip(counts, _SECTOR_MINIMUM)], axis=0)
+    # The jump at the outline in a model of moderate blur, as the sampling's
+    # contrast: half the value at a quarter pixel inside, less the background.
+    basis = _blur_basis(band, 0.5)[:, -1]
+    coef = _sector_solve(basis, band.values, band.sector, band.sectors,
+                         np.ones(len(centre)))
+    jump = coef[:, 1] + 0.25 * coef[:, 3] + 0.7 * coef[:, 4] - coef[:, 0]
+    contrast = np.sqrt(np.sum((0.5 * jump / noise) ** 2, axis=1))
+    readable = whole & (contrast > _MIN_CONTRAST)
+    weight = readable[band.sector].astype(float)
+    if np.count_nonzero(readable) < 4 or np.sum(
+            weight * (np.abs(centre) < 1.0)) < _MIN_INFORMATIVE:
+        return None
+    return weight
+
+
+def _blur_basis(band: _BlurBand, sigma):
+    """Each pixel's six functions `(n, samplings, 6)` for each sampling, blurred
+    by σ: outside (the background's), inside, inside·s, t, rim, rim·s."""
+    _, _, mean, soft, per_side = _SCORED
+    r = band.radius
+    # A soft sample's ramp counts as a Gaussian of its variance; the blur's mean
+    # moves the outline in by σ²/2r (the tangential spread over its curvature).
+    spread = np.sqrt(sigma**2 + np.where(soft, 1 / (12 * per_side**2), 0.0))
+    inside, depth, rim = (f @ mean for f in _edge_spread.blurred_profile(
+        band.depths - sigma**2 / (2 * r), spread, r))
+    arc = band.arc[:, None]
+    return np.stack([1.0 - inside, inside, arc * inside, depth, rim, arc * rim],
+                    axis=-1)
+
+
+def _chi2(band: _BlurBand, sigma, noise, weight):
+    """χ² of each sampling `(samplings,)` at blur σ, the background and shading
+    solved per arc, and each pixel's share `(n, samplings)`."""
+    basis = _blur_basis(band, sigma)
+    shares = np.stack([np.sum((_residual(band, basis[:, index], noise, weight)
+                               / noise) ** 2, axis=1)
+                       for index in range(basis.shape[1])], axis=1)
+    return np.sum(shares * weight[:, None], axis=0), shares
+
+
+def _residual(band: _BlurBand, basis, noise, weight):
+    """The residual `(n, channels)` for one sampling's basis `(n, 6)`; where the
+    file clipped the noise at black, the clipped mean is fitted by Gauss-Newton,
+    each channel on its own."""
+    coef = _sector_solve(basis, band.values, band.sector, band.sectors, weight)
+    prediction = np.einsum("nf,nfc->nc", basis, coef[band.sector])
+    if not band.clipped:
+        return band.values - prediction
+    for channel, scale in enumerate(noise):
+        values, fitted = band.values[:, channel:channel + 1], prediction[:, channel]
+        for _ in range(2):
+            mean, below = _clipped_mean(fitted, scale)
+            coef = _sector_solve(below[:, None] * basis,
+                                 values - (mean - below * fitted)[:, None],
+                                 band.sector, band.sectors, weight)
+            fitted = np.einsum("nf,nf->n", basis, coef[band.sector][..., 0])
+        prediction[:, channel] = _clipped_mean(fitted, scale)[0]
+    return band.values - prediction
+
+
+def _sector_solve(basis, values, sector, sectors, weight):
+    """Weighted least squares of `values (n, channels) ≈ basis · coef` per sector,
+    `coef (sectors, functions, channels)`; the pixels come sorted by sector."""
+    size = basis.shape[1]
+    against = np.concatenate([basis, values], axis=1) * weight[:, None]
+    products = np.empty((len(values) + 1, size, against.shape[1]))
+    np.multiply(basis[:, :, None], against[:, None, :], out=products[:-1])
+    products[-1] = 0.0
+    starts = np.searchsorted(sector, np.arange(sectors))
+    sums = np.add.reduceat(products, starts, axis=0)
+    sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
+    normal, rhs = sums[:, :, :size], sums[:, :, size:]
+    ridge = 1e-9 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
+    return np.linalg.solve(normal + ridge[:, None, None] * np.eye(size), rhs)
+
+
+def _parabola_minimum(grid, chi2):
+    """`(σ, curvature, χ²)` at the minimum of a parabola through the grid's
+    points about its lowest (σ ≥ 0)."""
+    low = int(np.argmin(chi2))
+    window = slice(max(low - 3, 0), min(low + 4, len(grid)))
+    c2, c1, c0 = np.polyfit(grid[window], chi2[window], 2)
+    if c2 <= 0:
+        return grid[low], 0.0, chi2[low]
+    vertex = float(np.clip(-c1 / (2 * c2), 0.0, grid[-1]))
+    return vertex, 2 * c2, max(float(np.polyval([c2, c1, c0], vertex)), 1e-300)
