@@ -511,8 +511,9 @@ def estimate_response(linear, sphere, *, coverage=None, fov=None) -> Response:
     given = _outline_of(image, sphere, fov)
     reading = _read_sampling(signal, given)
     unknown = Response(reading.supersample, False, 0.0, float("inf"))
-    fit = None if given.radius < _MIN_RADIUS else _fit_blur(
-        signal, given if reading.outline is None else reading.outline)
+    # The blur's fit places the outline itself: placed for no blur, a blurred
+    # outline's radius comes out too large.
+    fit = None if given.radius < _MIN_RADIUS else _fit_blur(signal, given)
     if fit is None:
         return unknown
     sigma, stderr, chi2 = fit
@@ -520,8 +521,14 @@ def estimate_response(linear, sphere, *, coverage=None, fov=None) -> Response:
         return Response(reading.supersample, reading.decided,
                         float(sigma[reading.best]), float(stderr[reading.best]))
     best = int(np.argmin(chi2))
+    if reading.outline is None and sigma[best] < _SHARP:
+        return unknown  # a sharp outline the unblurred samplings could not read
     k = _CANDIDATES[min(best, len(_CANDIDATES) - 1)]
-    return Response(k, True, float(sigma[best]), float(stderr[best]))
+    # Samplings the outline does not rule out give σ of their own: the spread
+    # between them is part of σ's uncertainty.
+    plausible = chi2 - chi2[best] < _MIN_MARGIN
+    spread = float(np.max(np.abs(sigma[plausible] - sigma[best])))
+    return Response(k, True, float(sigma[best]), float(np.hypot(stderr[best], spread)))
 
 
 class _BlurBand(NamedTuple):
@@ -561,7 +568,11 @@ def _fit_blur(signal, outline):
     for _ in range(2):
         coarse = _grid(blur_band, _COARSE, noise, weight)
         best = np.unravel_index(np.argmin(coarse), coarse.shape)
-        weight = _explained(blur_band, _COARSE[best[0]], best[1], noise, readable)
+        # Inside, only as deep as the blur reaches: a terminator deeper in puts a
+        # kink in the shading that no arc's model holds.
+        reach = _INNER[1] + 3.0 * _COARSE[best[0]]
+        weight = _explained(blur_band, _COARSE[best[0]], best[1], noise,
+                            readable * (blur_band.depths.mean(axis=1) <= reach))
         if outline is not None:
             outline = _place(blur_band, outline, _COARSE[np.argmin(coarse[:, -1])],
                              noise, weight)
@@ -605,31 +616,39 @@ def _explained(band, sigma, index, noise, weight):
 
 
 def _place(band, outline, sigma, noise, weight):
-    """The outline moved `(δx, δy, δr)` to fit the box filter blurred by σ (at
-    least 0.1 px, so that the profile has a slope): Gauss-Newton, each arc's
-    background and shading solved again at each step."""
-    sigma = max(sigma, 0.1)
-    step = 0.05  # px: the profile's slope by central differences
+    """The outline moved `(δx, δy, δr)` to fit the box filter blurred by σ, σ
+    fitted with it (a radius too large and a blur too small look alike near the
+    rim): Gauss-Newton from σ of at least 0.1 px (so that the profile has a
+    slope), each arc's background and shading solved again at each step."""
+    step = 0.05  # px: the profile's slopes by central differences
     for _ in range(_PLACING_STEPS):
+        sigma = max(sigma, 0.1)
         depths = _sample_depths(outline, band.x, band.y)
-        at = band._replace(depths=depths)
-        basis = _blur_basis(at, sigma)[:, -1]
-        coef = _sector_solve(basis, band.values, band.sector, band.sectors, weight)
-        per_pixel = coef[band.sector]
-        prediction = np.einsum("nf,nfc->nc", basis, per_pixel)
-        slope = (_blur_basis(band._replace(depths=depths + step), sigma)[:, -1]
-                 - _blur_basis(band._replace(depths=depths - step), sigma)[:, -1])
-        rate = np.einsum("nf,nfc->nc", slope / (2 * step), per_pixel) / noise
-        residual = ((band.values - prediction) / noise).ravel()
+
+        def model(shift=0.0, blur=sigma, at=depths):
+            return _blur_basis(band._replace(depths=at + shift), blur)[:, -1]
+
+        basis = model()
+        per_pixel = _sector_solve(basis, band.values, band.sector, band.sectors,
+                                  weight)[band.sector]
+        residual = ((band.values - np.einsum("nf,nfc->nc", basis, per_pixel))
+                    / noise).ravel()
+        rates = [np.einsum("nf,nfc->nc", (model(*plus) - model(*minus)) / (2 * step),
+                           per_pixel) / noise
+                 for plus, minus in (((step,), (-step,)),
+                                     ((0.0, sigma + step), (0.0, sigma - step)))]
         geometry = np.concatenate([outline.normal(band.x, band.y),
                                    np.ones((len(band.x), 1))], axis=-1)
-        jacobian = (rate[:, :, None] * geometry[:, None, :]).reshape(-1, 3)
+        jacobian = np.concatenate([rates[0][:, :, None] * geometry[:, None, :],
+                                   rates[1][:, :, None]], axis=-1).reshape(-1, 4)
         weights = np.repeat(weight, len(noise))
         normal = (jacobian * weights[:, None]).T @ jacobian
         rhs = (jacobian * weights[:, None]).T @ residual
         ridge = 1e-9 * np.trace(normal) + 1e-30
-        shift = np.linalg.solve(normal + ridge * np.eye(3), rhs)
-        outline = outline.moved(np.clip(shift, -_SEARCH, _SEARCH))
+        shift = np.clip(np.linalg.solve(normal + ridge * np.eye(4), rhs),
+                        -_SEARCH, _SEARCH)
+        outline = outline.moved(shift[:3])
+        sigma = sigma + shift[3]
     return outline
 
 
