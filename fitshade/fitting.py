@@ -20,6 +20,7 @@ import optimistix as optx
 
 from . import _checks, _level, kept_traces
 from ._custom_types import Array, Scalar, Vector
+from ._fit import censoring
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
 from ._fit.cache import BoundedCache, value_key
@@ -111,6 +112,10 @@ class FitResult(eqx.Module):
       approximation on purpose.
     - `supersample`: the `K` of the `K×K` pixel sampling the fit modelled.
     - `pixels`: how many pixels entered the fit.
+    - `clipped`: how many clipped pixels (a channel at the top code) lie among the
+      pixels the fit may use; they are censored ("at least this bright"): those
+      the fitted material predicts below the clip level are among `pixels`, the
+      rest are not.
     - `steps`, `result`: the solver's step count and its `optimistix.RESULTS`.
     - `identifiable`: whether the image determines `alpha` (a visible highlight with
       signal above the noise and a small standard error).
@@ -144,6 +149,7 @@ class FitResult(eqx.Module):
     adequate: Array
     supersample: Array
     reason: Reason
+    clipped: Array
 
 
 # ----------------------------------------------------------------------- the solve
@@ -189,7 +195,7 @@ def _solve(
         identifiable=a.identifiable, converged=a.reason == Reason.converged,
         noise=a.noise,
         misfit=a.misfit, adequate=a.adequate, supersample=sampling[0],
-        reason=a.reason), level)
+        reason=a.reason, clipped=jnp.zeros((), jnp.int32)), level)
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
@@ -198,21 +204,19 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
     """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
     group in turn, as one stack `(G * size, ...)`: a vmapped solver loop runs until
     its slowest image is done, so small groups waste fewer steps than one vmap over
-    the whole stack."""
-    # Closures keep the scene and the solver unbatched.
-    def solve_one(image, exclude):
-        return _solve(image, exclude, geometry, light0, init_colours, init_alpha,
-                      sampling, colours, model, free, separable, solver, max_steps,
-                      robust,
-                      geometry_check)
+    the whole stack. `init_alpha` is one start for every image, or grouped as the
+    images `(G, size)`, one start each."""
+    each_start = init_alpha is not None and jnp.ndim(init_alpha) == 2
+    starts = init_alpha if each_start else None
 
-    if excludes is None:
-        def solve_group(images):
-            return jax.vmap(lambda image: solve_one(image, None))(images)
-        result = jax.lax.map(solve_group, groups)
-    else:
-        result = jax.lax.map(lambda pair: jax.vmap(solve_one)(*pair),
-                             (groups, excludes))
+    # Closures keep the scene and the solver unbatched.
+    def solve_one(image, exclude, start):
+        return _solve(image, exclude, geometry, light0, init_colours,
+                      start if each_start else init_alpha, sampling, colours, model,
+                      free, separable, solver, max_steps, robust, geometry_check)
+
+    result = jax.lax.map(lambda group: jax.vmap(solve_one)(*group),
+                         (groups, excludes, starts))
     return jax.tree_util.tree_map(
         lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), result)
 
@@ -302,7 +306,7 @@ def _result_template() -> FitResult:
     return FitResult(material=m, stderr=m, light=np.zeros(3), rms=zero, pixels=zero,
                      steps=zero, result=optx.RESULTS.successful, identifiable=zero,
                      converged=zero, noise=zero, misfit=zero, adequate=zero,
-                     supersample=zero, reason=Reason.converged)
+                     supersample=zero, reason=Reason.converged, clipped=zero)
 
 
 def clear_geometry_cache() -> None:
@@ -418,10 +422,69 @@ def fit(
     """
     image = _checks.image_array(image)
     scene.check_image(image)
-    return _fit(image, scene, model, solver=solver, free=free, init=init,
-                exclude=exclude, separable=separable, max_steps=max_steps,
-                response=resolve(supersample, response, image, scene, batched=False),
-                every_row_lit=_every_row_lit(layout), robust=_robust(uncertainty))
+    return _censored(image, scene, model, solver=solver, free=free, init=init,
+                     exclude=exclude, separable=separable, max_steps=max_steps,
+                     response=resolve(supersample, response, image, scene,
+                                      batched=False),
+                     every_row_lit=_every_row_lit(layout), robust=_robust(uncertainty))
+
+
+def _censored(image, scene, model, *, init, exclude, **options) -> FitResult:
+    """`_fit` with the image's clipped pixels censored (`fitshade._fit.censoring`):
+    left out, then those the fit predicts below the clip level put back, until
+    that set stops changing. An image without clipped pixels is one `_fit`."""
+    clipped = _clipped_interior(image, scene, model, exclude, options)
+    if clipped is None:
+        return _fit(image, scene, model, init=init, exclude=exclude, **options)
+    free = options["free"]
+    supersample = options["response"].supersample
+
+    def fit_with(mask, previous):
+        start = init if previous is None else _restart(init, previous.material.alpha)
+        return _fit(image, scene, model, init=start, exclude=mask, **options)
+
+    def predict(result, index):
+        light = np.asarray(result.light) if free.light else None
+        return censoring.predicted(scene, model, supersample, result.material,
+                                   light, index)
+
+    result = censoring.censored_fit(fit_with, predict, clipped,
+                                    None if exclude is None else np.asarray(exclude),
+                                    image.shape[:-1])
+    return eqx.tree_at(lambda r: r.clipped, result,
+                       jnp.asarray(clipped.index.size, jnp.int32))
+
+
+def _clipped_interior(image, scene, model, exclude, options
+                      ) -> censoring.Clipped | None:
+    """The clipped pixels among those `image`'s fit may use, or None where there are
+    none (or `exclude` has the wrong shape: `_fit` says so)."""
+    top = censoring.top_code(image)
+    if top is None:
+        return None
+    if exclude is not None and tuple(np.shape(exclude)) != tuple(image.shape[:-1]):
+        return None
+    clipped = censoring.clipped_pixels(
+        image, top, None if exclude is None else np.asarray(exclude, bool),
+        _interior(scene, model, image.dtype, options))
+    return clipped if clipped.index.size else None
+
+
+def _interior(scene, model, dtype, options) -> np.ndarray:
+    """The flat indices of the pixels a fit of `scene` may use (its geometry's)."""
+    free = options["free"]
+    geometry = _pixels.geometry(
+        scene, model, options["response"].supersample, dtype,
+        free.light or options.get("every_row_lit", False))
+    return np.asarray(geometry.take)[np.asarray(geometry.valid)]
+
+
+def _restart(init: Material | None, alpha) -> Material:
+    """A start at `alpha` that holds `init`'s colours (those of colours held
+    `"fixed"`)."""
+    if init is None:
+        return Material(alpha, 0.0, 0.0, 0.0)
+    return Material(alpha, init.specular, init.diffuse, init.ambient)
 
 
 def _every_row_lit(layout) -> bool:
@@ -542,35 +605,82 @@ def fit_batch(
         raise ValueError(f"pad_to must be a positive whole number, got {pad_to!r}")
     groups, size = _grouping(max(batch, pad_to or 0), len(devices))
     # Padded and grouped where the stack is (NumPy on the host), then moved once.
-    images, excludes = (None if x is None else _pixels.on_device(
-        _in_groups(x, groups, size)) for x in (images, excludes))
+    grouped = _pixels.on_device(_in_groups(images, groups, size))
     if len(devices) > 1:
-        images, excludes = _shard(images, excludes, devices)
-    geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
+        grouped, _ = _shard(grouped, None, devices)
+    geometry = _pixels.geometry(scene, model, supersample, grouped.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     robust = _robust(uncertainty)
     colour_map, static_free = _colour_layout(free, separable, False)
-    arrays = (images, excludes, geometry, light0, colours, init_alpha, sampling,
-              colour_map)
-    # The geometry check stays out of the vmapped program (both branches of its
-    # `cond` would run for every image); the images that may ask it are fitted
-    # one by one below.
-    if kept_traces.enabled() and len(devices) == 1:
-        result = kept_traces.solve(_solve_stack, _result_template(), arrays,
-                                   (model, static_free, separable, solver, max_steps,
-                                    robust, False),
-                                   compiler_options())
-    else:
-        solver_arrays, solver_rest = _split(solver)
-        result = _compiled(_split_solver(_solve_stack))(
-            *arrays, solver_arrays, model, static_free, separable, solver_rest,
-            max_steps, robust, False)
-    result = result if groups * size == batch else _first(result, batch)
+
+    def run(masks, starts) -> FitResult:
+        """The stack's fits with the pixels of `masks` left out (None: none),
+        each started at `starts` (per image; None: `init`'s start)."""
+        masks = None if masks is None else _pixels.on_device(
+            _in_groups(masks, groups, size))
+        alphas = init_alpha if starts is None else _pixels.on_device(
+            _in_groups(starts, groups, size))
+        if len(devices) > 1:
+            if masks is not None:
+                _, masks = _shard(grouped, masks, devices)
+            if starts is not None:
+                alphas, _ = _shard(alphas, None, devices)
+        arrays = (grouped, masks, geometry, light0, colours, alphas, sampling,
+                  colour_map)
+        # The geometry check stays out of the vmapped program (both branches of
+        # its `cond` would run for every image); the images that may ask it are
+        # fitted one by one below.
+        if kept_traces.enabled() and len(devices) == 1:
+            result = kept_traces.solve(_solve_stack, _result_template(), arrays,
+                                       (model, static_free, separable, solver,
+                                        max_steps, robust, False),
+                                       compiler_options())
+        else:
+            solver_arrays, solver_rest = _split(solver)
+            result = _compiled(_split_solver(_solve_stack))(
+                *arrays, solver_arrays, model, static_free, separable, solver_rest,
+                max_steps, robust, False)
+        return result if groups * size == batch else _first(result, batch)
+
+    result = _censored_stack(run, images, excludes, scene, model, geometry,
+                             response, free)
     if not (robust and _geometry_checked(scene)):
         return result
     return _checked_one_by_one(result, scene, model, given, free=free,
                                separable=separable, max_steps=max_steps,
                                response=response)
+
+
+def _censored_stack(run, images, excludes, scene, model, geometry, response,
+                    free) -> FitResult:
+    """`run(masks, starts)` (the stack's fits) with each image's clipped pixels
+    censored, as `_censored` does for one; one `run` where none is clipped."""
+    top = censoring.top_code(images)
+    if top is None:
+        return run(excludes, None)
+    interior = np.asarray(geometry.take)[np.asarray(geometry.valid)]
+    host_excludes = None if excludes is None else np.asarray(excludes, bool)
+    clipped = [censoring.clipped_pixels(
+        images[i], top[i], None if host_excludes is None else host_excludes[i],
+        interior) for i in range(len(top))]
+    counts = np.array([c.index.size for c in clipped], np.int32)
+    if not counts.any():
+        return run(excludes, None)
+
+    def fit_with(masks, previous):
+        starts = None if previous is None else np.asarray(previous.material.alpha)
+        return jax.tree_util.tree_map(np.asarray, run(masks, starts))
+
+    def predict(result, i, index):
+        material = jax.tree_util.tree_map(lambda leaf: leaf[i], result.material)
+        light = np.asarray(result.light[i]) if free.light else None
+        return censoring.predicted(scene, model, response.supersample, material,
+                                   light, index)
+
+    result = censoring.censored_stack(fit_with, predict, clipped, host_excludes,
+                                      images.shape[1:-1])
+    result = eqx.tree_at(lambda r: r.clipped, result, counts)
+    return jax.device_put(result)
 
 
 def _checked_one_by_one(result: FitResult, scene, model, given, **options
@@ -585,9 +695,10 @@ def _checked_one_by_one(result: FitResult, scene, model, given, **options
     images, excludes = given["images"], given["excludes"]
     host = jax.tree_util.tree_map(np.array, result)
     for i in asks:
-        single = _fit(images[i], scene, model, solver=given["solver"],
-                      init=given["init"],
-                      exclude=None if excludes is None else excludes[i], **options)
+        single = _censored(images[i], scene, model, solver=given["solver"],
+                           init=given["init"],
+                           exclude=None if excludes is None else excludes[i],
+                           **options)
         host = jax.tree_util.tree_map(
             lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
     return jax.device_put(host)

@@ -397,12 +397,13 @@ class Pixels(eqx.Module):
 
     target: Float[Array, "3 P"]  # channels first: per-channel sums run along pixels
     weight: Float[Array, " P"]  # 1 for used pixels, 0 for padding and excluded
-    level: Array  # the largest |value| of the usable pixels (clipped ones included)
+    level: Array  # the largest |value| of the usable pixels
 
 
 def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
-    """The interior pixels of `image`, leaving out non-finite, excluded and clipped
-    ones."""
+    """The interior pixels of `image`, leaving out non-finite and excluded ones.
+    (Clipped pixels are the caller's: `fitshade._fit.censoring` decides on the host
+    which of them stay out, through `exclude`.)"""
     flat = image.reshape(-1, 3)
     target = flat[geometry.take].T
     # Per-channel tests are written out: XLA on CPU reduces a short major axis slowly.
@@ -410,16 +411,7 @@ def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
     usable = geometry.valid & jnp.isfinite(r) & jnp.isfinite(g) & jnp.isfinite(b)
     if exclude is not None:
         usable &= ~exclude.reshape(-1)[geometry.take]
-    # Clipping: a channel at exactly 1.0 on several pixels, where 1.0 is the image's
-    # maximum, is an integer file's top code. (Float images brighter than 1 keep all.)
-    at_top = ((r == 1) | (g == 1) | (b == 1)) & usable
     magnitude = jnp.maximum(jnp.maximum(jnp.abs(r), jnp.abs(g)), jnp.abs(b))
-    zero = jnp.zeros((), flat.dtype)
-    # The largest magnitude and the number of pixels at the top, in one pass.
-    level, tops = jax.lax.reduce(
-        (jnp.where(usable, magnitude, 0), at_top.astype(flat.dtype)), (zero, zero),
-        lambda x, y: (jnp.maximum(x[0], y[0]), x[1] + y[1]), (0,))
-    clipped = at_top & (level == 1) & (tops > 1)
-    usable &= ~clipped
+    level = jnp.max(jnp.where(usable, magnitude, 0))
     target = jnp.where(usable, target, 0)
     return Pixels(target, usable.astype(flat.dtype), level)
