@@ -18,14 +18,9 @@ import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from .._vectors import mean_samples
-from ..models import AbstractSpecular
-from ..scene import Scene
-from .pixels import lobe_for, padded_size, scene_samples
+# NumPy alone at import: the command line finds clipped pixels before JAX starts.
 
 CLIP_LEVEL = 1.0  # an integer file's top code, decoded
 MAX_REFITS = 4  # refits after the first fit, at most
@@ -75,12 +70,14 @@ def clipped_pixels(image: np.ndarray, clipped: np.ndarray, exclude: np.ndarray |
     return Clipped(index, np.asarray(image).reshape(-1, 3)[index] == CLIP_LEVEL)
 
 
-def predicted(scene: Scene, model: AbstractSpecular, supersample: int, material,
-              light: np.ndarray | None, index: np.ndarray) -> np.ndarray:
+def predicted(scene, model, supersample: int, material, light: np.ndarray | None,
+              index: np.ndarray) -> np.ndarray:
     """`(n, 3)`: the radiance `material` gives the pixels `index` as the fit models
     them, the mean over `K×K` sub-samples of `ambient + diffuse·max(N·L, 0) +
     specular·lobe` (the fit's own lobe, `pixels.lobe_for`). `light`: a fitted
     directional light's unit vector, or None for the scene's own light."""
+    from .pixels import padded_size, scene_samples
+
     samples = scene_samples(scene, supersample, index)
     count = index.size
     # Padded as the fit pads its pixels, so that a few compiled shapes serve all.
@@ -98,20 +95,29 @@ def predicted(scene: Scene, model: AbstractSpecular, supersample: int, material,
     towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
     colours = np.stack([np.asarray(getattr(material, name), np.float32)
                         for name in ("ambient", "diffuse", "specular")])
-    radiance = _radiance(padded(samples.normal), padded(towards),
+    radiance = _radiance()(padded(samples.normal), padded(towards),
                          padded(samples.view), np.float32(material.alpha), colours,
                          model)
     return np.asarray(radiance, np.float64)[:count]
 
 
-@functools.partial(jax.jit, static_argnums=5)
-def _radiance(normal, light, view, alpha, colours, model):
-    lobe = lobe_for(normal, light.astype(normal.dtype), model,
-                    None if view is None else view)
-    spec = mean_samples(jnp.exp(alpha * lobe.log_cosine))
-    ambient, diffuse, specular = colours
-    return (ambient + diffuse * lobe.cos_light[:, None]
-            + specular * spec[:, None])
+@functools.cache
+def _radiance():
+    """The compiled per-pixel radiance of `predicted` (made at its first use)."""
+    import jax
+    import jax.numpy as jnp
+
+    from .._vectors import mean_samples
+    from .pixels import lobe_for
+
+    def radiance(normal, light, view, alpha, colours, model):
+        lobe = lobe_for(normal, light.astype(normal.dtype), model, view)
+        spec = mean_samples(jnp.exp(alpha * lobe.log_cosine))
+        ambient, diffuse, specular = colours
+        return (ambient + diffuse * lobe.cos_light[:, None]
+                + specular * spec[:, None])
+
+    return jax.jit(radiance, static_argnums=5)
 
 
 def left_out(clipped: Clipped, prediction: np.ndarray) -> np.ndarray:
@@ -182,6 +188,8 @@ def censored_stack(fit_with: Callable, predict: Callable,
 
     **Returns:** per image, its last fit (that of the round its set last changed).
     """
+    import jax
+
     masks = np.zeros((len(clipped), *shape), bool)
     outs = []
     for i, pixels in enumerate(clipped):

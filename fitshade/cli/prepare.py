@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from .. import _level
+from .._fit.censoring import top_code
 from ..detect import (
     DetectionError,
     estimate_light,
@@ -110,7 +111,11 @@ def _prepare(path, args) -> PreparedImage:
     level = _level.factors(image, batched=False)
     if level is not None:
         image = image * level[0]
-    exclude = loaded.clipped.copy()
+    # Clipped pixels that the fit finds itself (a channel at 1.0, the image's top)
+    # it censors; the others (a binned pixel partly clipped, a float image's
+    # `saturation`) are left out.
+    censored = top_code(loaded.linear)
+    exclude = loaded.clipped.copy() if censored is None else loaded.clipped & ~censored
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
     centre = None
@@ -126,7 +131,7 @@ def _prepare(path, args) -> PreparedImage:
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
         exclude |= depth < AUTO_MARGIN
     on_sphere = depth > 1
-    usable = int(np.count_nonzero(on_sphere & ~exclude))
+    usable = int(np.count_nonzero(on_sphere & ~(exclude | loaded.clipped)))
     clipped = int(np.count_nonzero(on_sphere & loaded.clipped))
     if usable < MIN_PIXELS:
         why = f", {clipped} of them clipped" if clipped else ""

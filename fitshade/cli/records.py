@@ -89,6 +89,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
         specular_stderr=vectors(stderr.specular),
         diffuse_stderr=vectors(stderr.diffuse),
         ambient_stderr=vectors(stderr.ambient), pixels=plain(results.pixels, int),
+        clipped=plain(results.clipped, int),
     )
     camera = camera_record(args.fov)
     records = []
@@ -109,7 +110,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             "seconds": round(seconds[k], 3),
             **{name: value[name] for name in (
                 "specular_stderr", "diffuse_stderr", "ambient_stderr", "pixels")},
-            "clipped": image.clipped,
+            "clipped": value["clipped"],
             "light_auto": args.light == "auto",
             "sphere_auto": args.sphere == "auto",
             "camera": dict(camera),
