@@ -370,8 +370,12 @@ def fit(
       41 exponents from 0.5 to 8000, refined by a parabola through the best.
     - `exclude`: optional `(height, width)` boolean mask of pixels to leave out (for
       instance clipped pixels, which a file reader knows best). Pixels on the
-      silhouette's edge and non-finite pixels are always left out, and so are
-      clipped ones: a channel at exactly 1.0, the image's maximum, on several pixels.
+      silhouette's edge and non-finite pixels are always left out. Clipped pixels
+      (a channel at exactly 1.0, the image's maximum, on several pixels) not
+      excluded are censored: they say "at least this bright", so those the fit
+      predicts at or above 1.0 stay out and the rest enter at their value, the
+      fit refitted from its solution until that set stops changing (at most 4
+      refits; `FitResult.clipped` counts them).
     - `separable`: project out the linear colours (default) or hand every parameter
       to the solver.
     - `max_steps`: the solver's step limit.
