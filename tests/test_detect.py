@@ -96,10 +96,17 @@ def test_a_highlight_on_a_black_sphere_is_not_an_outline():
         find_sphere(_decoded(case))
 
 
-def test_a_sphere_partly_outside_is_an_error():
+def test_a_sphere_partly_outside_is_found_from_its_arc_inside():
     case = ds.make_case("cut", size=96, sphere=(80, 48, 30), light=(0, 0, 1),
                         ambient=0.05)
-    with pytest.raises(DetectionError, match="not wholly inside"):
+    found = np.array(find_sphere(_decoded(case)))
+    assert np.all(np.abs(found - case.truth["sphere"]) < 0.5)
+
+
+def test_a_sphere_mostly_outside_is_an_error():
+    case = ds.make_case("cut", size=96, sphere=(118, 48, 30), light=(0, 0, 1),
+                        ambient=0.05)
+    with pytest.raises(DetectionError, match="too little of the sphere lies inside"):
         find_sphere(_decoded(case))
 
 
@@ -305,11 +312,11 @@ def test_pinhole_sphere_from_the_alpha_channel():
     assert np.linalg.norm(np.subtract(found, centre)) < 0.02
 
 
-def test_a_pinhole_sphere_partly_outside_is_an_error():
+def test_a_pinhole_sphere_partly_outside_is_found_from_its_arc_inside():
     fov = 45.0
-    image = _pinhole(fov, _pinhole_centre(fov, (0.95, 0.0)))
-    with pytest.raises(DetectionError, match="not wholly inside"):
-        find_sphere_centre(image, fov)
+    centre = _pinhole_centre(fov, (0.95, 0.0))
+    found = find_sphere_centre(_pinhole(fov, centre), fov)
+    assert np.linalg.norm(np.subtract(found, centre)) < 0.05
 
 
 @pytest.mark.parametrize("fov", [0.0, 180.0, float("nan")])

@@ -8,6 +8,7 @@ from ._cone import outline_circle as outline_circle
 from ._cone import outline_depth as outline_depth
 from ._input import DetectionError as DetectionError
 from .light import estimate_light as estimate_light
+from .mask import sphere_from_mask as sphere_from_mask
 from .sampling import estimate_supersample as estimate_supersample
 from .sphere import find_sphere as find_sphere
 from .sphere_centre import find_sphere_centre as find_sphere_centre

@@ -5,6 +5,8 @@ in its outline as a function of a parameter in [0, 1) that gives points on the
 guessed outline and their outward unit normals in the image.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 _STEP = 0.125
@@ -14,6 +16,15 @@ _RAYS_PER_SECTOR = 8  # rays about 1 px apart, averaged in sectors against noise
 # The level 4.5 px inside a silhouette over that 1.5 px inside: sqrt(3) for a dark
 # rim; far more only for something that fades out smoothly, like a highlight.
 MAX_GROWTH = 4.0
+
+
+class Edges(NamedTuple):
+    """What `edge_points` reads off an outline."""
+
+    points: np.ndarray  # (n, 2) sub-pixel outline points, pixels
+    weights: np.ndarray  # (n,) in (0, 1]: how far each stands out
+    growth: float  # the level 4.5 px inside the edge over that 1.5 px inside
+    arc: float  # degrees of the outline (by its parameter) that gave a point
 
 
 def bilinear(image, x, y):
@@ -46,7 +57,8 @@ def circle_outline(circle):
 def edge_points(signal, sigma, threshold, outline, length):
     """Sub-pixel outline points: where the profile across the edge, averaged over a
     short sector of normals to the guessed outline, falls to the value a
-    half-covered pixel would have.
+    half-covered pixel would have. Sectors whose profile leaves the image (where
+    the frame cuts the sphere) give no point: the frame is not the outline.
 
     The profile is the signal's component along the sector's own colour difference
     from the background, so noise averages out instead of adding up. The level next
@@ -66,8 +78,9 @@ def edge_points(signal, sigma, threshold, outline, length):
 
     **Returns:**
 
-    `(points (n, 2), weights (n,), growth)`, `growth` the median over the
-    visible sectors of the level 4.5 px inside the edge over that 1.5 px inside.
+    `Edges`: the points, their weights, `growth` (the median over the visible
+    sectors of the level 4.5 px inside the edge over that 1.5 px inside) and
+    `arc`, the degrees of outline whose sectors gave a point.
     """
     sectors = max(16, int(length / _RAYS_PER_SECTOR))
     count = sectors * _RAYS_PER_SECTOR
@@ -94,7 +107,7 @@ def edge_points(signal, sigma, threshold, outline, length):
     level = profile - half[:, None]
     start = np.searchsorted(_OFFSETS, -1.5)
     mid_point, mid_normal = outline((np.arange(sectors) + 0.5) / sectors)
-    points, strength = [], []
+    points, strength, sector = [], [], []
     for k in np.flatnonzero(visible):
         row = level[k, start:]
         below = np.flatnonzero(row <= 0)
@@ -107,6 +120,7 @@ def edge_points(signal, sigma, threshold, outline, length):
             continue
         points.append(mid_point[k] + mid_normal[k] * offset)
         strength.append(half[k])
+        sector.append(k)
     # Where the rim fades into the background (near the terminator) the profile
     # model holds least: such points count less, the faintest not at all.
     strength = np.asarray(strength) / max(strength, default=1.0)
@@ -114,4 +128,5 @@ def edge_points(signal, sigma, threshold, outline, length):
     points = np.asarray(points).reshape(-1, 2)[use]
     ratio = levels[visible, -1] / np.maximum(levels[visible, 0], 1e-30)
     growth = float(np.median(ratio)) if ratio.size else 1.0
-    return points, np.minimum(strength[use] / 0.5, 1.0), growth
+    arc = 360.0 * np.unique(np.asarray(sector, int)[use]).size / sectors
+    return Edges(points, np.minimum(strength[use] / 0.5, 1.0), growth, arc)

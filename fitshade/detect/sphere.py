@@ -4,8 +4,9 @@ NumPy only (the CLI runs this before JAX is imported). The background level is r
 off the image's border, the pixels that differ from it form the sphere's mask, a
 robust circle fit (RANSAC, then least squares) finds the outline among the mask's
 boundary points, and sub-pixel edge points along rays from the centre refine it. Only
-the part of the outline that stands out from the background enters the fit, so a
-sphere whose unlit side is as dark as the background is still found from its lit arc;
+the part of the outline that stands out from the background and lies inside the
+image enters the fit: a sphere whose unlit side is as dark as the background is
+found from its lit arc, and one that the frame cuts from its arc inside the image;
 when too little of the outline is visible the answer is an error, not a guess.
 """
 
@@ -26,7 +27,10 @@ from ._edges import MAX_GROWTH, circle_outline, edge_points
 from ._input import DetectionError, check_image
 
 MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
-_EDGE_TOLERANCE = 0.5  # how far (px) the circle may poke out of the image
+# The boundary of the thresholded mask shows less of a faint outline than the
+# sub-pixel edges read along it do: before refining, half of the arc suffices.
+FIRST_ARC_DEGREES = MIN_ARC_DEGREES / 2
+REFINEMENTS = 3
 
 
 def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
@@ -35,20 +39,21 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     **Arguments:**
 
     - `linear`: `(H, W, 3)` linear image of one sphere on a uniform background (any
-      colour; it is estimated from the image's border).
-    - `coverage`: optional `(H, W)` alpha in [0, 1] (an RGBA file's alpha); when it
-      shows a silhouette it is used instead of the colours.
+      colour; it is estimated from the image's border). The frame may cut the
+      sphere: only the outline inside the image is used.
+    - `coverage`: optional `(H, W)` alpha in [0, 1] (an RGBA file's alpha, or a
+      coverage mask); when it shows a silhouette it is used instead of the colours.
 
     **Returns:**
 
     `(cx, cy, r)` as floats. On noiseless anti-aliased images the centre and radius
-    are within a few tenths of a pixel.
+    are within a few tenths of a pixel. The circle may reach outside the image.
 
     **Raises:**
 
     `DetectionError` when the image is too small or uniform, when no round outline
-    stands out from the background, when too little of it is visible to tell, or when
-    the sphere is not wholly inside the image.
+    stands out from the background, or when too little of it is visible (or lies
+    inside the image) to tell.
     """
     image = check_image(linear)
     height, width = image.shape[:2]
@@ -60,25 +65,25 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     for _ in range(3):
         inliers = near_circle(points, circle, INLIER_PX)
         circle = geometric_fit(points[inliers], circle)
-    if arc_degrees(points[inliers], circle) < MIN_ARC_DEGREES:
-        raise DetectionError(
-            "cannot tell the sphere's outline from the background (too little of "
-            "it is visible); give --sphere CX,CY,R"
-        )
-    for _ in range(2):
-        edges, weights, growth = edge_points(
-            s.difference, s.sigma, s.threshold, *circle_outline(circle)
-        )
+    check_arc(arc_degrees(points[inliers], circle), FIRST_ARC_DEGREES,
+              framed_degrees(circle_outline(circle)[0], width, height),
+              "--sphere CX,CY,R")
+    for _ in range(REFINEMENTS):
+        edges = edge_points(s.difference, s.sigma, s.threshold,
+                            *circle_outline(circle))
         # Inside a silhouette the level rises slowly (at most like sqrt(depth));
         # the fading edge of a highlight on a black sphere rises steeply, and has
         # no sharp edge to find.
-        if growth > MAX_GROWTH or len(edges) < 6:
+        if edges.growth > MAX_GROWTH or len(edges.points) < 6:
             raise DetectionError(
                 "cannot tell the sphere's outline from the background (only a "
                 "highlight stands out); give --sphere CX,CY,R"
             )
-        circle = robust_fit(edges, circle, weights)
-    _check_circle(circle, s.mask, width, height)
+        circle = robust_fit(edges.points, circle, edges.weights)
+    check_arc(edges.arc, MIN_ARC_DEGREES,
+              framed_degrees(circle_outline(circle)[0], width, height),
+              "--sphere CX,CY,R")
+    _check_circle(circle, s.mask)
     cx, cy, r = circle
     return float(cx), float(cy), float(r)
 
@@ -96,28 +101,79 @@ class Silhouette(NamedTuple):
 def silhouette(image, coverage) -> Silhouette:
     """The largest region that stands out from the background, and its boundary.
 
+    Where the border is flat in 8-bit (or coarser) codes the noise is also read
+    just outside that region, where a JPEG's ringing lies (the border, far from
+    the sphere, shows none), and the region is found again above that noise.
+
     **Raises:**
 
     `DetectionError` when nothing stands out or the region is only a few pixels.
     """
-    signal, background, sigma = _signal(image, coverage)
+    signal, background, sigma, flat = _signal(image, coverage)
     contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
-    # |noise| of 3 channels has a median of about 1.54 sigma; 6 sigma is never noise.
-    threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
-    if not np.any(contrast > threshold):
-        raise DetectionError("no sphere found (nothing stands out from the background)")
-    mask = _largest_component(contrast > threshold)
+    if sigma > 0 and not flat:
+        # Noise: the region is found on 3x3 means, a third as noisy, so that the
+        # sphere's faint parts join it and its boundary follows the outline.
+        mean = _box_mean(signal - background)
+        mask, _ = _region(np.sqrt(np.sum(mean**2, axis=-1)), sigma / 3)
+        threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
+    else:
+        mask, threshold = _region(contrast, sigma)
+    if flat:
+        around = _dilated(mask, _RING_PX) & ~_dilated(mask, 1)
+        if np.any(around):
+            ringing = float(np.median(contrast[around])) / 1.54
+            if ringing > sigma:
+                sigma = ringing
+                mask, threshold = _region(contrast, sigma)
     points = _boundary_points(mask)
     if len(points) < 8:
         raise DetectionError("no sphere found (the object is only a few pixels)")
     return Silhouette(signal - background, sigma, threshold, mask, points)
 
 
+_RING_PX = 8  # a JPEG block: how far its ringing reaches beyond an edge
+
+
+def _region(contrast, sigma):
+    """`(mask, threshold)`: the largest region of `contrast` above the threshold."""
+    # |noise| of 3 channels has a median of about 1.54 sigma; 6 sigma is never noise.
+    threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
+    if not np.any(contrast > threshold):
+        raise DetectionError("no sphere found (nothing stands out from the background)")
+    return _largest_component(contrast > threshold), threshold
+
+
+def _box_mean(values):
+    """The mean of each pixel's 3x3 neighbourhood (the edge pixels' own values
+    repeated beyond the image)."""
+    padded = np.pad(values, [(1, 1), (1, 1)] + [(0, 0)] * (values.ndim - 2),
+                    mode="edge")
+    height, width = values.shape[:2]
+    total = sum(padded[i:i + height, j:j + width] for i in range(3) for j in range(3))
+    return total / 9
+
+
+def _dilated(mask, steps):
+    """`mask` grown by `steps` pixels (4-neighbour steps)."""
+    grown = mask.copy()
+    for _ in range(steps):
+        step = grown.copy()
+        step[1:] |= grown[:-1]
+        step[:-1] |= grown[1:]
+        step[:, 1:] |= grown[:, :-1]
+        step[:, :-1] |= grown[:, 1:]
+        grown = step
+    return grown
+
+
 # ------------------------------------------------------------------------ helpers
 
 
 def _signal(image, coverage):
-    """`(signal, background, sigma)`: what separates sphere from background.
+    """`(signal, background, sigma, flat)`: what separates sphere from background,
+    and whether the background is flat in 8-bit (or coarser) codes, its noise no
+    more than their step.
 
     The colours, with the background's colour and noise read off the image's border;
     or the alpha channel when it shows a silhouette.
@@ -126,14 +182,67 @@ def _signal(image, coverage):
         alpha = np.clip(np.asarray(coverage, dtype=np.float64), 0, 1)
         # An opaque alpha channel says nothing about the silhouette.
         if alpha.shape == image.shape[:2] and np.any(alpha < 0.5):
-            return alpha[..., None], np.zeros(1), 0.0
+            return alpha[..., None], np.zeros(1), 0.0, False
+    background, noise = _border(image)
+    step = quantisation_step(image, background)
+    return image, background, max(noise, step), 0 < step and noise <= step
+
+
+def background_level(image) -> tuple[np.ndarray, float]:
+    """`(colour (3,), sigma)`: the background's colour and noise, read off the
+    image's border (two pixels deep).
+
+    Medians, so that a sphere which the frame cuts (less than half the border)
+    does not count. The noise is at least the quantisation step of the image's
+    values near the background's level: a flat background in an 8-bit file (a
+    JPEG's, whose ringing spreads around the sphere) has no measurable noise, yet
+    its codes are a step apart.
+    """
+    image = np.asarray(image, dtype=np.float64)
+    background, noise = _border(image)
+    return background, max(noise, quantisation_step(image, background))
+
+
+def _border(image):
+    """The median colour of the image's border and its noise (the median
+    distance from it over 1.54: |noise| of 3 channels has that median)."""
     frame = np.concatenate(
         [image[:2].reshape(-1, 3), image[-2:].reshape(-1, 3),
          image[:, :2].reshape(-1, 3), image[:, -2:].reshape(-1, 3)]
     )
     background = np.median(frame, axis=0)
     border = np.sqrt(np.sum((frame - background) ** 2, axis=-1))
-    return image, background, float(np.median(border)) / 1.54
+    return background, float(np.median(border)) / 1.54
+
+
+# A channel of at most this many distinct values holds 8-bit codes (or fewer
+# bits); finer quantisation is below any noise that matters here, and a
+# continuous image's values near the background (an anti-aliased edge's partial
+# coverage) are not a quantisation.
+_MOST_CODES = 256
+# The step is measured on this many distinct values either side of the
+# background's; the median of their gaps ignores codes that no pixel holds.
+_STEP_NEIGHBOURS = 4
+# A step at most this share of the image's contrast: an image of a few levels
+# (a drawing) has wide gaps that are not its quantisation.
+_MOST_STEP_SHARE = 0.02
+
+
+def quantisation_step(image, level) -> float:
+    """The code step of an 8-bit (or coarser) image `(H, W, 3)` near `level`
+    `(3,)`, in its own (linear) units, the largest over the channels; 0 for an
+    image of finer or continuous values."""
+    steps = [0.0]
+    for channel in range(image.shape[-1]):
+        values = np.unique(image[..., channel])
+        if values.size > _MOST_CODES:
+            continue
+        at = int(np.searchsorted(values, level[channel]))
+        near = values[max(0, at - _STEP_NEIGHBOURS): at + _STEP_NEIGHBOURS + 1]
+        if near.size >= 3:
+            steps.append(float(np.median(np.diff(near))))
+    span = float(np.max(image) - np.min(image))
+    return min(max(steps), _MOST_STEP_SHARE * span)
 
 
 def _largest_component(mask) -> np.ndarray:
@@ -190,16 +299,36 @@ def _boundary_points(mask) -> np.ndarray:
     return np.stack([cols + 0.5, rows + 0.5], axis=-1)
 
 
-def _check_circle(circle, mask, width, height):
+def framed_degrees(outline, width, height) -> float:
+    """How much of an outline (degrees, by its parameter) lies inside the image."""
+    ring, _ = outline((np.arange(360) + 0.5) / 360)
+    inside = ((ring[:, 0] > 0) & (ring[:, 0] < width)
+              & (ring[:, 1] > 0) & (ring[:, 1] < height))
+    return float(np.count_nonzero(inside))
+
+
+def check_arc(visible, least, framed, flag):
+    """A `DetectionError` unless `visible` degrees of the outline (of `framed`
+    inside the image) reach `least`, and `framed` reaches `MIN_ARC_DEGREES`; it
+    says which is short."""
+    if framed < MIN_ARC_DEGREES:
+        raise DetectionError(
+            f"too little of the sphere lies inside the image ({framed:.0f} "
+            f"degrees of its outline, at least {MIN_ARC_DEGREES} needed); "
+            f"give {flag}"
+        )
+    if visible >= least:
+        return
+    raise DetectionError(
+        "cannot tell the sphere's outline from the background (too little of "
+        f"it is visible); give {flag}"
+    )
+
+
+def _check_circle(circle, mask):
     cx, cy, r = circle
     if not np.all(np.isfinite(circle)) or r < MIN_RADIUS:
         raise DetectionError("no sphere found (no round outline of 4 px or more)")
-    tol = _EDGE_TOLERANCE
-    if cx - r < -tol or cy - r < -tol or cx + r > width + tol or cy + r > height + tol:
-        raise DetectionError(
-            f"the sphere (centre {cx:.1f},{cy:.1f}, radius {r:.1f}) is not wholly "
-            f"inside the {width}x{height} image"
-        )
     rows, cols = np.nonzero(mask)
     outside = np.hypot(cols + 0.5 - cx, rows + 0.5 - cy) > r + 2
     if np.count_nonzero(outside) > 0.02 * np.pi * r * r:
@@ -207,4 +336,3 @@ def _check_circle(circle, mask, width, height):
             "no sphere found (the object is not round: much of it lies outside "
             "the best circle)"
         )
-

@@ -8,7 +8,8 @@ for every unit outline ray `d`, a linear equation in `w`. RANSAC over triples of
 the mask's boundary rays finds the outline among them (the unlit side of a sphere
 may be as dark as the background), sub-pixel edge points read across the outline
 refine it by robustly weighted linear least squares, and then `a = w/|w|`,
-`distance = 1/sin β`.
+`distance = 1/sin β`. As for the circle, only the outline that stands out from
+the background and lies inside the image enters: the frame may cut the sphere.
 """
 
 import numpy as np
@@ -17,10 +18,16 @@ from . import _cone
 from ._circle_fit import INLIER_PX, RNG_SEED
 from ._edges import MAX_GROWTH, edge_points
 from ._input import DetectionError, check_image
-from .sphere import MIN_ARC_DEGREES, silhouette
+from .sphere import (
+    FIRST_ARC_DEGREES,
+    MIN_ARC_DEGREES,
+    REFINEMENTS,
+    check_arc,
+    framed_degrees,
+    silhouette,
+)
 
 _RANSAC_DRAWS = 400
-_EDGE_TOLERANCE = 0.5  # how far (px) the outline may poke out of the image
 _MIN_RADIUS_PX = 4.0
 
 
@@ -43,8 +50,8 @@ def find_sphere_centre(linear, fov, *, coverage=None) -> tuple[float, float, flo
 
     **Raises:**
 
-    `DetectionError` when no sphere's outline stands out from the background, too
-    little of it is visible, or the sphere is not wholly inside the image.
+    `DetectionError` when no sphere's outline stands out from the background, or
+    too little of it is visible (or lies inside the image).
     """
     image = check_image(linear)
     height, width = image.shape[:2]
@@ -57,22 +64,20 @@ def find_sphere_centre(linear, fov, *, coverage=None) -> tuple[float, float, flo
     for _ in range(3):
         inliers = _pixel_residual(boundary, w, f) < INLIER_PX
         w = _linear_fit(boundary[inliers])
-    if _arc_degrees(boundary[inliers], w) < MIN_ARC_DEGREES:
-        raise DetectionError(
-            "cannot tell the sphere's outline from the background (too little of "
-            "it is visible); give --sphere-centre X,Y,Z"
-        )
-    for _ in range(3):
-        edges, weights, growth = edge_points(
-            s.difference, s.sigma, s.threshold, *_cone.outline(w, width, height, f)
-        )
-        if growth > MAX_GROWTH or len(edges) < 6:
+    flag = "--sphere-centre X,Y,Z"
+    check_arc(_arc_degrees(boundary[inliers], w), FIRST_ARC_DEGREES,
+              _framed(w, width, height, f), flag)
+    for _ in range(REFINEMENTS):
+        edges = edge_points(s.difference, s.sigma, s.threshold,
+                            *_cone.outline(w, width, height, f))
+        if edges.growth > MAX_GROWTH or len(edges.points) < 6:
             raise DetectionError(
                 "cannot tell the sphere's outline from the background (only a "
-                "highlight stands out); give --sphere-centre X,Y,Z"
+                f"highlight stands out); give {flag}"
             )
-        w = _robust_fit(_cone.rays(edges[:, 0], edges[:, 1], width, height, f),
-                        weights, f)
+        w = _robust_fit(_cone.rays(edges.points[:, 0], edges.points[:, 1], width,
+                                   height, f), edges.weights, f)
+    check_arc(edges.arc, MIN_ARC_DEGREES, _framed(w, width, height, f), flag)
     _check_outline(w, width, height, f)
     return tuple(float(c) for c in _cone.centre_of(w))
 
@@ -145,17 +150,18 @@ def _arc_degrees(d, w) -> float:
     return 10.0 * np.count_nonzero(counts >= max(2, 0.2 * expected))
 
 
+def _framed(w, width, height, f) -> float:
+    """Degrees of the outline of cone `w` inside the image (none for a cone that
+    is not in front of the camera)."""
+    if not (np.all(np.isfinite(w)) and _plausible(w)):
+        return 0.0
+    return framed_degrees(_cone.outline(w, width, height, f)[0], width, height)
+
+
 def _check_outline(w, width, height, f):
     if not (np.all(np.isfinite(w)) and _plausible(w)):
         raise DetectionError("no sphere found (no round outline in front of the "
                              "camera)")
-    points, length = _cone.outline(w, width, height, f)
+    _, length = _cone.outline(w, width, height, f)
     if length < 2 * np.pi * _MIN_RADIUS_PX:
         raise DetectionError("no sphere found (no round outline of 4 px or more)")
-    ring, _ = points((np.arange(360) + 0.5) / 360)
-    tol = _EDGE_TOLERANCE
-    if (ring.min() < -tol or ring[:, 0].max() > width + tol
-            or ring[:, 1].max() > height + tol):
-        raise DetectionError(
-            f"the sphere's outline is not wholly inside the {width}x{height} image"
-        )
