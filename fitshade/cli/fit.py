@@ -37,7 +37,7 @@ from .interrupts import interruptible, signals_held
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
-from .prepare import PreparedImage, prepare_image
+from .prepare import PreparedImage, prepare_image, read_mask
 from .progress import Progress
 from .records import fit_record, fit_records, fitted, summary
 
@@ -128,7 +128,11 @@ def fit_command(args) -> int:
     if args.output is not None:
         check_output(args.output, "-o")
         listed = [args.files_from] if args.files_from not in (None, "-") else []
+        listed += [args.mask] if args.mask is not None else []
         check_not_an_input(args.output, [*paths, *listed], "-o")
+    # One mask for every image: read once, before any image.
+    args.mask_pixels = (None if args.mask is None
+                        else read_mask(args.mask, args.max_pixels))
     run = _Run(args, len(paths))
     interrupted = None
     with interruptible():

@@ -174,7 +174,12 @@ PNG's sRGB or gAMA chunk decides (gAMA 1.0 means linear, no chunk means sRGB);
 OpenEXR and float TIFF are linear, other integer files sRGB. An alpha channel
 is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped at
 the top code value (any channel) and pixels on the sphere's outline do not either.
-The sphere must lie wholly inside the image, on a uniform background.
+The sphere stands on a uniform background; the image's frame may cut it (its
+pixels inside the image are fitted, and --sphere auto reads the outline inside
+the image), as long as a tenth of it lies inside. --mask FILE gives the sphere's
+pixels (non-zero; any bit depth, grey or colour, the images' size): only they
+are fitted (less the mask's own edge), and --sphere auto fits the outline to the
+mask's (with --fov, the sphere's centre), not to the image.
 
 """ + _PINHOLE + """
 
@@ -390,6 +395,10 @@ def build_parser(bench=False):
             help="outline centre and radius in pixels; or auto (default): found "
             "from the silhouette (with --fov: the sphere's eye-space centre, found "
             "from its outline)")
+    fit.add("--mask", metavar="FILE",
+            help="a coverage mask the size of the images, non-zero on the sphere: "
+            "only its pixels are fitted, and --sphere auto takes the outline from "
+            "it")
     fit.add("--fov", type=arguments.fov, default=None, metavar="DEG",
             help="the images are a pinhole camera's of this horizontal field of "
             "view, degrees from 0.5 to 179 (default: the orthographic camera)")

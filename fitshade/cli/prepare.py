@@ -20,7 +20,9 @@ from ..detect import (
     find_sphere_centre,
     outline_circle,
     outline_depth,
+    sphere_from_mask,
 )
+from ..detect.sphere import background_level
 from ..disc import centre_distance
 from ..images import ImageError, LoadedImage, read_image
 from ..images.native_output import OUTPUT_LOCK
@@ -31,6 +33,7 @@ from .reduce import binned_sampling, reduced
 
 MIN_RADIUS = 3.0
 MIN_PIXELS = 20  # usable sphere pixels a fit needs
+MIN_INSIDE_SHARE = 0.1  # of the sphere's area that must lie inside the image
 AUTO_MARGIN = 1.5  # px left out inside a detected outline, for its uncertainty
 _OTHER_SPHERE_GAP = 2.0  # px beyond a found outline where another object starts
 _MAX_SPHERES = 16  # counted at most, for the note about them
@@ -97,12 +100,18 @@ def _prepare(path, args) -> PreparedImage:
         raise Failure(path, "image is all black")
     if np.all(loaded.clipped):
         raise Failure(path, "image is all white (every pixel is saturated)")
+    mask = getattr(args, "mask_pixels", None)
+    if mask is not None and mask.shape != (height, width):
+        raise Failure(path, f"the image is {width}x{height} but --mask "
+                      f"{args.mask} is {mask.shape[1]}x{mask.shape[0]}")
     if args.fov is None and args.sphere != "auto":
         _check_inside(path, args.sphere, width, height)
     # The pinhole camera's geometry is fitted at the file's own pixels.
     requested = 1 if args.fov is not None else getattr(args, "bin", 1)
     loaded, factor = reduced(loaded, args.sphere, requested)
     height, width = loaded.shape
+    if mask is not None and factor > 1:
+        mask = binned_mask(mask, factor)
     image = loaded.linear
     notes: list[str] = []  # said on stderr when the image's record comes out
     # The detectors see the image at a standard level (as the fit does): an
@@ -113,15 +122,22 @@ def _prepare(path, args) -> PreparedImage:
     exclude = loaded.clipped.copy()
     if loaded.coverage is not None:
         exclude |= loaded.coverage < 1
+    if mask is not None:
+        # The mask's own edge pixels may be partly background.
+        exclude |= ~eroded(mask)
     centre = None
     if args.fov is not None:
-        centre, sphere, depth = _pinhole_sphere(path, image, loaded, args)
+        centre, sphere, depth = _pinhole_sphere(path, image, loaded, args, mask)
+    elif args.sphere == "auto" and mask is not None:
+        sphere = _mask_sphere(path, mask, None)
     elif args.sphere == "auto":
         sphere = locate_sphere(path, image, loaded.coverage, factor, notes)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
         depth = sphere[2] - _centre_distance(height, width, tuple(sphere))
+        _check_share(path, np.count_nonzero(depth > 0), sphere[2], width, height,
+                     factor)
     if args.sphere == "auto":
         # The detected outline is good to a few tenths of a pixel; stay clear of it.
         exclude |= depth < AUTO_MARGIN
@@ -196,12 +212,14 @@ def _centre_distance(height, width, sphere) -> np.ndarray:
     return distance
 
 
-def _pinhole_sphere(path, image, loaded, args):
-    """`(centre, bounding circle, depth)` of the pinhole camera's sphere: given or
-    found, its outline wholly inside the image; `depth` (H, W) is how far (px)
-    each pixel centre lies inside the outline."""
+def _pinhole_sphere(path, image, loaded, args, mask=None):
+    """`(centre, bounding circle, depth)` of the pinhole camera's sphere: given,
+    found in the image or from `mask`, with enough of it inside the image;
+    `depth` (H, W) is how far (px) each pixel centre lies inside the outline."""
     height, width = loaded.shape
-    if args.sphere == "auto":
+    if args.sphere == "auto" and mask is not None:
+        centre = _mask_sphere(path, mask, args.fov)
+    elif args.sphere == "auto":
         try:
             centre = find_sphere_centre(image, args.fov, coverage=loaded.coverage)
         except DetectionError as exc:
@@ -209,14 +227,65 @@ def _pinhole_sphere(path, image, loaded, args):
     else:
         centre = tuple(args.sphere_centre)
     depth = outline_depth(height, width, args.fov, centre)
-    border = max(depth[[0, -1]].max(), depth[:, [0, -1]].max())
     if not np.any(depth > 0):
         raise Failure(path, f"--sphere-centre {fmt(centre, 3)} lies outside the "
                       f"{width}x{height} image (fov {args.fov:g} deg)")
-    if border > 0:  # the outline passes within half a pixel of the image's edge
-        raise Failure(path, f"the sphere at {fmt(centre, 3)} reaches outside the "
-                      f"{width}x{height} image (fov {args.fov:g} deg)")
-    return centre, outline_circle(height, width, args.fov, centre), depth
+    circle = outline_circle(height, width, args.fov, centre)
+    _check_share(path, np.count_nonzero(depth > 0), circle[2], width, height)
+    return centre, circle, depth
+
+
+def _check_share(path, inside, radius, width, height, factor=1):
+    """A `Failure` when less than `MIN_INSIDE_SHARE` of a sphere of `radius` px
+    (its outline's bounding circle for the pinhole camera) lies inside the image:
+    `inside` of its pixels do."""
+    share = inside / (math.pi * radius * radius)
+    if share < MIN_INSIDE_SHARE:
+        raise Failure(path, f"too little of the sphere lies inside the "
+                      f"{width * factor}x{height * factor} image ({100 * share:.0f} % "
+                      f"of it; at least {100 * MIN_INSIDE_SHARE:.0f} % needed)")
+
+
+def _mask_sphere(path, mask, fov):
+    """The sphere of `--mask`: its circle, or with `fov` its eye-space centre."""
+    try:
+        return sphere_from_mask(mask, fov=fov)
+    except DetectionError as exc:
+        raise Failure(path, f"--mask: {exc}") from None
+
+
+def read_mask(path, max_pixels) -> np.ndarray:
+    """The `--mask` file as an `(H, W)` bool array: true where any channel is
+    non-zero (any bit depth, grey or colour).
+
+    **Raises:**
+
+    `Failure` naming `--mask` for a file that cannot be read.
+    """
+    try:
+        loaded = read_image(path, "linear", max_pixels=max_pixels)
+    except ImageError as exc:
+        raise Failure("--mask", str(exc)) from None
+    return np.any(loaded.linear > 0, axis=-1)
+
+
+def binned_mask(mask, k) -> np.ndarray:
+    """The mask of the image binned by `k` (`reduce.bin_image`): a binned pixel is
+    on the sphere where all of its pixels are."""
+    height, width = (side // k for side in mask.shape)
+    blocks = mask[:height * k, :width * k].reshape(height, k, width, k)
+    return blocks.all(axis=(1, 3))
+
+
+def eroded(mask) -> np.ndarray:
+    """`mask` less its pixels next to (4-neighbours) a pixel outside it; the
+    image's frame is not outside."""
+    inner = mask.copy()
+    inner[1:] &= mask[:-1]
+    inner[:-1] &= mask[1:]
+    inner[:, 1:] &= mask[:, :-1]
+    inner[:, :-1] &= mask[:, 1:]
+    return inner
 
 
 def _towards(path, position, centre) -> tuple:
@@ -263,10 +332,7 @@ def count_other_spheres(image, coverage, sphere) -> int:
     """
     height, width = image.shape[:2]
     image = np.asarray(image, dtype=np.float64)
-    frame = np.concatenate([image[:2].reshape(-1, 3), image[-2:].reshape(-1, 3),
-                            image[:, :2].reshape(-1, 3), image[:, -2:].reshape(-1, 3)])
-    background = np.median(frame, axis=0)
-    sigma = float(np.median(np.linalg.norm(frame - background, axis=-1))) / 1.54
+    background, sigma = background_level(image)
     silhouette = coverage is not None and np.any(coverage < 0.5)
     found = 0
     while found < _MAX_SPHERES - 1:
@@ -297,8 +363,4 @@ def _check_inside(path, sphere, width, height):
                       f"{MIN_RADIUS:g} px)")
     if cx + r <= 0 or cy + r <= 0 or cx - r >= width or cy - r >= height:
         raise Failure(path, f"--sphere {fmt(sphere, 1)} lies outside the "
-                      f"{width}x{height} image")
-    tol = 0.5
-    if cx - r < -tol or cy - r < -tol or cx + r > width + tol or cy + r > height + tol:
-        raise Failure(path, f"--sphere {fmt(sphere, 1)} reaches outside the "
                       f"{width}x{height} image")

@@ -56,8 +56,22 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     inside the image) to tell.
     """
     image = check_image(linear)
-    height, width = image.shape[:2]
-    s = silhouette(image, coverage)
+    return first_found(lambda s: _circle(s, *image.shape[:2]),
+                       silhouettes(image, coverage))
+
+
+def first_found(find, attempts):
+    """`find` of the first of `attempts` where it raises no `DetectionError`; the
+    last one's error where it does for all."""
+    for attempt in attempts:
+        try:
+            return find(attempt)
+        except DetectionError as exc:
+            error = exc
+    raise error
+
+
+def _circle(s, height, width):
     points = s.points
     circle = ransac_circle(points, max(width, height))
     if circle is None:
@@ -98,8 +112,10 @@ class Silhouette(NamedTuple):
     points: np.ndarray  # (N, 2) its boundary pixels' centres
 
 
-def silhouette(image, coverage) -> Silhouette:
-    """The largest region that stands out from the background, and its boundary.
+def silhouette(image, coverage, smoothed=False) -> Silhouette:
+    """The largest region that stands out from the background, and its boundary;
+    with `smoothed`, the region is found on 3x3 means, a third as noisy (for a
+    noisy image, so that the sphere's faint parts join it).
 
     Where the border is flat in 8-bit (or coarser) codes the noise is also read
     just outside that region, where a JPEG's ringing lies (the border, far from
@@ -111,14 +127,10 @@ def silhouette(image, coverage) -> Silhouette:
     """
     signal, background, sigma, flat = _signal(image, coverage)
     contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
-    if sigma > 0 and not flat:
-        # Noise: the region is found on 3x3 means, a third as noisy, so that the
-        # sphere's faint parts join it and its boundary follows the outline.
-        mean = _box_mean(signal - background)
-        mask, _ = _region(np.sqrt(np.sum(mean**2, axis=-1)), sigma / 3)
-        threshold = max(6 * sigma, 1e-3 * float(contrast.max()), 1e-7)
-    else:
-        mask, threshold = _region(contrast, sigma)
+    mask, threshold = _region(contrast, sigma)
+    if smoothed:
+        mean = np.sqrt(np.sum(_box_mean(signal - background) ** 2, axis=-1))
+        mask, _ = _region(mean, sigma / 3)
     if flat:
         around = _dilated(mask, _RING_PX) & ~_dilated(mask, 1)
         if np.any(around):
@@ -130,6 +142,16 @@ def silhouette(image, coverage) -> Silhouette:
     if len(points) < 8:
         raise DetectionError("no sphere found (the object is only a few pixels)")
     return Silhouette(signal - background, sigma, threshold, mask, points)
+
+
+def silhouettes(image, coverage):
+    """The silhouettes to try an outline on, in turn: `silhouette`'s, and for an
+    image with noise (a faint outline's boundary is ragged in it) the one found
+    on 3x3 means."""
+    first = silhouette(image, coverage)
+    yield first
+    if first.sigma > 0 and first.difference.shape[-1] == 3:
+        yield silhouette(image, coverage, smoothed=True)
 
 
 _RING_PX = 8  # a JPEG block: how far its ringing reaches beyond an edge

@@ -23,8 +23,9 @@ from .sphere import (
     MIN_ARC_DEGREES,
     REFINEMENTS,
     check_arc,
+    first_found,
     framed_degrees,
-    silhouette,
+    silhouettes,
 )
 
 _RANSAC_DRAWS = 400
@@ -56,7 +57,11 @@ def find_sphere_centre(linear, fov, *, coverage=None) -> tuple[float, float, flo
     image = check_image(linear)
     height, width = image.shape[:2]
     f = _cone.focal_length(width, _cone.check_fov(fov))
-    s = silhouette(image, coverage)
+    return first_found(lambda s: _centre(s, height, width, f),
+                       silhouettes(image, coverage))
+
+
+def _centre(s, height, width, f):
     boundary = _cone.rays(s.points[:, 0], s.points[:, 1], width, height, f)
     w = _ransac_cone(boundary, f)
     if w is None:
