@@ -325,7 +325,7 @@ def test_bad_file_is_one_line_exit_2(bad_folder, name, capsys):
 
 @pytest.mark.parametrize(
     "sphere, words",
-    [("30,16,10", "reaches outside"), ("100,100,5", "lies outside"),
+    [("40,16,10", "too little of the sphere"), ("100,100,5", "lies outside"),
      ("16,16,-4", "radius must be > 0"), ("16,16,1", "too small")],
 )
 def test_bad_given_sphere(bad_folder, sphere, words, capsys):

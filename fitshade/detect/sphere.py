@@ -97,7 +97,7 @@ def _circle(s, height, width):
     check_arc(edges.arc, MIN_ARC_DEGREES,
               framed_degrees(circle_outline(circle)[0], width, height),
               "--sphere CX,CY,R")
-    _check_circle(circle, s.mask)
+    _check_circle(circle, s.mask, s.fringe)
     cx, cy, r = circle
     return float(cx), float(cy), float(r)
 
@@ -110,6 +110,9 @@ class Silhouette(NamedTuple):
     threshold: float  # the contrast that counts as the sphere
     mask: np.ndarray  # (H, W) the largest connected region above it
     points: np.ndarray  # (N, 2) its boundary pixels' centres
+    # How far (px) beyond the outline the region may reach: a JPEG's ringing
+    # joins it up to a block away.
+    fringe: float = 2.0
 
 
 def silhouette(image, coverage, smoothed=False) -> Silhouette:
@@ -128,6 +131,7 @@ def silhouette(image, coverage, smoothed=False) -> Silhouette:
     signal, background, sigma, flat = _signal(image, coverage)
     contrast = np.sqrt(np.sum((signal - background) ** 2, axis=-1))
     mask, threshold = _region(contrast, sigma)
+    fringe = 2.0
     if smoothed:
         mean = np.sqrt(np.sum(_box_mean(signal - background) ** 2, axis=-1))
         mask, _ = _region(mean, sigma / 3)
@@ -136,12 +140,12 @@ def silhouette(image, coverage, smoothed=False) -> Silhouette:
         if np.any(around):
             ringing = float(np.median(contrast[around])) / 1.54
             if ringing > sigma:
-                sigma = ringing
+                sigma, fringe = ringing, float(_RING_PX)
                 mask, threshold = _region(contrast, sigma)
     points = _boundary_points(mask)
     if len(points) < 8:
         raise DetectionError("no sphere found (the object is only a few pixels)")
-    return Silhouette(signal - background, sigma, threshold, mask, points)
+    return Silhouette(signal - background, sigma, threshold, mask, points, fringe)
 
 
 def silhouettes(image, coverage):
@@ -347,12 +351,12 @@ def check_arc(visible, least, framed, flag):
     )
 
 
-def _check_circle(circle, mask):
+def _check_circle(circle, mask, fringe):
     cx, cy, r = circle
     if not np.all(np.isfinite(circle)) or r < MIN_RADIUS:
         raise DetectionError("no sphere found (no round outline of 4 px or more)")
     rows, cols = np.nonzero(mask)
-    outside = np.hypot(cols + 0.5 - cx, rows + 0.5 - cy) > r + 2
+    outside = np.hypot(cols + 0.5 - cx, rows + 0.5 - cy) > r + fringe
     if np.count_nonzero(outside) > 0.02 * np.pi * r * r:
         raise DetectionError(
             "no sphere found (the object is not round: much of it lies outside "
