@@ -22,6 +22,18 @@ def sphere_from_mask(mask, fov=None):
     - `fov`: the pinhole camera's horizontal field of view in degrees; `None`:
       orthographic.
 
+    A fit on the mask's pixels alone, as `fitshade fit --mask` does it (its edge
+    left out, as it may be partly background):
+
+    ```python
+    circle = fs.detect.sphere_from_mask(mask)
+    scene = fs.Scene(width, height, fs.Sphere(*circle), light=fs.Directional(light))
+    inner = mask.copy()  # less the pixels next to one outside the mask
+    inner[1:] &= mask[:-1]; inner[:-1] &= mask[1:]
+    inner[:, 1:] &= mask[:, :-1]; inner[:, :-1] &= mask[:, 1:]
+    result = fs.fit(image, scene, fs.Phong(), exclude=~inner)
+    ```
+
     **Raises:**
 
     `DetectionError` when the mask is empty, covers the whole image, or holds no
