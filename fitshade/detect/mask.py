@@ -26,7 +26,9 @@ def sphere_from_mask(mask, fov=None):
     left out, as it may be partly background):
 
     ```python
-    circle = fs.detect.sphere_from_mask(mask)
+    from fitshade.detect import sphere_from_mask
+
+    circle = sphere_from_mask(mask)
     scene = fs.Scene(width, height, fs.Sphere(*circle), light=fs.Directional(light))
     inner = mask.copy()  # less the pixels next to one outside the mask
     inner[1:] &= mask[:-1]; inner[:-1] &= mask[1:]
