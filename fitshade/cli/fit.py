@@ -15,13 +15,14 @@ exactly this run's records.
 """
 
 import concurrent.futures
+import itertools
 import json
 import os
 import sys
 import time
 
 from ..images.native_output import OUTPUT_LOCK, native_output_discarded
-from . import progress
+from . import light_list, progress
 from .errors import (
     EXIT_BROKEN_PIPE,
     EXIT_OK,
@@ -50,8 +51,9 @@ CHUNK_BYTES = 2**27
 class _Run:
     """One `fit` command's state: the records so far, the failures, the output."""
 
-    def __init__(self, args, total: int):
+    def __init__(self, args, total: int, lights=None):
         self.args = args
+        self.lights = lights  # an `ImageLight` per input, or None
         self.stdout = Stdout()
         # The bar is cleared for a record only where the record goes to its terminal.
         self.shares_terminal = _is_terminal(sys.stdout)
@@ -125,11 +127,12 @@ def _is_terminal(stream) -> bool:
 
 def fit_command(args) -> int:
     paths = image_paths(args.images, args.files_from)
+    lights = light_list.image_lights(args, len(paths))
     if args.output is not None:
         check_output(args.output, "-o")
         listed = [args.files_from] if args.files_from not in (None, "-") else []
         check_not_an_input(args.output, [*paths, *listed], "-o")
-    run = _Run(args, len(paths))
+    run = _Run(args, len(paths), lights)
     interrupted = None
     with interruptible():
         try:
@@ -158,15 +161,16 @@ def fit_command(args) -> int:
 
 
 def batchable(args) -> bool:
-    """Whether images of one size share a scene (sphere and light given, one
-    model and set of free colours)."""
+    """Whether images of one size share a scene (sphere and light given, the
+    same light for all, one model and set of free colours)."""
     return (args.sphere != "auto" and args.light != "auto"
+            and not light_list.given(args)
             and "auto" not in (args.model, args.free))
 
 
-def _prepare(path, args) -> PreparedImage:
+def _prepare(path, light, args) -> PreparedImage:
     try:
-        return prepare_image(path, args)
+        return prepare_image(path, args, light)
     except Failure:
         # Only a folder without images stays in the list; asked only on failure,
         # as a stat per image costs a small image a few percent of its time.
@@ -186,7 +190,9 @@ def _fit_all(run, paths) -> None:
     chunk: list = []  # (path, PreparedImage or Failure), in input order
     images = nbytes = 0  # the chunk's prepared images and their bytes
     running = None  # the chunk whose fits were dispatched and not yet emitted
-    with Prepared(paths, lambda path: _prepare(path, run.args)) as prepared:
+    lights = run.lights or itertools.repeat(None)
+    with Prepared(zip(paths, lights),
+                  lambda entry: _prepare(*entry, run.args)) as prepared:
         for path, item in prepared:
             chunk.append((path, item))
             if isinstance(item, PreparedImage):
@@ -329,10 +335,11 @@ def _start(group, args, context):
         if prepared.factor > 1:
             from .reduce import fit_binned
 
-            return fit_binned(prepared, scene, context["model"], **options)
+            return fit_binned(prepared, scene, context["model"],
+                              layout=_layout(args), **options)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude, supersample=args.supersample,
-                      **options)
+                      layout=_layout(args), **options)
     images = np.stack([p.loaded.linear for p in group])
     # Every chunk of this size of image is padded to the most a chunk holds, so
     # that one compiled program serves them all (a short last chunk, or a second
@@ -343,6 +350,13 @@ def _start(group, args, context):
                         response=_scene_sampling(images, scene, group[0].fit_sphere,
                                                  args, context),
                         pad_to=capacity, **options)
+
+
+def _layout(args) -> str:
+    """`fit`'s layout: with a light per image, every pixel of the sphere is a row
+    whatever the light, so that the images' fits share one compiled program (the
+    light's lobe enters it as values); else the rows the light reaches."""
+    return "sphere" if light_list.given(args) else "lit"
 
 
 def _scene_sampling(images, scene, sphere, args, context):
@@ -379,6 +393,7 @@ def _records(group, pending, args, started) -> list[dict]:
     for prepared, record in zip(group, records):
         _note_binning(prepared, record)
         _note_mismatch(prepared, record)
+        _note_intensity(prepared, record)
     return records
 
 
@@ -389,6 +404,13 @@ def _note_binning(prepared, record) -> dict:
         from .reduce import describe_binning
 
         record.update(describe_binning(prepared, record))
+    return record
+
+
+def _note_intensity(prepared, record) -> dict:
+    """The light intensity the image was divided by (`--light-intensities`)."""
+    if prepared.intensity is not None:
+        record["light_intensity"] = [float(v) for v in prepared.intensity]
     return record
 
 
@@ -424,8 +446,8 @@ def _selected(prepared, scene, args, context) -> dict:
                        max_steps=args.max_steps, supersample=supersample,
                        response=response, refit=False)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = _note_mismatch(prepared, _note_binning(
-        prepared, fit_record(prepared, selection.fit, args, seconds)))
+    record = _note_intensity(prepared, _note_mismatch(prepared, _note_binning(
+        prepared, fit_record(prepared, selection.fit, args, seconds))))
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

@@ -13,7 +13,7 @@ import sys
 
 from .. import __version__
 from ..solvers import SOLVER_NAMES
-from . import arguments
+from . import arguments, light_list
 from .errors import ExitRequest, Failure
 from .records import fmt
 from .render import (
@@ -43,9 +43,10 @@ class Parser(argparse.ArgumentParser):
         self.options: set[str] = {"-h", "--help"}
         self.value_options: set[str] = set()
 
-    def add(self, *names, **kwargs):
-        """`add_argument`, remembering the option names."""
-        action = self.add_argument(*names, **kwargs)
+    def add(self, *names, group=None, **kwargs):
+        """`add_argument` (to `group`, one of this parser's argument groups, when
+        given), remembering the option names."""
+        action = (self if group is None else group).add_argument(*names, **kwargs)
         self.options.update(action.option_strings)
         if action.option_strings and action.nargs is None and kwargs.get(
             "action"
@@ -215,6 +216,20 @@ exit status: 0 every fit converged; 3 a fit ran but did not converge or alpha is
 not identifiable (no highlight visible); 2 bad usage or a bad file (reported on
 stderr; the other files are still fitted).
 
+light files (--lights, --light-positions, --light-intensities): one entry a line,
+the i-th for the i-th image in input order (after folders, sorted by name, and
+--files-from are expanded); numbers separated by spaces or commas; blank lines
+and # comments skipped, and a first line holding only the number of entries
+after it. A file that does not hold one entry per image is refused before
+anything is fitted. For example, lights.txt for shots/a.png, shots/b.png:
+  2
+  # x y z towards each light (any length)
+  0.40, 0.48, 0.78
+  -0.13 0.43 0.89
+and fitshade fit shots/ --sphere 245,145,108 --lights lights.txt. Each record's
+light is its image's (unit); with --light-intensities, light_intensity [r,g,b]
+is the intensity its image was divided by.
+
 examples:
   fitshade fit ball.png
   fitshade fit shots/*.png --json > fits.jsonl
@@ -224,6 +239,7 @@ examples:
   fitshade fit render.exr --solver dogleg -o results.jsonl
   fitshade fit photo.png --fov 40 --light-position 3,4,2
   fitshade fit photo.png --fov 40 --sphere-centre 0.8,-0.5,-7 --light -0.3,0.4,1
+  fitshade fit set/ --sphere 245,145,108 --lights lights.txt --json
 """
 
 _RENDER_DESCRIPTION = """\
@@ -378,14 +394,27 @@ def build_parser(bench=False):
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "
             "specular and ambient free or zero, as the image supports, by BIC")
+    # One source of light: a direction, a point, or one of either per image.
+    lighting = fit.add_mutually_exclusive_group()
     fit.add("--light", type=arguments.light, default=None, metavar="X,Y,Z|auto",
+            group=lighting,
             help="direction towards the light, held fixed; or auto (default): "
             "estimated from the highlight or the shading, then fitted with the rest "
             "(a directional light, with --fov too)")
     fit.add("--light-position", type=arguments.position, default=None,
-            metavar="X,Y,Z",
+            metavar="X,Y,Z", group=lighting,
             help="a point light instead, held fixed (no falloff), sphere radii: "
             "relative to the sphere's centre, or with --fov to the camera")
+    fit.add("--lights", metavar="FILE", group=lighting,
+            help="a light direction per image, held fixed: one x y z a line, the "
+            "i-th for the i-th image in input order (see 'light files' below)")
+    fit.add("--light-positions", metavar="FILE", group=lighting,
+            help="a point light per image, held fixed: one position x y z a line, "
+            "as --light-position gives it")
+    fit.add("--light-intensities", metavar="FILE",
+            help="each image's light intensity, r g b (or one grey value) a line: "
+            "the image is divided by it, so that the colours are per unit light "
+            "and compare across images; with --lights, --light-positions or alone")
     fit.add("--sphere", type=arguments.sphere, default=None, metavar="CX,CY,R|auto",
             help="outline centre and radius in pixels; or auto (default): found "
             "from the silhouette (with --fov: the sphere's eye-space centre, found "
@@ -474,7 +503,8 @@ def check_scene_options(args) -> None:
     if args.command == "render" and args.fov is not None and args.sphere_centre is None:
         args.sphere_centre = default_centre(*args.size, args.fov)
     _check_light_outside(args)
-    if args.light is None and args.light_position is None:
+    if args.light is None and args.light_position is None and not light_list.given(
+            args):
         args.light = "auto" if args.command == "fit" else _RENDER_LIGHT
     if args.command == "fit" and args.sphere is None and args.sphere_centre is None:
         args.sphere = "auto"

@@ -26,6 +26,7 @@ from ..images import ImageError, LoadedImage, read_image
 from ..images.native_output import OUTPUT_LOCK
 from .arguments import MIN_SIDE
 from .errors import Failure, report
+from .light_list import ImageLight
 from .records import fmt
 from .reduce import binned_sampling, reduced
 
@@ -52,6 +53,7 @@ class PreparedImage:
     supersample: tuple | None = None  # (K, known) for a binned image
     notes: tuple = ()  # one-line notes for stderr, said in input order
     mismatch: str | None = None  # how a given --sphere disagrees with the outline
+    intensity: tuple | None = None  # (r, g, b) the image was divided by
 
     @property
     def fit_sphere(self) -> tuple:
@@ -63,8 +65,9 @@ class PreparedImage:
         return self.loaded.linear.nbytes + self.exclude.nbytes
 
 
-def prepare_image(path, args) -> PreparedImage:
-    """Read `path` and make it ready to fit with the options in `args`.
+def prepare_image(path, args, light: ImageLight | None = None) -> PreparedImage:
+    """Read `path` and make it ready to fit with the options in `args`, and with
+    `light`, the image's own (`--lights` and the like) where given.
 
     **Raises:**
 
@@ -73,7 +76,7 @@ def prepare_image(path, args) -> PreparedImage:
     """
     started = time.perf_counter()
     try:
-        prepared = _prepare(path, args)
+        prepared = _prepare(path, args, light or ImageLight())
     except MemoryError:
         raise Failure(path, "out of memory while reading it") from None
     prepared.seconds = time.perf_counter() - started
@@ -88,7 +91,7 @@ def _read(path, args) -> LoadedImage:
         raise Failure("", str(exc)) from None
 
 
-def _prepare(path, args) -> PreparedImage:
+def _prepare(path, args, own: ImageLight) -> PreparedImage:
     full = loaded = _read(path, args)
     height, width = loaded.shape
     if min(width, height) < MIN_SIDE:
@@ -102,6 +105,8 @@ def _prepare(path, args) -> PreparedImage:
     # The pinhole camera's geometry is fitted at the file's own pixels.
     requested = 1 if args.fov is not None else getattr(args, "bin", 1)
     loaded, factor = reduced(loaded, args.sphere, requested)
+    if own.intensity is not None:
+        loaded = per_unit_light(path, loaded, own.intensity)
     height, width = loaded.shape
     image = loaded.linear
     notes: list[str] = []  # said on stderr when the image's record comes out
@@ -131,17 +136,19 @@ def _prepare(path, args) -> PreparedImage:
     if usable < MIN_PIXELS:
         why = f", {clipped} of them clipped" if clipped else ""
         raise Failure(path, f"too few usable pixels on the sphere ({usable}{why})")
+    position = own.position or args.light_position
     if args.light == "auto":
         try:
             light = estimate_light(image, sphere if centre is None else centre,
                                    clipped=loaded.clipped, fov=args.fov)
         except DetectionError as exc:
             raise Failure(path, str(exc)) from None
-    elif args.light_position is not None:
-        light = _towards(path, args.light_position, centre)
+    elif position is not None:
+        light = _towards(path, position, centre)
     else:
-        norm = math.sqrt(sum(c * c for c in args.light))
-        light = tuple(c / norm for c in args.light)
+        direction = own.direction or args.light
+        norm = math.sqrt(sum(c * c for c in direction))
+        light = tuple(c / norm for c in direction)
     if args.fov is None and args.sphere != "auto":
         full_sphere = tuple(args.sphere)
     else:
@@ -154,8 +161,19 @@ def _prepare(path, args) -> PreparedImage:
         if mismatch is not None:
             notes.append(f"{path}: {mismatch}; not converged")
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
-                         centre, args.light_position, factor, supersample,
-                         tuple(notes), mismatch)
+                         centre, position, factor, supersample,
+                         tuple(notes), mismatch, own.intensity)
+
+
+def per_unit_light(path, loaded: LoadedImage, intensity) -> LoadedImage:
+    """`loaded` with its linear values divided by its light's `intensity`
+    `(r, g, b)`, so that the fitted colours are per unit light; a value that
+    float32 cannot hold after the division is an error naming the file."""
+    linear = loaded.linear / np.asarray(intensity, np.float32)
+    if min(intensity) < 1 and not np.all(np.isfinite(linear[~loaded.clipped])):
+        raise Failure(path, f"divided by its light intensity {fmt(intensity, 3)} "
+                      "its values overflow float32")
+    return dataclasses.replace(loaded, linear=linear)
 
 
 # How far a given sphere may lie from the outline found in the image (px, or a

@@ -129,7 +129,7 @@ def _file_sampling(full: LoadedImage, sphere) -> tuple[int, bool]:
     return _DEFAULT_SAMPLES, False
 
 
-def fit_binned(prepared, scene, model, *, solver, free, max_steps):
+def fit_binned(prepared, scene, model, *, solver, free, max_steps, layout="lit"):
     """`fitshade.fit` of a binned image with its sampling `prepared.supersample`,
     `(K, known)`: a capped sampling is an assumption (not known), so that the fit
     asks whether alpha hangs on it."""
@@ -137,7 +137,7 @@ def fit_binned(prepared, scene, model, *, solver, free, max_steps):
 
     per_side, known = prepared.supersample
     return fs.fit(prepared.loaded.linear, scene, model, solver=solver, free=free,
-                  exclude=prepared.exclude, max_steps=max_steps,
+                  exclude=prepared.exclude, max_steps=max_steps, layout=layout,
                   response=fs.PixelResponse(per_side, known=bool(known)))
 
 
