@@ -12,16 +12,18 @@ import os
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import CompileCounter, run_cli
 
 import data_synth as ds
 
-SIZE = 80
-SPHERE = (40.0, 40.0, 34.0)
-SPHERE_FLAG = "40,40,34"
+SIZE = 96
+SPHERE = (48.0, 48.0, 40.0)
+SPHERE_FLAG = "48,48,40"
 ALPHA = 30.0
 # Towards each light, of several lengths (the record's light is the unit one).
-LIGHTS = [(-0.3, 0.4, 1.0), (1.0, 0.4, 2.0), (0.2, -0.5, 0.9), (-1.2, -0.6, 2.4)]
+# On this sphere the light 55 degrees off the view reaches fewer pixels than the
+# others, by more than the padding of the pixel counts (19 % steps).
+LIGHTS = [(-0.3, 0.4, 1.0), (1.0, 0.4, 2.0), (1.53, 0.56, 1.16), (-1.2, -0.6, 2.4)]
 
 
 def _write(path, image):
@@ -59,10 +61,13 @@ def _records(path):
 def test_each_image_is_fitted_under_its_own_light(capsys, tmp_path, lit_set):
     folder, lights = lit_set
     results = tmp_path / "results.jsonl"
-    status, _, err = run_cli(capsys, "fit", folder, "--sphere", SPHERE_FLAG,
-                             "--lights", lights, "--supersample", "1",
-                             "-o", results)
+    with CompileCounter() as compiled:
+        status, _, err = run_cli(capsys, "fit", folder, "--sphere", SPHERE_FLAG,
+                                 "--lights", lights, "--supersample", "1",
+                                 "-o", results)
     assert status == 0, err
+    # Every light's fit runs one program (none where an earlier test made it).
+    assert compiled.fits <= 1
     records = _records(results)
     assert [os.path.basename(r["image"]) for r in records] == [
         f"ball.{k:02d}.png" for k in range(4)]
@@ -104,9 +109,8 @@ def test_intensities_give_the_colours_per_unit_light(capsys, tmp_path):
         assert abs(record["alpha"] - ALPHA) <= 3 * record["alpha_stderr"] + 1e-3 * ALPHA
         np.testing.assert_allclose(record["specular"], specular, rtol=0.03)
         np.testing.assert_allclose(record["diffuse"], diffuse, rtol=0.03)
-    spread = np.hypot(first["specular_stderr"], second["specular_stderr"])
-    assert np.all(np.abs(np.subtract(first["specular"], second["specular"]))
-                  <= 3 * spread + 1e-4)
+    # Undivided, the two would be 4x apart.
+    np.testing.assert_allclose(first["specular"], second["specular"], rtol=0.03)
 
 
 def test_a_count_that_does_not_match_fits_nothing(capsys, tmp_path, lit_set):

@@ -161,10 +161,9 @@ def fit_command(args) -> int:
 
 
 def batchable(args) -> bool:
-    """Whether images of one size share a scene (sphere and light given, the
-    same light for all, one model and set of free colours)."""
+    """Whether images of one size share a scene (sphere and light given, one
+    model and set of free colours); with a light per image, all but the light."""
     return (args.sphere != "auto" and args.light != "auto"
-            and not light_list.given(args)
             and "auto" not in (args.model, args.free))
 
 
@@ -330,16 +329,18 @@ def _start(group, args, context):
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],
                    max_steps=args.max_steps)
+    if len(group) == 1 and group[0].factor > 1:
+        from .reduce import fit_binned
+
+        return fit_binned(group[0], scene, context["model"], layout=_layout(args),
+                          **options)
+    if light_list.given(args):
+        return _each_under_its_light(group, scene, args, context, options)
     if len(group) == 1:
         (prepared,) = group
-        if prepared.factor > 1:
-            from .reduce import fit_binned
-
-            return fit_binned(prepared, scene, context["model"],
-                              layout=_layout(args), **options)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude, supersample=args.supersample,
-                      layout=_layout(args), **options)
+                      **options)
     images = np.stack([p.loaded.linear for p in group])
     # Every chunk of this size of image is padded to the most a chunk holds, so
     # that one compiled program serves them all (a short last chunk, or a second
@@ -357,6 +358,46 @@ def _layout(args) -> str:
     whatever the light, so that the images' fits share one compiled program (the
     light's lobe enters it as values); else the rows the light reaches."""
     return "sphere" if light_list.given(args) else "lit"
+
+
+def _each_under_its_light(group, scene, args, context, options):
+    """The fits of images of one size, each under its own light (`--lights`,
+    `--light-positions`): one `fit` each, all of them one compiled program
+    (`_layout`), with one pixel sampling for the set. A `FitResult` with a
+    leading axis for more than one image."""
+    import jax
+    import numpy as np
+
+    fs = context["fs"]
+    response = _set_sampling(group, scene, args, context)
+    results = [fs.fit(prepared.loaded.linear, _scene(fs, prepared, args.fov),
+                      context["model"], exclude=prepared.exclude, response=response,
+                      layout=_layout(args), **options) for prepared in group]
+    if len(results) == 1:
+        return results[0]
+    return jax.tree_util.tree_map(
+        lambda *leaves: np.stack([np.asarray(leaf) for leaf in leaves]), *results)
+
+
+def _set_sampling(group, scene, args, context):
+    """The pixel response of a set of images of one sphere under lights of their
+    own: given, or with `--supersample auto` read from up to 8 of their outlines
+    (the light does not move the outline), and kept for the set's later images
+    once it is known."""
+    import numpy as np
+
+    fs = context["fs"]
+    if args.supersample != "auto":
+        return fs.PixelResponse(args.supersample)
+    key = (group[0].loaded.shape, group[0].fit_sphere)
+    found = context["sampling"]
+    if key in found:
+        return found[key]
+    response = fs.pixel_response(np.stack([p.loaded.linear for p in group]), scene,
+                                 batched=True)
+    if response.known:
+        found[key] = response
+    return response
 
 
 def _scene_sampling(images, scene, sphere, args, context):
