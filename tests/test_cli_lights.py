@@ -9,6 +9,7 @@ the same program). Malformed files are refused before JAX is imported.
 import glob
 import json
 import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -157,7 +158,7 @@ def test_the_light_options_exclude_each_other(capsys, lit_set):
     status, _, err = run_cli(capsys, "fit", folder, "--lights", lights,
                              "--light", "0,0,1")
     assert status == 2
-    assert "not allowed with" in err and err.count("\n") == 1
+    assert err == "fitshade: --lights: give either --light or --lights, not both\n"
 
 
 def test_help_teaches_the_file_format(capsys):
@@ -179,3 +180,54 @@ def test_the_grey_ball_set_counts_its_mask_as_an_image(capsys):
                              f"{UW_BALLS}/lights.txt", "--sphere", "245.0,145.0,108.2")
     assert status == 2
     assert "lists 12 light directions for 13 images" in err
+
+
+def test_each_image_under_its_own_point_light(capsys, tmp_path):
+    positions = [(3.0, 4.0, 6.0), (-4.0, 2.0, 5.0)]
+    paths = []
+    for k, position in enumerate(positions):
+        image = ds.add_noise(ds.render_sphere(
+            SIZE, SIZE, sphere=SPHERE, alpha=ALPHA, specular=0.5,
+            diffuse=(0.5, 0.3, 0.2), ambient=0.02, light_position=position,
+            supersample=1), 0.002, 20 + k)
+        paths.append(tmp_path / f"point.{k}.png")
+        _write(paths[-1], image)
+    listed = tmp_path / "positions.txt"
+    listed.write_text("2\n" + "".join(f"{x} {y} {z}\n" for x, y, z in positions))
+    results = tmp_path / "results.jsonl"
+    status, _, err = run_cli(capsys, "fit", *paths, "--sphere", SPHERE_FLAG,
+                             "--light-positions", listed, "--supersample", "1",
+                             "-o", results)
+    assert status == 0, err
+    for record, position in zip(_records(results), positions):
+        assert abs(record["alpha"] - ALPHA) <= 3 * record["alpha_stderr"] + 1e-3 * ALPHA
+        assert record["light_position"] == list(position)
+        # `light`: the unit direction from the sphere's centre towards the light.
+        np.testing.assert_allclose(record["light"], np.divide(
+            position, np.linalg.norm(position)), atol=1e-6)
+
+
+@pytest.mark.skipif(not os.path.isdir(UW_BALLS), reason="the real set is absent")
+def test_the_grey_balls_show_no_highlight_to_fit(capsys, tmp_path):
+    """Three of the set's matte grey balls, each under its own light: fitted, and
+    alpha not identifiable in any (exit status 3)."""
+    picks = (0, 4, 8)
+    text = pathlib.Path(UW_BALLS, "lights.txt").read_text()
+    lines = [line for line in text.splitlines()
+             if line.strip()]
+    lights = tmp_path / "lights.txt"
+    lights.write_text("".join(lines[k] + "\n" for k in picks))
+    results = tmp_path / "results.jsonl"
+    status, _, err = run_cli(capsys, "fit",
+                             *(f"{UW_BALLS}/gray.{k:02d}.png" for k in picks),
+                             "--lights", lights, "--sphere", "245.0,145.0,108.2",
+                             "-o", results)
+    assert status == 3, err
+    records = _records(results)
+    assert len(records) == 3
+    for record, k in zip(records, picks):
+        assert record["reason"] == "not_identifiable"
+        assert not record["identifiable"]
+        given = np.array(lines[k].split(), float)
+        np.testing.assert_allclose(record["light"], given / np.linalg.norm(given),
+                                   atol=1e-6)

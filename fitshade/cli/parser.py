@@ -43,10 +43,9 @@ class Parser(argparse.ArgumentParser):
         self.options: set[str] = {"-h", "--help"}
         self.value_options: set[str] = set()
 
-    def add(self, *names, group=None, **kwargs):
-        """`add_argument` (to `group`, one of this parser's argument groups, when
-        given), remembering the option names."""
-        action = (self if group is None else group).add_argument(*names, **kwargs)
+    def add(self, *names, **kwargs):
+        """`add_argument`, remembering the option names."""
+        action = self.add_argument(*names, **kwargs)
         self.options.update(action.option_strings)
         if action.option_strings and action.nargs is None and kwargs.get(
             "action"
@@ -394,21 +393,18 @@ def build_parser(bench=False):
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "
             "specular and ambient free or zero, as the image supports, by BIC")
-    # One source of light: a direction, a point, or one of either per image.
-    lighting = fit.add_mutually_exclusive_group()
     fit.add("--light", type=arguments.light, default=None, metavar="X,Y,Z|auto",
-            group=lighting,
             help="direction towards the light, held fixed; or auto (default): "
             "estimated from the highlight or the shading, then fitted with the rest "
             "(a directional light, with --fov too)")
     fit.add("--light-position", type=arguments.position, default=None,
-            metavar="X,Y,Z", group=lighting,
+            metavar="X,Y,Z",
             help="a point light instead, held fixed (no falloff), sphere radii: "
             "relative to the sphere's centre, or with --fov to the camera")
-    fit.add("--lights", metavar="FILE", group=lighting,
+    fit.add("--lights", metavar="FILE",
             help="a light direction per image, held fixed: one x y z a line, the "
             "i-th for the i-th image in input order (see 'light files' below)")
-    fit.add("--light-positions", metavar="FILE", group=lighting,
+    fit.add("--light-positions", metavar="FILE",
             help="a point light per image, held fixed: one position x y z a line, "
             "as --light-position gives it")
     fit.add("--light-intensities", metavar="FILE",
@@ -488,9 +484,7 @@ def check_scene_options(args) -> None:
     """
     if args.command not in ("render", "fit"):
         return
-    if args.light_position is not None and args.light is not None:
-        raise Failure("--light-position", "give either --light or --light-position, "
-                      "not both")
+    _check_one_light(args)
     if args.sphere_centre is not None and args.fov is None:
         raise Failure("--sphere-centre", "needs --fov (the pinhole camera); the "
                       "orthographic camera's sphere is --sphere CX,CY,R")
@@ -511,6 +505,16 @@ def check_scene_options(args) -> None:
 
 
 _RENDER_LIGHT = (-0.3, 0.4, 1.0)
+
+
+def _check_one_light(args) -> None:
+    """One source of light: a direction, a point, or a file of either per image."""
+    given = [flag for flag, name in (
+        ("--light", "light"), ("--light-position", "light_position"),
+        ("--lights", "lights"), ("--light-positions", "light_positions"))
+        if getattr(args, name, None) is not None]
+    if len(given) > 1:
+        raise Failure(given[1], f"give either {given[0]} or {given[1]}, not both")
 
 
 def _check_light_outside(args) -> None:
