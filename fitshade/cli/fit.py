@@ -15,13 +15,14 @@ exactly this run's records.
 """
 
 import concurrent.futures
+import itertools
 import json
 import os
 import sys
 import time
 
 from ..images.native_output import OUTPUT_LOCK, native_output_discarded
-from . import progress
+from . import light_list, progress
 from .errors import (
     EXIT_BROKEN_PIPE,
     EXIT_OK,
@@ -50,8 +51,9 @@ CHUNK_BYTES = 2**27
 class _Run:
     """One `fit` command's state: the records so far, the failures, the output."""
 
-    def __init__(self, args, total: int):
+    def __init__(self, args, total: int, lights=None):
         self.args = args
+        self.lights = lights  # an `ImageLight` per input, or None
         self.stdout = Stdout()
         # The bar is cleared for a record only where the record goes to its terminal.
         self.shares_terminal = _is_terminal(sys.stdout)
@@ -125,15 +127,17 @@ def _is_terminal(stream) -> bool:
 
 def fit_command(args) -> int:
     paths = image_paths(args.images, args.files_from)
+    lights = light_list.image_lights(args, len(paths))
     if args.output is not None:
         check_output(args.output, "-o")
         listed = [args.files_from] if args.files_from not in (None, "-") else []
-        listed += [args.mask] if args.mask is not None else []
+        listed += [f for f in (args.mask, args.lights, args.light_positions,
+                               args.light_intensities) if f is not None]
         check_not_an_input(args.output, [*paths, *listed], "-o")
     # One mask for every image: read once, before any image.
     args.mask_pixels = (None if args.mask is None
                         else read_mask(args.mask, args.max_pixels))
-    run = _Run(args, len(paths))
+    run = _Run(args, len(paths), lights)
     interrupted = None
     with interruptible():
         try:
@@ -163,14 +167,14 @@ def fit_command(args) -> int:
 
 def batchable(args) -> bool:
     """Whether images of one size share a scene (sphere and light given, one
-    model and set of free colours)."""
+    model and set of free colours); with a light per image, all but the light."""
     return (args.sphere != "auto" and args.light != "auto"
             and "auto" not in (args.model, args.free))
 
 
-def _prepare(path, args) -> PreparedImage:
+def _prepare(path, light, args) -> PreparedImage:
     try:
-        return prepare_image(path, args)
+        return prepare_image(path, args, light)
     except Failure:
         # Only a folder without images stays in the list; asked only on failure,
         # as a stat per image costs a small image a few percent of its time.
@@ -190,7 +194,9 @@ def _fit_all(run, paths) -> None:
     chunk: list = []  # (path, PreparedImage or Failure), in input order
     images = nbytes = 0  # the chunk's prepared images and their bytes
     running = None  # the chunk whose fits were dispatched and not yet emitted
-    with Prepared(paths, lambda path: _prepare(path, run.args)) as prepared:
+    lights = run.lights or itertools.repeat(None)
+    with Prepared(zip(paths, lights),
+                  lambda entry: _prepare(*entry, run.args)) as prepared:
         for path, item in prepared:
             chunk.append((path, item))
             if isinstance(item, PreparedImage):
@@ -328,12 +334,15 @@ def _start(group, args, context):
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],
                    max_steps=args.max_steps)
+    if len(group) == 1 and group[0].factor > 1:
+        from .reduce import fit_binned
+
+        return fit_binned(group[0], scene, context["model"], layout=_layout(args),
+                          **options)
+    if light_list.given(args):
+        return _each_under_its_light(group, scene, args, context, options)
     if len(group) == 1:
         (prepared,) = group
-        if prepared.factor > 1:
-            from .reduce import fit_binned
-
-            return fit_binned(prepared, scene, context["model"], **options)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude, supersample=args.supersample,
                       **options)
@@ -347,6 +356,53 @@ def _start(group, args, context):
                         response=_scene_sampling(images, scene, group[0].fit_sphere,
                                                  args, context),
                         pad_to=capacity, **options)
+
+
+def _layout(args) -> str:
+    """`fit`'s layout: with a light per image, every pixel of the sphere is a row
+    whatever the light, so that the images' fits share one compiled program (the
+    light's lobe enters it as values); else the rows the light reaches."""
+    return "sphere" if light_list.given(args) else "lit"
+
+
+def _each_under_its_light(group, scene, args, context, options):
+    """The fits of images of one size, each under its own light (`--lights`,
+    `--light-positions`): one `fit` each, all of them one compiled program
+    (`_layout`), with one pixel sampling for the set. A `FitResult` with a
+    leading axis for more than one image."""
+    import jax
+    import numpy as np
+
+    fs = context["fs"]
+    response = _set_sampling(group, scene, args, context)
+    results = [fs.fit(prepared.loaded.linear, _scene(fs, prepared, args.fov),
+                      context["model"], exclude=prepared.exclude, response=response,
+                      layout=_layout(args), **options) for prepared in group]
+    if len(results) == 1:
+        return results[0]
+    return jax.tree_util.tree_map(
+        lambda *leaves: np.stack([np.asarray(leaf) for leaf in leaves]), *results)
+
+
+def _set_sampling(group, scene, args, context):
+    """The pixel response of a set of images of one sphere under lights of their
+    own: given, or with `--supersample auto` read from up to 8 of their outlines
+    (the light does not move the outline), and kept for the set's later images
+    once it is known."""
+    import numpy as np
+
+    fs = context["fs"]
+    if args.supersample != "auto":
+        return fs.PixelResponse(args.supersample)
+    key = (group[0].loaded.shape, group[0].fit_sphere)
+    found = context["sampling"]
+    if key in found:
+        return found[key]
+    response = fs.pixel_response(np.stack([p.loaded.linear for p in group]), scene,
+                                 batched=True)
+    if response.known:
+        found[key] = response
+    return response
 
 
 def _scene_sampling(images, scene, sphere, args, context):
@@ -383,6 +439,7 @@ def _records(group, pending, args, started) -> list[dict]:
     for prepared, record in zip(group, records):
         _note_binning(prepared, record)
         _note_mismatch(prepared, record)
+        _note_intensity(prepared, record)
     return records
 
 
@@ -393,6 +450,13 @@ def _note_binning(prepared, record) -> dict:
         from .reduce import describe_binning
 
         record.update(describe_binning(prepared, record))
+    return record
+
+
+def _note_intensity(prepared, record) -> dict:
+    """The light intensity the image was divided by (`--light-intensities`)."""
+    if prepared.intensity is not None:
+        record["light_intensity"] = [float(v) for v in prepared.intensity]
     return record
 
 
@@ -428,8 +492,8 @@ def _selected(prepared, scene, args, context) -> dict:
                        max_steps=args.max_steps, supersample=supersample,
                        response=response, refit=False)
     seconds = prepared.seconds + time.perf_counter() - started
-    record = _note_mismatch(prepared, _note_binning(
-        prepared, fit_record(prepared, selection.fit, args, seconds)))
+    record = _note_intensity(prepared, _note_mismatch(prepared, _note_binning(
+        prepared, fit_record(prepared, selection.fit, args, seconds))))
     best = selection.best
     record["model"] = best.name
     record["free"] = dict(specular=best.free.specular,

@@ -13,7 +13,7 @@ import sys
 
 from .. import __version__
 from ..solvers import SOLVER_NAMES
-from . import arguments
+from . import arguments, light_list
 from .errors import ExitRequest, Failure
 from .records import fmt
 from .render import (
@@ -220,6 +220,20 @@ exit status: 0 every fit converged; 3 a fit ran but did not converge or alpha is
 not identifiable (no highlight visible); 2 bad usage or a bad file (reported on
 stderr; the other files are still fitted).
 
+light files (--lights, --light-positions, --light-intensities): one entry a line,
+the i-th for the i-th image in input order (after folders, sorted by name, and
+--files-from are expanded); numbers separated by spaces or commas; blank lines
+and # comments skipped, and a first line holding only the number of entries
+after it. A file that does not hold one entry per image is refused before
+anything is fitted. For example, lights.txt for shots/a.png, shots/b.png:
+  2
+  # x y z towards each light (any length)
+  0.40, 0.48, 0.78
+  -0.13 0.43 0.89
+and fitshade fit shots/ --sphere 245,145,108 --lights lights.txt. Each record's
+light is its image's (unit); with --light-intensities, light_intensity [r,g,b]
+is the intensity its image was divided by.
+
 examples:
   fitshade fit ball.png
   fitshade fit shots/*.png --json > fits.jsonl
@@ -229,6 +243,7 @@ examples:
   fitshade fit render.exr --solver dogleg -o results.jsonl
   fitshade fit photo.png --fov 40 --light-position 3,4,2
   fitshade fit photo.png --fov 40 --sphere-centre 0.8,-0.5,-7 --light -0.3,0.4,1
+  fitshade fit set/ --sphere 245,145,108 --lights lights.txt --json
 """
 
 _RENDER_DESCRIPTION = """\
@@ -391,6 +406,16 @@ def build_parser(bench=False):
             metavar="X,Y,Z",
             help="a point light instead, held fixed (no falloff), sphere radii: "
             "relative to the sphere's centre, or with --fov to the camera")
+    fit.add("--lights", metavar="FILE",
+            help="a light direction per image, held fixed: one x y z a line, the "
+            "i-th for the i-th image in input order (see 'light files' below)")
+    fit.add("--light-positions", metavar="FILE",
+            help="a point light per image, held fixed: one position x y z a line, "
+            "as --light-position gives it")
+    fit.add("--light-intensities", metavar="FILE",
+            help="each image's light intensity, r g b (or one grey value) a line: "
+            "the image is divided by it, so that the colours are per unit light "
+            "and compare across images; with --lights, --light-positions or alone")
     fit.add("--sphere", type=arguments.sphere, default=None, metavar="CX,CY,R|auto",
             help="outline centre and radius in pixels; or auto (default): found "
             "from the silhouette (with --fov: the sphere's eye-space centre, found "
@@ -468,9 +493,7 @@ def check_scene_options(args) -> None:
     """
     if args.command not in ("render", "fit"):
         return
-    if args.light_position is not None and args.light is not None:
-        raise Failure("--light-position", "give either --light or --light-position, "
-                      "not both")
+    _check_one_light(args)
     if args.sphere_centre is not None and args.fov is None:
         raise Failure("--sphere-centre", "needs --fov (the pinhole camera); the "
                       "orthographic camera's sphere is --sphere CX,CY,R")
@@ -483,13 +506,24 @@ def check_scene_options(args) -> None:
     if args.command == "render" and args.fov is not None and args.sphere_centre is None:
         args.sphere_centre = default_centre(*args.size, args.fov)
     _check_light_outside(args)
-    if args.light is None and args.light_position is None:
+    if args.light is None and args.light_position is None and not light_list.given(
+            args):
         args.light = "auto" if args.command == "fit" else _RENDER_LIGHT
     if args.command == "fit" and args.sphere is None and args.sphere_centre is None:
         args.sphere = "auto"
 
 
 _RENDER_LIGHT = (-0.3, 0.4, 1.0)
+
+
+def _check_one_light(args) -> None:
+    """One source of light: a direction, a point, or a file of either per image."""
+    given = [flag for flag, name in (
+        ("--light", "light"), ("--light-position", "light_position"),
+        ("--lights", "lights"), ("--light-positions", "light_positions"))
+        if getattr(args, name, None) is not None]
+    if len(given) > 1:
+        raise Failure(given[1], f"give either {given[0]} or {given[1]}, not both")
 
 
 def _check_light_outside(args) -> None:
