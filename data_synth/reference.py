@@ -11,6 +11,7 @@ from .pixel_filter import pixel_mean, samples_per_side
 
 _MODELS = ("phong", "blinn")
 _CAMERAS = ("orthographic", "perspective", "pinhole")
+_FALLOFFS = ("none", "inverse-square")
 
 
 def render_sphere(
@@ -32,13 +33,16 @@ def render_sphere(
     sphere_centre: Vector3 | None = None,
     background: Colour = 0.0,
     supersample: int | str = 1,
+    falloff: str = "none",
 ) -> Image:
     """Render a Phong- or Blinn-shaded sphere as linear radiance.
 
-    Each sample is `ambient + light_colour * (diffuse * max(N·L, 0) + specular * s)`,
+    Each sample is
+    `ambient + light_colour * f * (diffuse * max(N·L, 0) + specular * s)`,
     with `s = max(R·V, 0)^alpha` (Phong, `R = 2(N·L)N − L`) or `max(N·H, 0)^alpha`
-    (Blinn, `H = (L + V)/|L + V|`), and `s = 0` wherever `N·L ≤ 0`. Samples that miss
-    the sphere are `background`.
+    (Blinn, `H = (L + V)/|L + V|`), and `s = 0` wherever `N·L ≤ 0`; `f` is the point
+    light's falloff (1 for a directional light). Samples that miss the sphere are
+    `background`.
 
     **Arguments:**
 
@@ -54,8 +58,7 @@ def render_sphere(
       (+x right, +y up, +z towards the viewer), any non-zero length.
     - `light_position`: a point light instead, in eye space with the sphere's radius as
       unit, relative to the sphere's centre (orthographic, perspective) or to the
-      camera (pinhole). No distance falloff. Give exactly one of `light` and
-      `light_position`.
+      camera (pinhole). Give exactly one of `light` and `light_position`.
     - `light_colour`: multiplies the diffuse and specular terms, not the ambient one.
     - `camera`: `"orthographic"` (V = (0, 0, 1)) or `"perspective"`: the eye at
       `(0, 0, camera_distance)` in sphere radii, looking through the plane z = 0 on
@@ -74,6 +77,9 @@ def render_sphere(
       `"box"` is the box filter, the mean over the pixel's area (see
       `pixel_filter.pixel_mean`; for the pinhole its fine samples go on every pixel
       within `√½/f` radians of the outline cone, which bounds the pixels it crosses).
+    - `falloff`: a point light's distance falloff: `"none"` (`f = 1`) or
+      `"inverse-square"`: `f = d0²/d²`, d the distance from the surface point to the
+      light and d0 from the sphere's centre to it (so `f = 1` at the centre).
 
     **Returns:**
 
@@ -85,6 +91,10 @@ def render_sphere(
         raise ValueError(f"alpha must be finite and >= 0, got {alpha!r}")
     if (light is None) == (light_position is None):
         raise ValueError("give exactly one of light= and light_position=")
+    if falloff not in _FALLOFFS:
+        raise ValueError(f"falloff must be one of {_FALLOFFS}, got {falloff!r}")
+    if falloff != "none" and light_position is None:
+        raise ValueError("falloff= is for a point light (light_position=)")
     view = _camera_view(width, height, sphere, supersample, camera, camera_distance,
                         fov, sphere_centre)
     shading = dict(
@@ -100,6 +110,9 @@ def render_sphere(
             else _vector(light_position, "light_position")
         ),
         light_colour=_colour(light_colour, "light_colour"),
+        falloff=falloff,
+        # The sphere's centre in the frame of light_position.
+        centre=view.centre if camera == "pinhole" else np.zeros(3),
     )
     background = _colour(background, "background")
 
@@ -192,6 +205,8 @@ def _shade(
     light,
     light_position,
     light_colour,
+    falloff,
+    centre,
 ):
     """Radiance of every sample, whether or not it hits (the caller masks misses)."""
     if light is None:
@@ -207,6 +222,10 @@ def _shade(
     # The specular lobe of a light behind the surface would leak past the terminator.
     spec = np.where(n_l > 0, np.maximum(cosine, 0.0) ** alpha, 0.0)
     direct = diffuse * np.maximum(n_l, 0.0)[..., None] + specular * spec[..., None]
+    if falloff == "inverse-square":
+        d0_squared = np.sum((light_position - centre) ** 2)
+        d_squared = np.sum((light_position - point) ** 2, axis=-1)
+        direct = direct * (d0_squared / d_squared)[..., None]
     return ambient + light_colour * direct
 
 

@@ -42,7 +42,8 @@ def shade(
     model: AbstractSpecular,
     light_colour: Vector = jnp.ones(3),
 ) -> Array:
-    """Radiance `ambient + light_colour*(kd*max(N·L, 0) + ks*spec)` of each sample.
+    """Radiance `ambient + light_colour*f*(kd*max(N·L, 0) + ks*spec)` of each sample,
+    `f` the light's falloff (`Surface.falloff`; 1 when None).
 
     Samples outside the sphere get the same formula; callers mask them.
     """
@@ -52,6 +53,8 @@ def shade(
         material.diffuse * jnp.maximum(cos_light, 0)[..., None]
         + material.specular * spec[..., None]
     )
+    if surface.falloff is not None:
+        direct = direct * surface.falloff[..., None]
     return material.ambient + light_colour * direct
 
 

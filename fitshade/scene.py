@@ -234,21 +234,43 @@ class Directional(AbstractLight):
         return normalise(self.vector)
 
 
+FALLOFFS = ("none", "inverse-square")
+
+
 class Point(AbstractLight):
     """A point light at `position` in eye space, in sphere radii: relative to the
     sphere's centre with a `Sphere` (orthographic camera), relative to the camera
     with a `SphereAt` (pinhole camera). It must lie outside the sphere.
 
-    No distance falloff: only the direction varies over the surface.
+    **Arguments:**
+
+    - `position`: where the light is.
+    - `falloff`: `"none"` (the default; only the direction varies over the surface,
+      as POV-Ray's point lights without fade) or `"inverse-square"` (a real lamp:
+      irradiance ∝ 1/d², d the distance from the surface point to the light,
+      normalised to 1 at the sphere's centre).
     """
 
     position: Array = eqx.field(converter=_vector)
+    falloff: str = eqx.field(static=True, default="none")
 
     def __check_init__(self):
         _checks.finite(self.position, "Point light position")
+        if self.falloff not in FALLOFFS:
+            raise ValueError(f"Point falloff must be one of "
+                             f"{', '.join(map(repr, FALLOFFS))}, got {self.falloff!r}")
 
     def direction(self, position):
         return normalise(self.position - position)
+
+    def attenuation(self, position: Directions, centre: Vector) -> Array | None:
+        """The falloff factor `(d0/d)²` at each surface point (`d0`: from the
+        sphere's `centre` to the light), or None without falloff."""
+        if self.falloff == "none":
+            return None
+        to_light = self.position - position
+        to_centre = self.position - centre
+        return dot(to_centre, to_centre) / dot(to_light, to_light)
 
 
 class Surface(eqx.Module):
@@ -262,6 +284,8 @@ class Surface(eqx.Module):
     light: Directions
     view: Directions
     inside: Mask
+    falloff: Array | None = None  # the light's factor per sample; None: 1
+
 
     def halfway(self) -> Directions:
         """Blinn's `H`: a single 3-vector when light and view are both uniforms."""
@@ -282,7 +306,8 @@ class Scene(eqx.Module):
       camera; `SphereAt((x, y, z))`, the unit sphere's eye-space centre in sphere
       radii, for the pinhole camera.
     - `light`: `Directional(vector)` (default `(0, 0, 1)`, behind the viewer) or
-      `Point(position)` (eye space, sphere radii; see `Point` for its origin).
+      `Point(position, falloff)` (eye space, sphere radii; see `Point` for its
+      origin and falloff).
     - `camera`: `Orthographic()` (default), `Pinhole(fov)`, or the deprecated
       `Perspective(distance)` (with a `Sphere`).
     - `light_colour`: multiplies the diffuse and specular terms.
@@ -334,7 +359,17 @@ class Scene(eqx.Module):
         """The surface geometry seen at pixel coordinates `x`, `y` (equal shapes)."""
         inside, position, normal, view = self.camera.see(
             self.sphere, x, y, self.width, self.height)
-        return Surface(normal, self.light.direction(position), view, inside)
+        falloff = None
+        if isinstance(self.light, Point):
+            falloff = self.light.attenuation(position, self.sphere_centre())
+        return Surface(normal, self.light.direction(position), view, inside, falloff)
+
+    def sphere_centre(self) -> Vector:
+        """The sphere's centre in the frame of `Point` positions: the origin for the
+        cameras on its axis, `SphereAt.centre` for the pinhole."""
+        if isinstance(self.camera, Pinhole):
+            return self.sphere.centre
+        return jnp.zeros(3)
 
     def pixel_surface(self, supersample: int = 1) -> Surface:
         """`surface` at every sub-sample of the image, shape `(height*K, width*K)`."""

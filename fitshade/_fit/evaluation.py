@@ -10,6 +10,7 @@ from jaxtyping import Float
 
 from .._custom_types import Array
 from .._vectors import mean_samples
+from .pixels import lobe_samples
 from .problem import Problem, lobe_at
 from .projection import project
 from .sums import blocked_sums, constant_sums, pixel_sums
@@ -31,14 +32,15 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
         # The fit's own sampling has unused rows masked: spec is 0 there.
         log_cosine = lobe.log_cosine if other else problem.lit.log_cosine
         alpha = jnp.exp(theta[0])
-        lobes = jnp.exp(alpha * log_cosine)
+        lobes = lobe_samples(alpha, log_cosine, lobe.log_falloff)
         spec = mean_samples(lobes)
         d_spec = alpha * mean_samples(log_cosine * lobes)
         return Features(spec, d_spec[None], lobe.cos_light[: spec.size], None)
 
     def at(t):
         lobe = lobe_at(problem, t[1:3], other)
-        spec = mean_samples(jnp.exp(jnp.exp(t[0]) * lobe.log_cosine))
+        spec = mean_samples(lobe_samples(jnp.exp(t[0]), lobe.log_cosine,
+                                         lobe.log_falloff))
         return spec, lobe.cos_light
 
     (spec, diffuse), linear = jax.linearize(at, theta)

@@ -35,11 +35,23 @@ CLUSTERS = (_TILES_ACROSS + 1) ** 2  # tile ids are below this (13 × 13 at most
 
 
 class Lobe(eqx.Module):
-    """What the light sets per pixel: `max(N·L, 0)` and `log` of the lobe cosine (a
-    large negative number where the lobe is 0), so that `spec = exp(alpha*log)`."""
+    """What the light sets per pixel: `f·max(N·L, 0)` and `log` of the lobe cosine (a
+    large negative number where the lobe is 0), and `log f` of the light's falloff
+    `f`, so that `spec = mean(exp(alpha*log_cosine + log_falloff))`."""
 
     cos_light: Float[Array, " P"]  # averaged over the pixel's sub-samples
     log_cosine: Float[Array, "S P"]  # per sub-sample
+    log_falloff: Float[Array, "S P"] | None = None  # per sub-sample; None: f = 1
+
+
+def lobe_samples(alpha: Array, log_cosine: Array, log_falloff: Array | None
+                 ) -> Array:
+    """`f·cosine^alpha` per sub-sample, from the logs of a `Lobe` (its
+    derivative in `log alpha` is `alpha·log_cosine` times this)."""
+    exponent = alpha * log_cosine
+    if log_falloff is not None:
+        exponent = exponent + log_falloff
+    return jnp.exp(exponent)
 
 
 class Tiles(eqx.Module):
@@ -110,6 +122,7 @@ class Samples(NamedTuple):
     normal: np.ndarray  # (S, P, 3)
     light: np.ndarray  # (3,) for a directional light, else (S, P, 3)
     view: np.ndarray | None  # (S, P, 3) for the pinhole; None: V = (0, 0, 1)
+    falloff: np.ndarray | None = None  # (S, P) the light's falloff; None: 1
 
 
 def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = None
@@ -132,13 +145,19 @@ def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = Non
         index, normal = orthographic_normals(scene, supersample, index)
         # On the unit sphere about the origin, the point is its normal.
         point, view = normal, None
+    falloff = None
     if isinstance(scene.light, Point):
-        to_light = np.asarray(scene.light.position, np.float64) - point
-        light = to_light / np.linalg.norm(to_light, axis=-1, keepdims=True)
+        position = np.asarray(scene.light.position, np.float64)
+        to_light = position - point
+        distance = np.linalg.norm(to_light, axis=-1, keepdims=True)
+        light = to_light / distance
+        if scene.light.falloff == "inverse-square":
+            centre = np.asarray(scene.sphere_centre(), np.float64)
+            falloff = np.sum((position - centre) ** 2) / distance[..., 0] ** 2
     else:
         light = np.asarray(scene.light.vector, np.float64)
         light = light / np.linalg.norm(light)
-    return Samples(index, normal, light, view)
+    return Samples(index, normal, light, view, falloff)
 
 
 def padded_size(count: int, least: int = _PAD) -> int:
@@ -151,35 +170,43 @@ def padded_size(count: int, least: int = _PAD) -> int:
 
 
 def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
-             view: Array | None = None) -> Lobe:
+             view: Array | None = None, falloff: Array | None = None) -> Lobe:
     """The per-pixel lobe for unit `normal`s `(S, P, 3)`, a unit light (`(3,)` or
-    per sub-sample) and unit views per sub-sample (None: the orthographic
-    `(0, 0, 1)`)."""
+    per sub-sample), unit views per sub-sample (None: the orthographic
+    `(0, 0, 1)`) and the light's falloff factor per sub-sample `(S, P)` (None:
+    1)."""
     if view is None:
         view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
     cos_light = dot(normal, light)
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
     log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), NO_LOBE)
-    return Lobe(mean_samples(jnp.maximum(cos_light, 0)), log_cosine)
+    diffuse = jnp.maximum(cos_light, 0)
+    if falloff is None:
+        return Lobe(mean_samples(diffuse), log_cosine)
+    return Lobe(mean_samples(falloff * diffuse), log_cosine, jnp.log(falloff))
 
 
-def _both_lobes(normal, other_normal, light, other_light, view, other_view, model):
-    return (lobe_for(normal, light, model, view),
-            lobe_for(other_normal, other_light, model, other_view))
+def _both_lobes(normal, other_normal, light, other_light, view, other_view, falloff,
+                other_falloff, model):
+    return (lobe_for(normal, light, model, view, falloff),
+            lobe_for(other_normal, other_light, model, other_view, other_falloff))
 
 
 _jitted_lobes = eqx.filter_jit(_both_lobes)
-_LOBES_TEMPLATE = (Lobe(0, 0), Lobe(0, 0))  # the structure of `_both_lobes`' result
 
 
-def _lobes(normal, other_normal, light, other_light, view, other_view, model):
+def _lobes(normal, other_normal, light, other_light, view, other_view, falloff,
+           other_falloff, model):
     """Both samplings' lobes; through the kept programs where the command line
     keeps them (this runs once per scene in every process). XLA's default options
     either way, so that both give the same numbers."""
-    arrays = (normal, other_normal, light, other_light, view, other_view)
+    arrays = (normal, other_normal, light, other_light, view, other_view, falloff,
+              other_falloff)
     if kept_traces.enabled():
-        return kept_traces.solve(_both_lobes, _LOBES_TEMPLATE, arrays, (model,), {},
+        # The structure of `_both_lobes`' result.
+        lobe = Lobe(0, 0, None if falloff is None else 0)
+        return kept_traces.solve(_both_lobes, (lobe, lobe), arrays, (model,), {},
                                kind="lobes")
     return _jitted_lobes(*arrays, model)
 
@@ -244,7 +271,9 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         _padded(normal, size, dtype), _padded(other, size, dtype),
         per_sample(samples.light), per_sample(others.light),
         None if samples.view is None else per_sample(samples.view),
-        None if others.view is None else per_sample(others.view), model)
+        None if others.view is None else per_sample(others.view),
+        _padded_factor(samples.falloff, size, dtype),
+        _padded_factor(others.falloff, size, dtype), model)
     lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
                         for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
@@ -268,7 +297,10 @@ def _build(scene, model, supersample, dtype, free_light) -> Geometry:
         return on_device(x, dtype)
 
     def lobe_rows(v):
-        return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, NO_LOBE, lit_size))
+        log_falloff = (None if v.log_falloff is None
+                       else rows(v.log_falloff, 0, lit_size))
+        return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, NO_LOBE, lit_size),
+                    log_falloff)
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
     # The reference colours come from dark rows, which spec does not touch, where
@@ -381,6 +413,16 @@ def _padded(vectors: np.ndarray, size: int, dtype):
     padded = np.zeros((vectors.shape[0], size, 3), dtype)
     padded[:, : vectors.shape[1]] = vectors
     padded[:, vectors.shape[1]:, 2] = 1
+    return on_device(padded)
+
+
+def _padded_factor(factor: np.ndarray | None, size: int, dtype):
+    """A per-sub-sample factor `(S, N)` in its order, then 1 up to `size` rows; None
+    stays None."""
+    if factor is None:
+        return None
+    padded = np.ones((factor.shape[0], size), dtype)
+    padded[:, : factor.shape[1]] = factor
     return on_device(padded)
 
 

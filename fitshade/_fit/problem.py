@@ -197,7 +197,8 @@ def light(problem: Problem, offset: Array) -> Vector:
 
 def lobe_at(problem: Problem, offset: Array, other: bool = False) -> Lobe:
     """The lobe at a light offset, for the fit's pixel sampling or the other one;
-    for a fixed light, the precomputed one."""
+    for a fixed light, the precomputed one. A free light is directional, so it has
+    no falloff."""
     if not problem.free.light:
         return problem.other_lobe if other else problem.lobe
     normal = problem.other_normal if other else problem.normal

@@ -9,6 +9,7 @@ import numpy as np
 from .._custom_types import Array
 from .._vectors import mean_samples
 from .evaluation import evaluate
+from .pixels import lobe_samples
 from .problem import Problem, colour_map, nonlinear_count
 from .projection import project
 
@@ -21,8 +22,10 @@ def grid_losses(problem: Problem, rows: Array, log_alphas: Array) -> Array:
     lobe = problem.lobe
     d = lobe.cos_light[rows]
     log_cosine = lobe.log_cosine[:, rows]
+    log_falloff = None if lobe.log_falloff is None else lobe.log_falloff[:, None, rows]
     alphas = jnp.exp(log_alphas)[None, :, None]
-    spec = mean_samples(jnp.exp(alphas * log_cosine[:, None]))  # (G, P)
+    # (G, P)
+    spec = mean_samples(lobe_samples(alphas, log_cosine[:, None], log_falloff))
     rows_ = jnp.concatenate([jnp.stack([jnp.ones_like(d), d]), y]) * w  # (5, P)
     plain = rows_ @ jnp.stack([jnp.ones_like(d), d]).T  # (5, 2)
     with_spec = rows_ @ spec.T  # (5, G)
