@@ -12,6 +12,8 @@ import os
 import re
 import struct
 
+# A point light's falloff, as `fitshade.Point(falloff=)` names them (without JAX).
+FALLOFFS = ("none", "inverse-square")
 MIN_SIDE = 8  # pixels; smaller images cannot show a sphere worth fitting
 MAX_SIDE = 16384
 FLOAT32_MAX = struct.unpack("f", struct.pack("I", 0x7F7FFFFF))[0]

@@ -303,10 +303,10 @@ def _fit_context(args) -> dict:
     )
 
 
-def _scene(fs, prepared, fov):
+def _scene(fs, prepared, fov, falloff):
     height, width = prepared.loaded.shape
     light = (fs.Directional(prepared.light) if prepared.light_position is None
-             else fs.Point(prepared.light_position))
+             else fs.Point(prepared.light_position, falloff=falloff))
     if fov is None:
         return fs.Scene(width, height, fs.Sphere(*prepared.fit_sphere), light=light)
     return fs.Scene(width, height, fs.SphereAt(prepared.centre), light=light,
@@ -319,7 +319,7 @@ def _start(group, args, context):
     import numpy as np
 
     fs = context["fs"]
-    scene = _scene(fs, group[0], args.fov)
+    scene = _scene(fs, group[0], args.fov, args.falloff)
     if "auto" in (args.model, args.free):
         return [_selected(prepared, scene, args, context) for prepared in group]
     options = dict(solver=context["solver"], free=context["free"],

@@ -120,9 +120,10 @@ Conventions: eye space as in OpenGL (+x right, +y up, +z towards the viewer). Th
 camera is orthographic (the view direction is (0, 0, 1)) unless --fov DEG makes it
 a pinhole: at the eye-space origin looking along -z, DEG the horizontal field of
 view, lengths in sphere radii. A light X,Y,Z is the direction from the surface
-towards a directional light (any length); --light-position X,Y,Z is a point light
-(no falloff), relative to the sphere's centre for the orthographic camera and to
-the camera for the pinhole. Image coordinates are pixels, x right and y down,
+towards a directional light (any length); --light-position X,Y,Z is a point light,
+relative to the sphere's centre for the orthographic camera and to the camera for
+the pinhole, with --falloff none (the default, as POV-Ray's point lights) or
+inverse-square (a real lamp). Image coordinates are pixels, x right and y down,
 pixel centres at (column + 0.5, row + 0.5); a sphere CX,CY,R is its outline's
 centre and radius in those units, --sphere-centre X,Y,Z the pinhole camera's
 sphere in eye space. Colours are linear radiance.
@@ -156,6 +157,13 @@ f = (W/2)/tan(DEG/2). The sphere is --sphere-centre X,Y,Z (Z < 0, more than one
 radius from the camera); off the axis its outline is an ellipse. A point light,
 --light-position X,Y,Z, is relative to the camera (with the orthographic camera,
 to the sphere's centre) and must lie outside the sphere.
+
+falloff (--falloff, point lights only): none (default) lights the sphere
+equally at every distance, as POV-Ray's point lights without fade do;
+inverse-square is a real lamp: irradiance falls as 1/d^2 with the distance d from
+the surface to the lamp, normalised to 1 at the sphere's centre. A lamp a few
+radii away lights the sphere's near side several tens of percent more than its
+far side; fitting such a photo without inverse-square biases alpha.
 """
 
 _FIT_DESCRIPTION = """\
@@ -322,8 +330,9 @@ def build_parser(bench=False):
                "upper left, in front)")
     render.add("--light-position", type=arguments.position, default=None,
                metavar="X,Y,Z",
-               help="a point light instead (no falloff), sphere radii: relative to "
-               "the sphere's centre, or with --fov to the camera")
+               help="a point light instead, sphere radii: relative to the sphere's "
+               "centre, or with --fov to the camera")
+    _falloff_option(render)
     render.add("--light-colour", type=arguments.colour, default=(1.0, 1.0, 1.0),
                metavar="R,G,B", help="multiplies diffuse and specular (default: 1,1,1)")
     render.add("--size", type=arguments.size, default=(256, 256),
@@ -384,8 +393,9 @@ def build_parser(bench=False):
             "(a directional light, with --fov too)")
     fit.add("--light-position", type=arguments.position, default=None,
             metavar="X,Y,Z",
-            help="a point light instead, held fixed (no falloff), sphere radii: "
-            "relative to the sphere's centre, or with --fov to the camera")
+            help="a point light instead, held fixed, sphere radii: relative to "
+            "the sphere's centre, or with --fov to the camera")
+    _falloff_option(fit)
     fit.add("--sphere", type=arguments.sphere, default=None, metavar="CX,CY,R|auto",
             help="outline centre and radius in pixels; or auto (default): found "
             "from the silhouette (with --fov: the sphere's eye-space centre, found "
@@ -447,6 +457,13 @@ def build_parser(bench=False):
     return parser
 
 
+def _falloff_option(command) -> None:
+    command.add("--falloff", choices=arguments.FALLOFFS, default=None,
+                help="with --light-position: none (default; POV-Ray's point lights) "
+                "or inverse-square (a real lamp: irradiance as 1/d^2, 1 at the "
+                "sphere's centre)")
+
+
 def check_scene_options(args) -> None:
     """Refuse camera, sphere and light options that contradict each other, and
     fill in the defaults that depend on them: `light` is "auto" (fit) or
@@ -474,6 +491,11 @@ def check_scene_options(args) -> None:
     if args.command == "render" and args.fov is not None and args.sphere_centre is None:
         args.sphere_centre = default_centre(*args.size, args.fov)
     _check_light_outside(args)
+    if args.falloff is not None and args.light_position is None:
+        raise Failure("--falloff", "is a point light's (--light-position); a "
+                      "directional light has no falloff")
+    if args.falloff is None:
+        args.falloff = "none"
     if args.light is None and args.light_position is None:
         args.light = "auto" if args.command == "fit" else _RENDER_LIGHT
     if args.command == "fit" and args.sphere is None and args.sphere_centre is None:

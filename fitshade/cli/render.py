@@ -93,7 +93,7 @@ def _geometry(fs, args) -> dict:
     """The scene's sphere, camera and light from the options."""
     width, height = args.size
     if args.light_position is not None:
-        light = fs.Point(args.light_position)
+        light = fs.Point(args.light_position, falloff=args.falloff)
     else:
         light = fs.Directional(args.light)
     if args.fov is None:
@@ -113,5 +113,6 @@ def _described(args) -> str:
         where = (f"pinhole camera fov {args.fov:g} deg, sphere centre "
                  f"{fmt(args.sphere_centre, 3)}")
     if args.light_position is not None:
-        return f"{where}, point light at {fmt(args.light_position, 2)}"
+        falloff = "" if args.falloff == "none" else f" ({args.falloff} falloff)"
+        return f"{where}, point light at {fmt(args.light_position, 2)}{falloff}"
     return f"{where}, light {fmt(args.light, 2)}"
