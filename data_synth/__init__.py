@@ -1,12 +1,13 @@
 """data_synth: an independent float64 NumPy reference for fitshade.
 
 A reference renderer of Phong/Blinn spheres (orthographic or pinhole camera,
-directional or point light), spheres of other reflectance models (Oren-Nayar,
-Fresnel-weighted Lambert, Cook-Torrance with a Beckmann or GGX lobe), the
-degradations an image goes through (noise, sRGB, quantisation; a photograph's
-in `data_synth.photo`: demosaicing, saturation, exposure, shot and read noise, JPEG,
-a light known roughly, a frame that cuts the sphere), a small PNG encoder, and a dataset writer (`python -m data_synth --out DIR`). It never
-imports fitshade.
+directional or point light, with or without inverse-square falloff), spheres of
+other reflectance models (Oren-Nayar, Fresnel-weighted Lambert, Cook-Torrance with
+a Beckmann or GGX lobe), the degradations an image goes through (noise, sRGB,
+quantisation; a photograph's in `data_synth.photo`: demosaicing, saturation,
+exposure, shot and read noise, JPEG, a light known roughly, a frame that cuts the
+sphere), a small PNG encoder, and a dataset writer (`python -m data_synth --out
+DIR`). It never imports fitshade.
 """
 
 from .dataset import Case as Case

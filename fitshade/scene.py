@@ -270,7 +270,9 @@ class Point(AbstractLight):
             return None
         to_light = self.position - position
         to_centre = self.position - centre
-        return dot(to_centre, to_centre) / dot(to_light, to_light)
+        # A lamp at the pinhole camera is at 0 from the misses' placeholder points.
+        squared = jnp.maximum(dot(to_light, to_light), tiny(to_light.dtype))
+        return dot(to_centre, to_centre) / squared
 
 
 class Surface(eqx.Module):
