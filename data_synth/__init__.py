@@ -3,11 +3,12 @@
 A reference renderer of Phong/Blinn spheres (orthographic or pinhole camera,
 directional or point light), spheres of other reflectance models (Oren-Nayar,
 Fresnel-weighted Lambert, Cook-Torrance with a Beckmann or GGX lobe), the
-degradations an image goes through (noise, sRGB, quantisation), a small PNG
-encoder, and a dataset writer (`python -m data_synth --out DIR`). It never
+degradations an image goes through (a lens's blur, noise, sRGB, quantisation), a
+small PNG encoder, and a dataset writer (`python -m data_synth --out DIR`). It never
 imports fitshade.
 """
 
+from .blur import gaussian_blur as gaussian_blur
 from .dataset import Case as Case
 from .dataset import default_cases as default_cases
 from .dataset import make_case as make_case

@@ -27,30 +27,44 @@ def centre_distance(height: int, width: int, sphere) -> np.ndarray:
     return np.hypot(x[None, :], y[:, None])
 
 
-def wholly_inside(height: int, width: int, sphere) -> np.ndarray:
+def wholly_inside(height: int, width: int, sphere, margin: float = 0.0
+                  ) -> np.ndarray:
     """`(H, W)`: the pixels whose centre and four corners lie inside the outline,
-    the only ones a fit uses (an edge pixel mixes sphere and background)."""
+    the only ones a fit uses (an edge pixel mixes sphere and background); with
+    `margin`, the corners of the pixel's square widened by `margin` pixels on
+    every side (the footprint of a blurred pixel)."""
     cx, cy, r = (float(value) for value in sphere)
     x = np.arange(width) + 0.5
     y = np.arange(height)[:, None] + 0.5
     inside = (x - cx) ** 2 + (y - cy) ** 2 < r**2
-    for dx in (-0.5, 0.5):
-        for dy in (-0.5, 0.5):
+    half = 0.5 + margin
+    for dx in (-half, half):
+        for dy in (-half, half):
             inside &= (x + dx - cx) ** 2 + (y + dy - cy) ** 2 < r**2
     return inside
 
 
-def sample_normals(index: np.ndarray, width: int, sphere, supersample: int
-                   ) -> np.ndarray:
-    """Unit normals `(K², P, 3)` at the `K×K` sub-samples of the pixels with flat
-    indices `index` (which must lie inside the outline), in float64."""
+def grid_offsets(offsets) -> np.ndarray:
+    """The 1-D sample offsets per side in pixels from the pixel's corner, float64:
+    `offsets` as they are, or for a whole number `K` the `K×K` grid inside the
+    pixel, `(arange(K) + 0.5)/K`."""
+    if isinstance(offsets, int | np.integer):
+        return (np.arange(offsets) + 0.5) / offsets
+    return np.asarray(offsets, np.float64).reshape(-1)
+
+
+def sample_normals(index: np.ndarray, width: int, sphere, offsets) -> np.ndarray:
+    """Unit normals `(n², P, 3)` at the `n×n` sub-samples of the pixels with flat
+    indices `index` (whose footprint must lie inside the outline), in float64.
+    `offsets`: the `n` sample positions per side (`grid_offsets`; a
+    `PixelResponse`'s are `fitshade.response.PixelResponse.offsets`)."""
     cx, cy, r = (float(value) for value in sphere)
     rows, columns = np.divmod(index, width)
-    k = supersample
-    offsets = (np.arange(k) + 0.5) / k
-    sub_x = columns[None, None, :] + offsets[None, :, None]  # one row of K offsets
-    sub_y = rows[None, None, :] + offsets[:, None, None]  # one column of K offsets
+    offsets = grid_offsets(offsets)
+    n = offsets.size
+    sub_x = columns[None, None, :] + offsets[None, :, None]  # one row of n offsets
+    sub_y = rows[None, None, :] + offsets[:, None, None]  # one column of n offsets
     dx, dy = np.broadcast_arrays(sub_x - cx, cy - sub_y)
     z = np.sqrt(np.maximum(r**2 - dx**2 - dy**2, 0))
     normal = np.stack([dx, dy, z], axis=-1) / r
-    return normal.reshape(k * k, index.size, 3)
+    return normal.reshape(n * n, index.size, 3)

@@ -110,6 +110,7 @@ class FitResult(eqx.Module):
       Not part of `converged`: a Blinn lobe fitted to a Phong image is an
       approximation on purpose.
     - `supersample`: the `K` of the `K×K` pixel sampling the fit modelled.
+    - `blur`: the `σ` (pixels) of the Gaussian point-spread the fit modelled.
     - `pixels`: how many pixels entered the fit.
     - `steps`, `result`: the solver's step count and its `optimistix.RESULTS`.
     - `identifiable`: whether the image determines `alpha` (a visible highlight with
@@ -143,6 +144,7 @@ class FitResult(eqx.Module):
     misfit: Scalar
     adequate: Array
     supersample: Array
+    blur: Scalar
     reason: Reason
 
 
@@ -182,13 +184,14 @@ def _solve(
             residual, solver, params0, args=problem, max_steps=max_steps, throw=False
         )
     a = assess(problem, solution.value, solution.result, at_solution,
-               sampling[1] > 0, robust, geometry.tiles, geometry_check)
+               sampling[1].astype(jnp.int32), robust, geometry.tiles, geometry_check)
     return _level.restored(FitResult(
         material=a.material, stderr=a.stderr, light=a.light, rms=a.rms,
         pixels=a.pixels, steps=solution.stats["num_steps"], result=solution.result,
         identifiable=a.identifiable, converged=a.reason == Reason.converged,
         noise=a.noise,
-        misfit=a.misfit, adequate=a.adequate, supersample=sampling[0],
+        misfit=a.misfit, adequate=a.adequate,
+        supersample=sampling[0].astype(jnp.int32), blur=sampling[2],
         reason=a.reason), level)
 
 
@@ -302,7 +305,7 @@ def _result_template() -> FitResult:
     return FitResult(material=m, stderr=m, light=np.zeros(3), rms=zero, pixels=zero,
                      steps=zero, result=optx.RESULTS.successful, identifiable=zero,
                      converged=zero, noise=zero, misfit=zero, adequate=zero,
-                     supersample=zero, reason=Reason.converged)
+                     supersample=zero, blur=zero, reason=Reason.converged)
 
 
 def clear_geometry_cache() -> None:
@@ -388,8 +391,9 @@ def fit(
       whose `alpha` would move with another sampling is not `converged`. At most
       `fitshade.response.MAX_SUPERSAMPLE` (8).
     - `response`: the pixel response as one value, instead of `supersample`: a
-      `fs.PixelResponse(K, known)` (for instance one found once with
-      `fs.pixel_response(image, scene)` and reused), or `"auto"`.
+      `fs.PixelResponse(K, known, blur, blur_stderr)` (for instance one found
+      once with `fs.pixel_response(image, scene)` and reused; `blur` is a lens's
+      Gaussian point-spread σ in pixels), or `"auto"`.
     - `layout`: how the compiled program lays out the fit: `"lit"` (default) as
       the rows the light can reach, and per-channel colour systems where no colour
       is grey, fastest for one fit; `"sphere"` every pixel on the sphere and the
@@ -443,11 +447,11 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     as lit, so that the compiled code's shapes depend on the sphere alone, not on
     the light. The caller has checked `image` (`_checks.image_array`,
     `Scene.check_image`)."""
-    supersample, sampling = response.supersample, response.as_array()
+    sampling = response.as_array()
     max_steps = int(max_steps)  # checked at the call (`_level.checked`)
     exclude = _check_exclude(exclude, image.shape[:-1])
     image = _pixels.on_device(image)
-    geometry = _pixels.geometry(scene, model, supersample, image.dtype,
+    geometry = _pixels.geometry(scene, model, response, image.dtype,
                                 free.light or every_row_lit)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     colour_map, free = _colour_layout(free, separable, every_row_lit)
@@ -532,7 +536,7 @@ def fit_batch(
     scene.check_image(images, batched=True)
     excludes = _check_exclude_stack(exclude, images.shape[:-1])
     response = resolve(supersample, response, images, scene, batched=True)
-    supersample, sampling = response.supersample, response.as_array()
+    sampling = response.as_array()
     max_steps = int(max_steps)
     given = dict(images=images, excludes=excludes, solver=solver, init=init)
     batch = images.shape[0]
@@ -546,7 +550,7 @@ def fit_batch(
         _in_groups(x, groups, size)) for x in (images, excludes))
     if len(devices) > 1:
         images, excludes = _shard(images, excludes, devices)
-    geometry = _pixels.geometry(scene, model, supersample, images.dtype, free.light)
+    geometry = _pixels.geometry(scene, model, response, images.dtype, free.light)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     robust = _robust(uncertainty)
     colour_map, static_free = _colour_layout(free, separable, False)

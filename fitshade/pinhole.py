@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from .disc import grid_offsets
+
 
 def focal_length(width: int, fov: float) -> float:
     """`f` in pixels for a horizontal field of view of `fov` degrees."""
@@ -51,21 +53,31 @@ def intersect(directions: np.ndarray, centre) -> tuple[np.ndarray, np.ndarray]:
     return hit, t[..., None] * directions
 
 
-def wholly_inside(height: int, width: int, focal: float, principal, centre
-                  ) -> np.ndarray:
-    """`(H, W)`: the pixels whose centre and four corners' rays meet the sphere.
+def wholly_inside(height: int, width: int, focal: float, principal, centre,
+                  margin: float = 0.0) -> np.ndarray:
+    """`(H, W)`: the pixels whose centre and four corners' rays meet the sphere;
+    with `margin`, the corners of the pixel's square widened by `margin` pixels
+    on every side (the footprint of a blurred pixel).
 
     The outline (the tangent cone's section) is convex, so such a pixel's whole
     square is inside; these are the only pixels a fit uses.
     """
-    corners = _hits(np.arange(width + 1.0), np.arange(height + 1.0)[:, None], focal,
-                    principal, centre)
     inside = _hits(np.arange(width) + 0.5, np.arange(height)[:, None] + 0.5, focal,
                    principal, centre)
-    # Neighbouring pixels share corners: the (H + 1) × (W + 1) grid is tested once.
-    for rows in (slice(None, -1), slice(1, None)):
-        for columns in (slice(None, -1), slice(1, None)):
-            inside &= corners[rows, columns]
+    if margin == 0:
+        # Neighbouring pixels share corners: the (H + 1) × (W + 1) grid is tested
+        # once.
+        corners = _hits(np.arange(width + 1.0), np.arange(height + 1.0)[:, None],
+                        focal, principal, centre)
+        for rows in (slice(None, -1), slice(1, None)):
+            for columns in (slice(None, -1), slice(1, None)):
+                inside &= corners[rows, columns]
+        return inside
+    x, y = np.arange(width) + 0.5, np.arange(height)[:, None] + 0.5
+    half = 0.5 + margin
+    for dx in (-half, half):
+        for dy in (-half, half):
+            inside &= _hits(x + dx, y + dy, focal, principal, centre)
     return inside
 
 
@@ -81,22 +93,24 @@ def _hits(x: np.ndarray, y: np.ndarray, focal: float, principal, centre
     return (b * b - a * (cx * cx + cy * cy + cz * cz - 1) > 0) & (b > 0)
 
 
-def sample_geometry(index: np.ndarray, width: int, supersample: int, focal: float,
+def sample_geometry(index: np.ndarray, width: int, offsets, focal: float,
                     principal, centre) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`(point, normal, view)`, each `(K², P, 3)` in float64, at the `K×K`
-    sub-samples of the pixels with flat indices `index` (which must lie inside the
-    outline): the surface point (eye space), the unit normal and the unit
-    direction towards the camera."""
+    """`(point, normal, view)`, each `(n², P, 3)` in float64, at the `n×n`
+    sub-samples of the pixels with flat indices `index` (whose footprint must lie
+    inside the outline): the surface point (eye space), the unit normal and the
+    unit direction towards the camera. `offsets`: the `n` sample positions per
+    side (`fitshade.disc.grid_offsets`; a `PixelResponse`'s are
+    `fitshade.response.PixelResponse.offsets`)."""
     rows, columns = np.divmod(index, width)
-    k = supersample
-    offsets = (np.arange(k) + 0.5) / k
-    sub_x = columns[None, None, :] + offsets[None, :, None]  # one row of K offsets
-    sub_y = rows[None, None, :] + offsets[:, None, None]  # one column of K offsets
+    offsets = grid_offsets(offsets)
+    n = offsets.size
+    sub_x = columns[None, None, :] + offsets[None, :, None]  # one row of n offsets
+    sub_y = rows[None, None, :] + offsets[:, None, None]  # one column of n offsets
     directions = rays(sub_x, sub_y, focal, principal)
     _, point = intersect(directions, centre)
     normal = _normalise(point - np.asarray(centre, np.float64))
     view = -_normalise(directions)
-    return tuple(x.reshape(k * k, index.size, 3) for x in (point, normal, view))
+    return tuple(x.reshape(n * n, index.size, 3) for x in (point, normal, view))
 
 
 def _normalise(vectors: np.ndarray) -> np.ndarray:

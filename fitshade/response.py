@@ -1,16 +1,31 @@
 """How a camera or renderer turned radiance into pixels, as one public value.
 
 A pixel is the mean of `K×K` point samples over its area (`K = 1`: point sampled,
-as a render without anti-aliasing has them). `PixelResponse(k, known)` says which
-`K` a fit models and whether that is *known* (given by the caller, or found from
-the image) rather than assumed: a fit whose `alpha` would move under another
-sampling is `converged` only when the sampling is known.
+as a render without anti-aliasing has them), then blurred by a Gaussian
+point-spread of `σ` pixels (a lens; 0 for renders). `PixelResponse(k, known,
+blur, blur_stderr)` says which `K` and `σ` a fit models and whether they are
+*known* (given by the caller, or found from the image) rather than assumed: a fit
+whose `alpha` would move under another sampling is `converged` only when the
+sampling is known, and a response found with an uncertain blur (`blur_stderr >
+0`) is `converged` only if `alpha` holds across that uncertainty.
+
+With `σ > 0` the pixel's response is `box(1 px) ⊛ Gaussian(σ)`, which is
+separable: the fit models it by `n×n` equal-weight point samples at the 1-D
+quantiles `(i + 0.5)/n` of that density (`PixelResponse.offsets`), each with its
+own normal, view and light direction, and averages their radiance. Equal-weight
+quantiles gather each tail into one point, so a highlight much narrower than `σ`
+comes out a little sharper than the lens makes it (alpha a few per cent low at
+`σ = 1.5`); `n` is as large as the sample budget allows from `σ ≈ 1.25` on. Such samples
+reach beyond the pixel, so a fit uses only the pixels whose footprint
+(`PixelResponse.reach`) lies inside the outline.
 
 `pixel_response(image, scene)` finds the response from the sphere's outline
 (`fitshade.detect.estimate_supersample`).
 """
 
 import dataclasses
+import functools
+import math
 
 import numpy as np
 
@@ -21,22 +36,40 @@ from .scene import Pinhole, Scene
 # as K² (a 64×64 image at K = 64 would hold 17 million samples per channel and
 # basis); the command line takes the same bound.
 MAX_SUPERSAMPLE = 8
+# The largest blur σ (pixels) a fit or render models: beyond it a sphere loses
+# more than 12σ pixels of its diameter to the footprint margin.
+MAX_BLUR = 4.0
+# Samples per side of a blurred response: at least K, more as σ grows (the
+# density widens), at most this many (S = n² ≤ 64 samples per pixel).
+MAX_PER_SIDE = 8
+_SPREAD = 3.0  # the footprint reaches this many σ beyond the pixel's square
 _SAMPLED_IMAGES = 8  # images of a stack whose outlines decide its pixel response
 _UNREADABLE = 2  # the sampling fitted where no outline can be read (not known)
+# `PixelResponse.as_array`'s mode: how the response is known.
+ASSUMED_MODE, GIVEN_MODE, FOUND_MODE = 0, 1, 2
 
 
 @dataclasses.dataclass(frozen=True)
 class PixelResponse:
-    """A pixel as the mean of `supersample × supersample` point samples.
+    """A pixel as the mean of `supersample × supersample` point samples, blurred by
+    a Gaussian of `blur` pixels.
 
     - `supersample`: `K`, a whole number from 1 to `MAX_SUPERSAMPLE`.
-    - `known`: whether `K` is the image's (given, or found from its outline); when
-      False it is an assumption, and a fit whose `alpha` would move under another
-      sampling is not `converged`.
+    - `known`: whether `K` (and the blur) are the image's (given, or found from
+      its outline); when False they are an assumption, and a fit whose `alpha`
+      would move under another sampling is not `converged`.
+    - `blur`: `σ` of the Gaussian point-spread in pixels, from 0 (none: the
+      pixel is its `K×K` samples) to `MAX_BLUR` (4).
+    - `blur_stderr`: the standard error of a `blur` found from the image; 0 for
+      a given one. With `known` and `blur_stderr > 0` the fit checks that
+      `alpha` moves by less than its own standard error (or 1 %) when the blur
+      is one standard error larger.
     """
 
     supersample: int = 1
     known: bool = True
+    blur: float = 0.0
+    blur_stderr: float = 0.0
 
     def __post_init__(self):
         k = self.supersample
@@ -46,13 +79,108 @@ class PixelResponse:
                              f"{MAX_SUPERSAMPLE}, got {k!r}")
         if not isinstance(self.known, bool | np.bool_):
             raise TypeError(f"known must be True or False, got {self.known!r}")
+        blur = _real(self.blur, "blur")
+        if not 0 <= blur <= MAX_BLUR:
+            raise ValueError(f"blur must be from 0 to {MAX_BLUR:g} pixels, got "
+                             f"{self.blur!r}")
+        stderr = _real(self.blur_stderr, "blur_stderr")
+        if not stderr >= 0:
+            raise ValueError(f"blur_stderr must be >= 0, got {self.blur_stderr!r}")
         object.__setattr__(self, "supersample", int(k))
         object.__setattr__(self, "known", bool(self.known))
+        object.__setattr__(self, "blur", blur)
+        object.__setattr__(self, "blur_stderr", stderr)
+
+    @property
+    def mode(self) -> int:
+        """`GIVEN_MODE` (known, no uncertainty), `FOUND_MODE` (known, with a blur
+        uncertainty) or `ASSUMED_MODE` (not known)."""
+        if not self.known:
+            return ASSUMED_MODE
+        return FOUND_MODE if self.blur_stderr > 0 else GIVEN_MODE
+
+    def per_side(self) -> int:
+        """`n`, the samples per side: `K` without blur, else `max(K, ⌈3 + 4σ⌉)`
+        up to `MAX_PER_SIDE`."""
+        if self.blur == 0:
+            return self.supersample
+        return max(self.supersample, min(MAX_PER_SIDE, math.ceil(3 + 4 * self.blur)))
+
+    def offsets(self) -> np.ndarray:
+        """The `n` sample offsets per side, in pixels from the pixel's left (or
+        top) edge, float64: `(arange(K) + 0.5)/K` without blur, else the
+        quantiles `(i + 0.5)/n` of `box(1 px) ⊛ Gaussian(σ)` (some outside the
+        pixel). A pixel's samples are every pair of them (x, y), of equal
+        weight."""
+        return _offsets(self.per_side(), self.blur).copy()
+
+    def reach(self) -> float:
+        """How far (pixels) the pixel's footprint reaches beyond its square: 0
+        without blur, else `3σ`; a fit uses the pixels whose widened square lies
+        inside the outline."""
+        return _SPREAD * self.blur
+
+    def other(self) -> "PixelResponse":
+        """The response the fit compares with to see whether `alpha` hangs on the
+        sampling: for a found blur, one standard error more blur; else another
+        `K` (2×2 for pixel centres, else half as many samples per side)."""
+        if self.mode == FOUND_MODE:
+            return dataclasses.replace(
+                self, blur=min(self.blur + self.blur_stderr, MAX_BLUR))
+        k = self.supersample
+        return dataclasses.replace(self, supersample=2 if k == 1 else k // 2)
 
     def as_array(self) -> np.ndarray:
-        """`[K, known]` as int32, the form a compiled fit takes it in (traced, so
-        that known and assumed responses share one program)."""
-        return np.array([self.supersample, self.known], np.int32)
+        """`[K, mode, blur]` as float32, the form a compiled fit takes it in
+        (traced, so that given, found and assumed responses share one program;
+        `mode` is `ASSUMED_MODE`, `GIVEN_MODE` or `FOUND_MODE`)."""
+        return np.array([self.supersample, self.mode, self.blur], np.float32)
+
+
+def _real(value, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer
+                                                  | np.floating):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return float(value)
+
+
+def spread_cdf(x: np.ndarray, blur: float) -> np.ndarray:
+    """The distribution function of `box(1 px) ⊛ Gaussian(blur)` at `x` (pixels
+    from the pixel's left edge), float64: `σ·(G(x/σ) − G((x − 1)/σ))` with
+    `G(z) = z·Φ(z) + φ(z)`, the integral of the normal distribution function;
+    `clip(x, 0, 1)` without blur."""
+    x = np.asarray(x, np.float64)
+    if blur == 0:
+        return np.clip(x, 0.0, 1.0)
+
+    def integral(z):
+        phi = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+        return z * (0.5 * (1 + _erf(z / math.sqrt(2)))) + phi
+
+    return blur * (integral(x / blur) - integral((x - 1) / blur))
+
+
+_erf = np.vectorize(math.erf, otypes=[np.float64])
+
+
+@functools.lru_cache(maxsize=64)
+def _offsets(per_side: int, blur: float) -> np.ndarray:
+    """The `per_side` quantiles `(i + 0.5)/n` of the pixel's footprint, found by
+    bisection (the distribution function is increasing) in float64."""
+    if blur == 0:
+        return (np.arange(per_side) + 0.5) / per_side
+    target = (np.arange(per_side) + 0.5) / per_side
+    low = np.full(per_side, -10 * blur)
+    high = np.full(per_side, 1 + 10 * blur)
+    for _ in range(80):
+        middle = 0.5 * (low + high)
+        below = spread_cdf(middle, blur) < target
+        low, high = np.where(below, middle, low), np.where(below, high, middle)
+    offsets = 0.5 * (low + high)
+    offsets.flags.writeable = False
+    return offsets
 
 
 ASSUMED = PixelResponse(1, known=False)
@@ -91,7 +219,17 @@ def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelRespon
     ks = [k for k, _ in found]
     k = max(set(ks), key=ks.count)
     known = all(known for _, known in found) and len(set(ks)) == 1
-    return PixelResponse(int(k), known=bool(known))
+    blur, blur_stderr = found_blur(stack, sphere, fov=fov)
+    return PixelResponse(int(k), known=bool(known), blur=blur,
+                         blur_stderr=blur_stderr)
+
+
+def found_blur(stack, sphere, *, fov=None) -> tuple[float, float]:
+    """`(σ, its standard error)`: the blur of the outline in the images `stack`
+    `(batch, height, width, 3)` at the standard level, for the sphere `sphere`
+    (`(cx, cy, r)`, or the eye-space centre with the pinhole's `fov`). `(0, 0)`,
+    no blur, until the outline's blur is read."""
+    return 0.0, 0.0
 
 
 def resolve(supersample, response, image, scene: Scene, batched: bool

@@ -48,6 +48,7 @@ import optimistix as optx
 from .._custom_types import Array
 from .._vectors import tiny
 from ..rendering import Material
+from ..response import FOUND_MODE, GIVEN_MODE
 from ..verdict import Reason
 from .evaluation import evaluate, features
 from .geometry_check import geometry_explained
@@ -61,6 +62,10 @@ from .sums import blocked_sums, tile_sums
 # Gauss-Newton step, which falls short of the change on narrow highlights, hence a
 # tolerance well below the precision asked of a converged fit.
 SAMPLING_TOLERANCE = 0.025
+# A found response (a blur read from the image, with its standard error): one
+# standard error more blur must move log alpha by less than alpha's own relative
+# standard error, or this, whichever is larger.
+FOUND_SAMPLING_TOLERANCE = 0.01
 STATIONARY = 1e-3  # the largest change of log alpha one more step may make
 PRECISION = 0.05  # three standard errors of alpha within this fraction of it
 IDENTIFIABLE_STDERR = 0.1  # alpha's standard error below this fraction of it
@@ -114,14 +119,15 @@ class _Fisher(eqx.Module):
 
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
-           sampling_known=False, robust=True, tiles: Tiles | None = None,
+           sampling_mode=0, robust=True, tiles: Tiles | None = None,
            geometry_check=False) -> Assessment:
     """The standard errors, noise, misfit and flags at the solution `params`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
-    `aux`), or None to evaluate it here. `sampling_known`: the image's pixel
-    sampling is the fit's (given, or found from the image), so `alpha` cannot hang
-    on it. `robust`: also the cluster sandwich error (else the classical alone),
+    `aux`), or None to evaluate it here. `sampling_mode`: how the pixel response
+    is known (`PixelResponse.mode`): given, so `alpha` cannot hang on it; found
+    with an uncertain blur, so `alpha` must hold across one standard error of it;
+    or assumed. `robust`: also the cluster sandwich error (else the classical alone),
     over the image tiles `tiles` (`Geometry.tiles`). `geometry_check`: a fit that
     only the robust error keeps from converging asks whether its misfit is the
     geometry's (`geometry_check`; exact for the orthographic camera and a
@@ -148,8 +154,12 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
     identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se)
+    known = sampling_mode == GIVEN_MODE
+    tolerance = jnp.where(
+        sampling_mode == FOUND_MODE,
+        jnp.maximum(alpha_se / alpha, FOUND_SAMPLING_TOLERANCE), SAMPLING_TOLERANCE)
     stationary, resolved = _stationary_and_resolved(problem, e, f, params[:n], tie,
-                                                    fisher, sampling_known)
+                                                    fisher, known, tolerance)
     solved = (solver_result == optx.RESULTS.successful) & jnp.all(
         jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
     precise = 3 * alpha_se <= PRECISION * alpha
@@ -211,16 +221,19 @@ def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se):
 
 
 def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher,
-                             sampling_known):
+                             sampling_known, tolerance):
     """Two Gauss-Newton steps, from one solve; colours held at their bound (zero)
     stay there, so they are left out of both.
 
     - Stationary: a step on the residual would move log alpha by < 1e-3.
     - Resolved: claiming convergence claims alpha, so it must not hang on the pixel
-      sampling: a step towards another sampling of each pixel (2×2 for pixel
-      centres, else half as many samples per side) moves it by < 2.5 %. A
-      highlight only a few pixels wide fails this, as its alpha depends on how the
-      image averaged its pixels (see `supersample`).
+      sampling: a step towards another sampling of each pixel
+      (`PixelResponse.other`: 2×2 for pixel centres, else half as many samples
+      per side; for a blur found from the image, one standard error more blur)
+      moves it by less than `tolerance` (2.5 %; for a found blur, alpha's own
+      relative standard error or 1 %). A highlight only a few pixels wide fails
+      this, as its alpha depends on how the image averaged its pixels (see
+      `supersample`). A given response (`sampling_known`) passes.
     """
     dtype = theta.dtype
     n = theta.size
@@ -246,7 +259,7 @@ def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher
         bounded + 1e-7 * eye, jnp.where(keep[:, None], gradients * scale[:, None], 0)
     )
     stationary = jnp.abs(steps[0, 0]) < STATIONARY
-    resolved = sampling_known | (jnp.abs(steps[0, 1]) < SAMPLING_TOLERANCE)
+    resolved = sampling_known | (jnp.abs(steps[0, 1]) < tolerance)
     return stationary, resolved
 
 

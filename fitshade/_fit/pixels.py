@@ -21,6 +21,7 @@ from .. import disc, kept_traces, pinhole
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..models import AbstractSpecular
+from ..response import PixelResponse
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
 from .cache import BoundedCache, value_key
 from .device import on_device
@@ -56,9 +57,10 @@ class Geometry(eqx.Module):
     """The interior pixels of one scene, padded to a size shared by similar scenes.
 
     `lobe` and `other_lobe` hold the fixed light's per-pixel lobe for the pixel
-    sampling of the fit (`K×K` sub-samples) and for another sampling (2×2 for pixel
-    centres, else half as many per side), which measures how much `alpha` depends on
-    the sampling. The rows are ordered so that the pixels with a lobe come first:
+    sampling of the fit (`n×n` sub-samples at `PixelResponse.offsets`) and for
+    another sampling (`PixelResponse.other`: another `K`, or one standard error
+    more blur for a found one), which measures how much `alpha` depends on the
+    sampling. The rows are ordered so that the pixels with a lobe come first:
     on the rest (often half the sphere) spec is 0 for every `alpha`, and the fit
     sums them once. `start` picks the pixels the starting grid looks at, and
     `reference` those for the colours the fit's sums are centred on (dark rows,
@@ -87,10 +89,11 @@ class Geometry(eqx.Module):
         return self.lobe.log_cosine.shape[1]
 
 
-def orthographic_normals(scene: Scene, supersample: int,
-                         index: np.ndarray | None = None):
-    """Interior pixel indices (unless given) and their sub-sample normals, in NumPy
-    (float64).
+def orthographic_normals(scene: Scene, offsets: np.ndarray,
+                         index: np.ndarray | None = None, margin: float = 0.0):
+    """Interior pixel indices (unless given: those whose square widened by
+    `margin` pixels lies inside the outline) and the normals at their sub-samples
+    `offsets` per side, in NumPy (float64).
 
     The orthographic geometry is a closed form (`fitshade.disc`): computing it on
     the host, once, avoids dozens of small JAX dispatches at start-up.
@@ -98,8 +101,9 @@ def orthographic_normals(scene: Scene, supersample: int,
     s = scene.sphere
     sphere = (float(s.cx), float(s.cy), float(s.radius))
     if index is None:
-        index = np.flatnonzero(disc.wholly_inside(scene.height, scene.width, sphere))
-    return index, disc.sample_normals(index, scene.width, sphere, supersample)
+        index = np.flatnonzero(disc.wholly_inside(scene.height, scene.width, sphere,
+                                                  margin))
+    return index, disc.sample_normals(index, scene.width, sphere, offsets)
 
 
 class Samples(NamedTuple):
@@ -112,10 +116,12 @@ class Samples(NamedTuple):
     view: np.ndarray | None  # (S, P, 3) for the pinhole; None: V = (0, 0, 1)
 
 
-def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = None
-                  ) -> Samples:
-    """The interior pixels of `scene` (or those of `index`, as an earlier call
-    found them) and their sub-sample geometry, on the host."""
+def scene_samples(scene: Scene, offsets: np.ndarray,
+                  index: np.ndarray | None = None, margin: float = 0.0) -> Samples:
+    """The interior pixels of `scene` (those whose square widened by `margin`
+    pixels lies inside the outline, or those of `index`, as an earlier call found
+    them) and the geometry of their sub-samples at `offsets` per side
+    (`PixelResponse.offsets`), on the host."""
     if isinstance(scene.camera, Pinhole):
         camera = scene.camera
         focal = pinhole.focal_length(scene.width, float(camera.fov))
@@ -125,11 +131,11 @@ def scene_samples(scene: Scene, supersample: int, index: np.ndarray | None = Non
         centre = np.asarray(scene.sphere.centre, np.float64)
         if index is None:
             index = np.flatnonzero(pinhole.wholly_inside(
-                scene.height, scene.width, focal, principal, centre))
+                scene.height, scene.width, focal, principal, centre, margin))
         point, normal, view = pinhole.sample_geometry(
-            index, scene.width, supersample, focal, principal, centre)
+            index, scene.width, offsets, focal, principal, centre)
     else:
-        index, normal = orthographic_normals(scene, supersample, index)
+        index, normal = orthographic_normals(scene, offsets, index, margin)
         # On the unit sphere about the origin, the point is its normal.
         point, view = normal, None
     if isinstance(scene.light, Point):
@@ -200,13 +206,20 @@ def _start_rows(log_cosine: np.ndarray) -> np.ndarray:
 _GEOMETRY = BoundedCache(32)
 
 
-def geometry(scene: Scene, model: AbstractSpecular, supersample: int, dtype,
+def geometry(scene: Scene, model: AbstractSpecular, response: PixelResponse, dtype,
              free_light: bool = False) -> Geometry:
-    """The scene's `Geometry` for `model`, in `dtype`; cached per scene."""
+    """The scene's `Geometry` for `model` and the pixel `response` (its samples,
+    and those of `response.other()`), in `dtype`; cached per scene."""
     check_supported(scene)
-    key = (value_key(scene), type(model), supersample, np.dtype(dtype), free_light)
+    sampling = _sampling_key(response), _sampling_key(response.other())
+    key = (value_key(scene), type(model), sampling, np.dtype(dtype), free_light)
     return _GEOMETRY.get(
-        key, lambda: _build(scene, model, supersample, dtype, free_light))
+        key, lambda: _build(scene, model, response, dtype, free_light))
+
+
+def _sampling_key(response: PixelResponse) -> tuple:
+    """What a response's samples depend on: its offsets and its footprint."""
+    return tuple(response.offsets().tolist()), response.reach()
 
 
 def clear_geometry() -> None:
@@ -222,10 +235,12 @@ def check_supported(scene: Scene) -> None:
                          "Directional or Point light")
 
 
-def _build(scene, model, supersample, dtype, free_light) -> Geometry:
-    samples = scene_samples(scene, supersample)
-    others = scene_samples(scene, 2 if supersample == 1 else supersample // 2,
-                           samples.index)
+def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry:
+    other = response.other()
+    # A pixel enters where both samplings' footprints lie inside the outline.
+    samples = scene_samples(scene, response.offsets(),
+                            margin=max(response.reach(), other.reach()))
+    others = scene_samples(scene, other.offsets(), samples.index)
     index, normal, other = samples.index, samples.normal, others.normal
     count = index.size
     if count == 0:
