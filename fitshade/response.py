@@ -191,7 +191,7 @@ def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelRespon
     """The pixel response read from the sphere's outline in `image` (or, with
     `batched`, from up to 8 images of a stack `(batch, height, width, 3)`, the
     most common answer, known only if all agree). Where no outline can be read
-    it is 2×2 samples, not known."""
+    it is 2×2 samples, not known. The blur is `found_blur`'s."""
     from .detect import DetectionError, estimate_supersample
 
     s, fov = scene.sphere, None
@@ -219,16 +219,16 @@ def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelRespon
     ks = [k for k, _ in found]
     k = max(set(ks), key=ks.count)
     known = all(known for _, known in found) and len(set(ks)) == 1
-    blur, blur_stderr = found_blur(stack, sphere, fov=fov)
+    blur, blur_stderr = found_blur(image, scene, batched=batched)
     return PixelResponse(int(k), known=bool(known), blur=blur,
                          blur_stderr=blur_stderr)
 
 
-def found_blur(stack, sphere, *, fov=None) -> tuple[float, float]:
-    """`(σ, its standard error)`: the blur of the outline in the images `stack`
-    `(batch, height, width, 3)` at the standard level, for the sphere `sphere`
-    (`(cx, cy, r)`, or the eye-space centre with the pinhole's `fov`). `(0, 0)`,
-    no blur, until the outline's blur is read."""
+def found_blur(image, scene: Scene, *, batched: bool = False
+               ) -> tuple[float, float]:
+    """`(σ, its standard error)` in pixels: the blur of the sphere's outline in
+    `image` (or, with `batched`, a stack's). `(0.0, 0.0)`, no blur, until the
+    outline's blur is read."""
     return 0.0, 0.0
 
 

@@ -24,7 +24,8 @@ SIZE = 96  # every fitted image has this shape: one compilation serves them all
 FIELDS = (
     "image", "model", "alpha", "alpha_stderr", "specular", "diffuse", "ambient",
     "light", "sphere", "colorspace", "rms", "converged", "identifiable", "solver",
-    "steps", "seconds", "supersample", "noise", "misfit", "adequate", "reason",
+    "steps", "seconds", "supersample", "blur", "noise", "misfit", "adequate",
+    "reason",
 )
 
 

@@ -13,6 +13,7 @@ import re
 import struct
 
 MIN_SIDE = 8  # pixels; smaller images cannot show a sphere worth fitting
+MAX_BLUR = 4.0  # pixels: `fitshade.response.MAX_BLUR`, which imports JAX
 MAX_SIDE = 16384
 FLOAT32_MAX = struct.unpack("f", struct.pack("I", 0x7F7FFFFF))[0]
 FLOAT32_TINY = struct.unpack("f", struct.pack("I", 0x00800000))[0]  # smallest normal
@@ -144,6 +145,20 @@ def non_negative(text) -> float:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return value
+
+
+def blur(text) -> float:
+    """A lens's blur σ in pixels, from 0 to `MAX_BLUR`."""
+    (value,) = numbers(text, (1,), "")
+    if not 0 <= value <= MAX_BLUR:
+        raise argparse.ArgumentTypeError(
+            f"must be from 0 to {MAX_BLUR:g} pixels, got {text!r}")
+    return value
+
+
+def blur_or_auto(text):
+    """`blur`, or the word auto."""
+    return "auto" if text == "auto" else blur(text)
 
 
 def exponent(text) -> float:

@@ -329,9 +329,11 @@ def _start(group, args, context):
         if prepared.factor > 1:
             from .reduce import fit_binned
 
-            return fit_binned(prepared, scene, context["model"], **options)
+            return fit_binned(prepared, scene, context["model"], blur=args.blur,
+                              **options)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
-                      exclude=prepared.exclude, supersample=args.supersample,
+                      exclude=prepared.exclude,
+                      response=pixel_response(prepared.loaded.linear, scene, args),
                       **options)
     images = np.stack([p.loaded.linear for p in group])
     # Every chunk of this size of image is padded to the most a chunk holds, so
@@ -347,19 +349,39 @@ def _start(group, args, context):
 
 def _scene_sampling(images, scene, sphere, args, context):
     """`fit_batch`'s pixel response for a chunk of one scene's images: with
-    `--supersample auto`, the response found on the scene's first chunk, once it
-    is known (the outlines of a few images decide it, and reading them again for
-    every chunk would cost more than their fits), else `auto` again."""
-    import fitshade as fs
-
-    if args.supersample != "auto":
-        return fs.PixelResponse(args.supersample)
+    `--supersample auto` or `--blur auto`, the response found on the scene's
+    first chunk, once it is known (the outlines of a few images decide it, and
+    reading them again for every chunk would cost more than their fits), else
+    found again."""
     key = (images.shape[1:], sphere)
     found = context["sampling"]
-    if key not in found:
-        response = fs.pixel_response(images, scene, batched=True)
-        found[key] = response if response.known else "auto"
-    return found[key]
+    if key in found:
+        return found[key]
+    response = pixel_response(images, scene, args, batched=True)
+    if response.known:
+        found[key] = response
+    return response
+
+
+def pixel_response(images, scene, args, batched=False):
+    """The pixel response of `--supersample` and `--blur`: each as given, or found
+    from the outline of `images` (a stack, with `batched`) where it is auto."""
+    import dataclasses
+
+    import fitshade as fs
+
+    from ..response import found_blur
+
+    if args.supersample == "auto":
+        response = fs.pixel_response(images, scene, batched=batched)
+    else:
+        blur, blur_stderr = (found_blur(images, scene, batched=batched)
+                             if args.blur == "auto" else (0.0, 0.0))
+        response = fs.PixelResponse(args.supersample, blur=blur,
+                                    blur_stderr=blur_stderr)
+    if args.blur == "auto":
+        return response
+    return dataclasses.replace(response, blur=float(args.blur), blur_stderr=0.0)
 
 
 def _records(group, pending, args, started) -> list[dict]:
@@ -412,17 +434,19 @@ def _selected(prepared, scene, args, context) -> dict:
     free = (freedoms(light=args.light == "auto") if args.free == "auto"
             else context["free"])
     # A binned image's sampling is given with whether it is exact.
-    supersample, response = args.supersample, None
     if prepared.factor != 1:
-        per_side, known = prepared.supersample
-        supersample, response = None, fs.PixelResponse(per_side, known=bool(known))
+        from .reduce import binned_response
+
+        response = binned_response(prepared, scene, args.blur)
+    else:
+        response = pixel_response(prepared.loaded.linear, scene, args)
     started = time.perf_counter()
     # No refit: the record is the chosen candidate's own fit, whose program every
     # candidate of its model shares (one compiled program per model).
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, supersample=supersample,
-                       response=response, refit=False)
+                       max_steps=args.max_steps, response=response,
+                       refit=False)
     seconds = prepared.seconds + time.perf_counter() - started
     record = _note_mismatch(prepared, _note_binning(
         prepared, fit_record(prepared, selection.fit, args, seconds)))

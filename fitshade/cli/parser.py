@@ -191,15 +191,15 @@ diffuse [r,g,b], ambient [r,g,b], light [x,y,z] (unit), sphere [cx,cy,r],
 colorspace, rms, converged, identifiable, reason (the check that decided
 converged: converged, not_identifiable, solver_failed, not_stationary,
 sampling_dependent, imprecise, or sphere_mismatch), solver, steps, seconds,
-supersample (the K used), noise (the image's noise sigma, linear), misfit (rms
-over the noise), adequate, camera ({"kind": "orthographic"} or {"kind": "pinhole",
-"fov": DEG}), and also specular_stderr, diffuse_stderr, ambient_stderr, pixels,
-clipped, light_auto, sphere_auto. With --fov, sphere_centre [x,y,z] is the
-sphere's eye-space centre (given or found) and sphere is the smallest circle
-around its outline in pixels. With --light-position, light_position [x,y,z] is
-the point light and light the unit direction from the sphere's centre towards
-it. Both are null where they do not apply. -o writes the same JSON Lines to a
-file (whatever --json says).
+supersample (the K used), blur (the SIGMA used), noise (the image's noise
+sigma, linear), misfit (rms over the noise), adequate, camera ({"kind":
+"orthographic"} or {"kind": "pinhole", "fov": DEG}), and also specular_stderr,
+diffuse_stderr, ambient_stderr, pixels, clipped, light_auto, sphere_auto. With
+--fov, sphere_centre [x,y,z] is the sphere's eye-space centre (given or found)
+and sphere is the smallest circle around its outline in pixels. With
+--light-position, light_position [x,y,z] is the point light and light the unit
+direction from the sphere's centre towards it. Both are null where they do not
+apply. -o writes the same JSON Lines to a file (whatever --json says).
 
 flags: identifiable: the image determines alpha (a highlight stands above the
 noise); converged: alpha can be trusted (the solver settled, 3 standard errors
@@ -352,6 +352,10 @@ def build_parser(bench=False):
                help="PNG bit depth (default: 8)")
     render.add("--supersample", type=arguments.count(1, 16), default=4, metavar="K",
                help="K x K samples per pixel (default: 4)")
+    render.add("--blur", type=arguments.blur, default=0.0, metavar="SIGMA",
+               help="a lens's Gaussian blur of SIGMA pixels, from 0 (default: none) "
+               f"to {arguments.MAX_BLUR:g}: the image is blurred, the outline into "
+               "the background too")
     _cache_option(render)
 
     fit = parser.add_command(
@@ -374,6 +378,13 @@ def build_parser(bench=False):
             "found from the outline, 1 for a point-sampled render (hard edge, no "
             "anti-aliasing), 2-4 for anti-aliased ones (partial coverage along the "
             "edge); JSON's supersample says which K was used")
+    fit.add("--blur", type=arguments.blur_or_auto, default="auto",
+            metavar="SIGMA|auto",
+            help="model each pixel as blurred by a lens's Gaussian point-spread of "
+            f"SIGMA pixels (0 to {arguments.MAX_BLUR:g}), which widens a highlight "
+            "a few pixels across and makes alpha come out low if not modelled; "
+            "given, it is known; auto (default): found from the outline (for now "
+            "0, no blur); JSON's blur says which SIGMA was used")
     fit.add("--free", choices=("rgb", "grey", "auto"), default="rgb",
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "

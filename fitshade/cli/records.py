@@ -82,6 +82,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
         rms=scalars(results.rms), noise=scalars(results.noise),
         misfit=scalars(results.misfit), adequate=plain(results.adequate, bool),
         supersample=plain(results.supersample, int),
+        blur=[round(v, 6) for v in plain(results.blur, float)],
         converged=plain(results.converged, bool),
         identifiable=plain(results.identifiable, bool),
         reason=_reasons(results.reason, count),
@@ -102,7 +103,8 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             "sphere": [json_float(v) for v in image.sphere],
             "colorspace": image.loaded.colorspace,
             **{name: value[name] for name in (
-                "rms", "noise", "misfit", "adequate", "supersample", "converged",
+                "rms", "noise", "misfit", "adequate", "supersample", "blur",
+                "converged",
                 "identifiable", "reason")},
             "solver": args.solver,
             "steps": value["steps"],

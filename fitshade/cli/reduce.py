@@ -129,16 +129,33 @@ def _file_sampling(full: LoadedImage, sphere) -> tuple[int, bool]:
     return _DEFAULT_SAMPLES, False
 
 
-def fit_binned(prepared, scene, model, *, solver, free, max_steps):
+def fit_binned(prepared, scene, model, *, blur, solver, free, max_steps):
     """`fitshade.fit` of a binned image with its sampling `prepared.supersample`,
     `(K, known)`: a capped sampling is an assumption (not known), so that the fit
-    asks whether alpha hangs on it."""
+    asks whether alpha hangs on it. `blur` is `--blur`."""
     import fitshade as fs
 
-    per_side, known = prepared.supersample
     return fs.fit(prepared.loaded.linear, scene, model, solver=solver, free=free,
                   exclude=prepared.exclude, max_steps=max_steps,
-                  response=fs.PixelResponse(per_side, known=bool(known)))
+                  response=binned_response(prepared, scene, blur))
+
+
+def binned_response(prepared, scene, blur):
+    """The binned pixel's response: `prepared.supersample`'s `(K, known)` and the
+    blur `--blur` (`blur`, file pixels) in binned pixels. Binning `k×k` pixels of
+    `box(1) ⊛ Gaussian(σ)` is `box(1) ⊛ Gaussian(σ/k)` in binned pixels; `auto`
+    reads the binned outline."""
+    import fitshade as fs
+
+    from ..response import found_blur
+
+    per_side, known = prepared.supersample
+    if blur == "auto":
+        sigma, stderr = found_blur(prepared.loaded.linear, scene)
+    else:
+        sigma, stderr = float(blur) / prepared.factor, 0.0
+    return fs.PixelResponse(per_side, known=bool(known), blur=sigma,
+                            blur_stderr=stderr)
 
 
 def describe_binning(prepared, record) -> dict:

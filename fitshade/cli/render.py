@@ -59,6 +59,10 @@ def render_command(args) -> int:
     import fitshade as fs
 
     from ..models import model_named
+    from ..rendering import blur_supersample
+
+    # A blurred render may draw more samples per pixel than --supersample.
+    check_render_size(width, height, blur_supersample(args.supersample, args.blur))
 
     kd = np.asarray(args.diffuse)
     scene = fs.Scene(
@@ -68,7 +72,7 @@ def render_command(args) -> int:
     material = fs.Material(args.alpha, specular=args.specular, diffuse=kd,
                            ambient=args.ambient * kd)
     image = np.asarray(fs.render(scene, material, model_named(args.model),
-                                 supersample=args.supersample))
+                                 supersample=args.supersample, blur=args.blur))
     if not np.all(np.isfinite(image)):
         raise Failure("-o", f"{args.out}: the render is not finite (the values "
                       "overflow float32)")
@@ -84,8 +88,9 @@ def render_command(args) -> int:
         clipped = int(np.count_nonzero(np.any(image > 1, axis=-1)))
         if clipped:
             kind += f", {clipped} pixels clipped at 1"
+    blurred = f", blur {args.blur:g} px" if args.blur else ""
     say(f"wrote {args.out} ({width}x{height} {kind}; {args.model} alpha "
-          f"{args.alpha:g}, {_described(args)})")
+          f"{args.alpha:g}, {_described(args)}{blurred})")
     return EXIT_OK
 
 
