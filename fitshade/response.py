@@ -13,9 +13,10 @@ With `σ > 0` the pixel's response is `box(1 px) ⊛ Gaussian(σ)`, which is
 separable: the fit models it by `n×n` equal-weight point samples at the 1-D
 quantiles `(i + 0.5)/n` of that density (`PixelResponse.offsets`), each with its
 own normal, view and light direction, and averages their radiance. Equal-weight
-quantiles gather each tail into one point, so a highlight much narrower than `σ`
-comes out a little sharper than the lens makes it (alpha a few per cent low at
-`σ = 1.5`); `n` is as large as the sample budget allows from `σ ≈ 1.25` on. Such samples
+quantiles gather each tail into one point, so the model blurs a little less than
+the lens and `alpha` comes out a few per cent low where the highlight is about as
+narrow as the blur (2-3 % on a 52 px radius at `σ = 1.5`, `alpha = 100`); `n` is as
+large as the sample budget allows from `σ = 0.5` on. Such samples
 reach beyond the pixel, so a fit uses only the pixels whose footprint
 (`PixelResponse.reach`) lies inside the outline.
 
@@ -100,11 +101,11 @@ class PixelResponse:
         return FOUND_MODE if self.blur_stderr > 0 else GIVEN_MODE
 
     def per_side(self) -> int:
-        """`n`, the samples per side: `K` without blur, else `max(K, ⌈3 + 4σ⌉)`
-        up to `MAX_PER_SIDE`."""
+        """`n`, the samples per side: `K` without blur, else `max(K, ⌈4 + 8σ⌉)`
+        up to `MAX_PER_SIDE` (reached from `σ = 0.5`)."""
         if self.blur == 0:
             return self.supersample
-        return max(self.supersample, min(MAX_PER_SIDE, math.ceil(3 + 4 * self.blur)))
+        return max(self.supersample, min(MAX_PER_SIDE, math.ceil(4 + 8 * self.blur)))
 
     def offsets(self) -> np.ndarray:
         """The `n` sample offsets per side, in pixels from the pixel's left (or
