@@ -333,7 +333,7 @@ def _start(group, args, context):
                               **options)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude,
-                      response=pixel_response(prepared.loaded.linear, scene, args),
+                      response=_response_of(prepared.loaded.linear, scene, args),
                       **options)
     images = np.stack([p.loaded.linear for p in group])
     # Every chunk of this size of image is padded to the most a chunk holds, so
@@ -357,13 +357,13 @@ def _scene_sampling(images, scene, sphere, args, context):
     found = context["sampling"]
     if key in found:
         return found[key]
-    response = pixel_response(images, scene, args, batched=True)
+    response = _response_of(images, scene, args, batched=True)
     if response.known:
         found[key] = response
     return response
 
 
-def pixel_response(images, scene, args, batched=False):
+def _response_of(images, scene, args, batched=False):
     """The pixel response of `--supersample` and `--blur`: each as given, or found
     from the outline of `images` (a stack, with `batched`) where it is auto."""
     import dataclasses
@@ -439,7 +439,7 @@ def _selected(prepared, scene, args, context) -> dict:
 
         response = binned_response(prepared, scene, args.blur)
     else:
-        response = pixel_response(prepared.loaded.linear, scene, args)
+        response = _response_of(prepared.loaded.linear, scene, args)
     started = time.perf_counter()
     # No refit: the record is the chosen candidate's own fit, whose program every
     # candidate of its model shares (one compiled program per model).
