@@ -152,6 +152,7 @@ class FitResult(eqx.Module):
     blur: Scalar
     reason: Reason
     clipped: Array
+    alpha_lower_bound: Scalar
 
 
 # ----------------------------------------------------------------------- the solve
@@ -160,6 +161,7 @@ class FitResult(eqx.Module):
 def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, sampling, colours,
     model, free, separable, solver, max_steps, robust=True, geometry_check=False,
+    bound=True,
 ) -> FitResult:
     # At the standard level: any positive scale float32 holds fits alike.
     image, level = _level.in_program(image)
@@ -190,7 +192,8 @@ def _solve(
             residual, solver, params0, args=problem, max_steps=max_steps, throw=False
         )
     a = assess(problem, solution.value, solution.result, at_solution,
-               sampling[1].astype(jnp.int32), robust, geometry.tiles, geometry_check)
+               sampling[1].astype(jnp.int32), robust, geometry.tiles, geometry_check,
+               blur=sampling[2], bound=bound)
     return _level.restored(FitResult(
         material=a.material, stderr=a.stderr, light=a.light, rms=a.rms,
         pixels=a.pixels, steps=solution.stats["num_steps"], result=solution.result,
@@ -198,7 +201,8 @@ def _solve(
         noise=a.noise,
         misfit=a.misfit, adequate=a.adequate,
         supersample=sampling[0].astype(jnp.int32), blur=sampling[2],
-        reason=a.reason, clipped=jnp.zeros((), jnp.int32)), level)
+        reason=a.reason, clipped=jnp.zeros((), jnp.int32),
+        alpha_lower_bound=a.alpha_lower_bound), level)
 
 
 def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
@@ -216,7 +220,8 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
     def solve_one(image, exclude, start):
         return _solve(image, exclude, geometry, light0, init_colours,
                       start if each_start else init_alpha, sampling, colours, model,
-                      free, separable, solver, max_steps, robust, geometry_check)
+                      free, separable, solver, max_steps, robust, geometry_check,
+                      bound=False)
 
     result = jax.lax.map(lambda group: jax.vmap(solve_one)(*group),
                          (groups, excludes, starts))
@@ -310,7 +315,7 @@ def _result_template() -> FitResult:
                      steps=zero, result=optx.RESULTS.successful, identifiable=zero,
                      converged=zero, noise=zero, misfit=zero, adequate=zero,
                      supersample=zero, blur=zero, reason=Reason.converged,
-                     clipped=zero)
+                     clipped=zero, alpha_lower_bound=zero)
 
 
 def clear_geometry_cache() -> None:
@@ -321,20 +326,36 @@ def clear_geometry_cache() -> None:
 
 @functools.lru_cache(maxsize=8)
 def _nothing_excluded(shape: tuple):
-    """An all-False mask of `shape` on the device, made once per shape."""
-    return _pixels.on_device(np.zeros(shape, bool))
+    """All-zero pixel codes of `shape` on the device, made once per shape."""
+    return _pixels.on_device(np.zeros(shape, np.uint8))
 
 
 def _check_exclude(exclude, shape):
-    """`exclude` on the device as a boolean mask of `shape` (none excluded for
-    None: one compiled program serves fits with and without a mask)."""
+    """`exclude` on the device as the pixel codes of `shape` (`pixels.EXCLUDED`
+    where it is set; uint8 codes as they are; none excluded for None: one
+    compiled program serves fits with and without a mask)."""
     if exclude is None:
         return _nothing_excluded(tuple(shape))
     mask = exclude if isinstance(exclude, jax.Array) else np.asarray(exclude)
     if tuple(mask.shape) != tuple(shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
                          f"{tuple(shape)} (one flag per pixel)")
-    return _pixels.on_device(mask, bool)
+    if mask.dtype != np.uint8:
+        mask = (mask != 0).astype(np.uint8) * _pixels.EXCLUDED
+    return _pixels.on_device(mask, np.uint8)
+
+
+def _codes(masks: np.ndarray, clipped_index) -> np.ndarray:
+    """Pixel codes (uint8) from boolean `masks` (`(H, W)`, or a stack) and the
+    clipped pixels' flat indices (per image of a stack), all marked `CLIPPED`."""
+    codes = masks.astype(np.uint8) * _pixels.EXCLUDED
+    if masks.ndim == 2:
+        codes.reshape(-1)[clipped_index] |= _pixels.CLIPPED
+        return codes
+    for i, index in enumerate(clipped_index):
+        if index is not None:
+            codes[i].reshape(-1)[index] |= _pixels.CLIPPED
+    return codes
 
 
 @_level.checked(batched=False)
@@ -446,15 +467,16 @@ def _censored(image, scene, model, *, init, exclude, **options) -> FitResult:
     if clipped is None:
         return _fit(image, scene, model, init=init, exclude=exclude, **options)
     free = options["free"]
-    supersample = options["response"].supersample
+    response = options["response"]
 
     def fit_with(mask, previous):
         start = init if previous is None else _restart(init, previous.material.alpha)
-        return _fit(image, scene, model, init=start, exclude=mask, **options)
+        return _fit(image, scene, model, init=start,
+                    exclude=_codes(mask, clipped.index), **options)
 
     def predict(result, index):
         light = np.asarray(result.light) if free.light else None
-        return censoring.predicted(scene, model, supersample, result.material,
+        return censoring.predicted(scene, model, response, result.material,
                                    light, index)
 
     result = censoring.censored_fit(fit_with, predict, clipped,
@@ -483,7 +505,7 @@ def _interior(scene, model, dtype, options) -> np.ndarray:
     """The flat indices of the pixels a fit of `scene` may use (its geometry's)."""
     free = options["free"]
     geometry = _pixels.geometry(
-        scene, model, options["response"].supersample, dtype,
+        scene, model, options["response"], dtype,
         free.light or options.get("every_row_lit", False))
     return np.asarray(geometry.take)[np.asarray(geometry.valid)]
 
@@ -625,6 +647,8 @@ def fit_batch(
     def run(masks, starts) -> FitResult:
         """The stack's fits with the pixels of `masks` left out (None: none),
         each started at `starts` (per image; None: `init`'s start)."""
+        if masks is not None and masks.dtype != np.uint8:
+            masks = np.asarray(masks, bool).astype(np.uint8) * _pixels.EXCLUDED
         masks = None if masks is None else _pixels.on_device(
             _in_groups(masks, groups, size))
         alphas = init_alpha if starts is None else _pixels.on_device(
@@ -653,9 +677,8 @@ def fit_batch(
 
     result = _censored_stack(run, images, excludes, scene, model, geometry,
                              response, free)
-    if not (robust and _geometry_checked(scene)):
-        return result
-    return _checked_one_by_one(result, scene, model, given, free=free,
+    return _checked_one_by_one(result, scene, model, given,
+                               robust and _geometry_checked(scene), free=free,
                                separable=separable, max_steps=max_steps,
                                response=response)
 
@@ -676,14 +699,16 @@ def _censored_stack(run, images, excludes, scene, model, geometry, response,
     if not counts.any():
         return run(excludes, None)
 
+    indices = [None if c is None else c.index for c in clipped]
+
     def fit_with(masks, previous):
         starts = None if previous is None else np.asarray(previous.material.alpha)
-        return jax.tree_util.tree_map(np.asarray, run(masks, starts))
+        return jax.tree_util.tree_map(np.asarray, run(_codes(masks, indices), starts))
 
     def predict(result, i, index):
         material = jax.tree_util.tree_map(lambda leaf: leaf[i], result.material)
         light = np.asarray(result.light[i]) if free.light else None
-        return censoring.predicted(scene, model, response.supersample, material,
+        return censoring.predicted(scene, model, response, material,
                                    light, index)
 
     result = censoring.censored_stack(fit_with, predict, clipped, host_excludes,
@@ -692,13 +717,16 @@ def _censored_stack(run, images, excludes, scene, model, geometry, response,
     return jax.device_put(result)
 
 
-def _checked_one_by_one(result: FitResult, scene, model, given, **options
-                        ) -> FitResult:
+def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked,
+                        **options) -> FitResult:
     """`result` with the images that may ask the geometry check (identifiable, not
-    converged) fitted again by `fit`'s own program, which runs it: each image's
-    answer is then `fit`'s."""
-    asks = np.flatnonzero(np.asarray(result.identifiable)
-                          & ~np.asarray(result.converged))
+    converged, where `geometry_checked`) or whose highlight the image does not
+    resolve (their bound on alpha left to find) fitted again by `fit`'s own
+    program, which runs both: each image's answer is then `fit`'s."""
+    asks = np.isinf(np.asarray(result.alpha_lower_bound))  # bound left to find
+    if geometry_checked:
+        asks |= np.asarray(result.identifiable) & ~np.asarray(result.converged)
+    asks = np.flatnonzero(asks)
     if asks.size == 0:
         return result
     images, excludes = given["images"], given["excludes"]

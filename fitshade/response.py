@@ -21,7 +21,7 @@ reach beyond the pixel, so a fit uses only the pixels whose footprint
 (`PixelResponse.reach`) lies inside the outline.
 
 `pixel_response(image, scene)` finds the response from the sphere's outline
-(`fitshade.detect.estimate_supersample`).
+(`fitshade.detect.estimate_supersample` and `estimate_response`).
 """
 
 import dataclasses
@@ -190,11 +190,56 @@ ASSUMED = PixelResponse(1, known=False)
 
 def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelResponse:
     """The pixel response read from the sphere's outline in `image` (or, with
-    `batched`, from up to 8 images of a stack `(batch, height, width, 3)`, the
-    most common answer, known only if all agree). Where no outline can be read
-    it is 2×2 samples, not known. The blur is `found_blur`'s."""
+    `batched`, a stack `(batch, height, width, 3)`).
+
+    The sampling `K` comes from up to 8 images' outlines
+    (`fitshade.detect.estimate_supersample`: the most common answer, known only
+    if all agree; 2×2 samples, not known, where no outline can be read), the
+    blur from up to 2 (`found_blur`). Where the outline shows a blur, `K` is the
+    one that fits best together with it (`fitshade.detect.estimate_response`)
+    and the response is known, its blur uncertain by `blur_stderr`."""
     from .detect import DetectionError, estimate_supersample
 
+    stack, sphere, fov = _outlines(image, scene, batched)
+    picks = np.unique(np.linspace(0, stack.shape[0] - 1, _SAMPLED_IMAGES).astype(int))
+    found = []
+    for i in picks:
+        try:
+            found.append(estimate_supersample(stack[i], sphere, fov=fov))
+        except DetectionError:
+            found.append((_UNREADABLE, False))
+    ks = [k for k, _ in found]
+    k = max(set(ks), key=ks.count)
+    known = all(known for _, known in found) and len(set(ks)) == 1
+    blurred = _read_blur(stack, sphere, fov)
+    if blurred is None:
+        return PixelResponse(int(k), known=bool(known))
+    k, blur, blur_stderr = blurred
+    return PixelResponse(k, known=True, blur=blur, blur_stderr=blur_stderr)
+
+
+def found_blur(image, scene: Scene, *, batched: bool = False
+               ) -> tuple[float, float]:
+    """`(σ, its standard error)` in pixels: the blur of the sphere's outline in
+    `image` (or, with `batched`, a stack's), read as `pixel_response` reads it;
+    `(0.0, 0.0)` where the outline is sharp (σ under `SHARP`) or cannot be read."""
+    stack, sphere, fov = _outlines(image, scene, batched)
+    blurred = _read_blur(stack, sphere, fov)
+    return (0.0, 0.0) if blurred is None else blurred[1:]
+
+
+# A blur under this (px) is modelled as none: the outline's sampling `K` says what
+# the pixel does (`fitshade.detect.estimate_response` reads it so too).
+SHARP = 0.3
+# The found blur's uncertainty is at least this share of it: a lens's point-spread
+# is only roughly Gaussian, and the outline's fit leaves a bias of a few
+# hundredths of a pixel.
+BLUR_MODEL_ERROR = 0.1
+_BLUR_IMAGES = 2  # images of a stack whose outlines decide its blur
+
+
+def _outlines(image, scene: Scene, batched: bool):
+    """`(stack at the standard level, the sphere as detection takes it, fov)`."""
     s, fov = scene.sphere, None
     if isinstance(scene.camera, Pinhole):
         if scene.camera.principal is not None:
@@ -210,27 +255,32 @@ def pixel_response(image, scene: Scene, *, batched: bool = False) -> PixelRespon
     level = _level.factors(stack, batched=True)
     if level is not None:
         stack = stack * level[:, None, None, None]
-    picks = np.unique(np.linspace(0, stack.shape[0] - 1, _SAMPLED_IMAGES).astype(int))
-    found = []
+    return stack, sphere, fov
+
+
+def _read_blur(stack, sphere, fov) -> tuple[int, float, float] | None:
+    """`(K, σ, σ's standard error)` of the outlines of up to `_BLUR_IMAGES` of
+    `stack`, or None where none shows a blur of at least `SHARP` px. Several
+    images: the median σ, uncertain by the largest error and their spread."""
+    from .detect import DetectionError, estimate_response
+
+    picks = np.unique(np.linspace(0, stack.shape[0] - 1, _BLUR_IMAGES).astype(int))
+    readings = []
     for i in picks:
         try:
-            found.append(estimate_supersample(stack[i], sphere, fov=fov))
+            r = estimate_response(stack[i], sphere, fov=fov)
         except DetectionError:
-            found.append((_UNREADABLE, False))
-    ks = [k for k, _ in found]
-    k = max(set(ks), key=ks.count)
-    known = all(known for _, known in found) and len(set(ks)) == 1
-    blur, blur_stderr = found_blur(image, scene, batched=batched)
-    return PixelResponse(int(k), known=bool(known), blur=blur,
-                         blur_stderr=blur_stderr)
-
-
-def found_blur(image, scene: Scene, *, batched: bool = False
-               ) -> tuple[float, float]:
-    """`(σ, its standard error)` in pixels: the blur of the sphere's outline in
-    `image` (or, with `batched`, a stack's). `(0.0, 0.0)`, no blur, until the
-    outline's blur is read."""
-    return 0.0, 0.0
+            continue
+        if r.known and math.isfinite(r.blur_stderr) and r.blur >= SHARP:
+            readings.append(r)
+    if not readings:
+        return None
+    sigmas = np.array([min(r.blur, MAX_BLUR) for r in readings])
+    blur = float(np.median(sigmas))
+    spread = float(np.max(np.abs(sigmas - blur)))
+    stderr = max(max(r.blur_stderr for r in readings), spread,
+                 BLUR_MODEL_ERROR * blur)
+    return int(min(readings[0].supersample, MAX_SUPERSAMPLE)), blur, float(stderr)
 
 
 def resolve(supersample, response, image, scene: Scene, batched: bool

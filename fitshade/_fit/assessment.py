@@ -55,6 +55,7 @@ from .geometry_check import geometry_explained
 from .pixels import Tiles
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
+from .resolution import core_clipped, half_width, lower_bound, resolved_width
 from .small_linalg import spd_solve
 from .sums import blocked_sums, tile_sums
 
@@ -102,6 +103,7 @@ class Assessment(eqx.Module):
     pixels: Array
     identifiable: Array
     reason: Reason  # converged where it is `Reason.converged`
+    alpha_lower_bound: Array  # NaN unless the image does not resolve the highlight
     noise: Array
     misfit: Array
     adequate: Array
@@ -120,7 +122,7 @@ class _Fisher(eqx.Module):
 
 def assess(problem: Problem, params, solver_result, at_solution=None,
            sampling_mode=0, robust=True, tiles: Tiles | None = None,
-           geometry_check=False) -> Assessment:
+           geometry_check=False, blur=0.0, bound=True) -> Assessment:
     """The standard errors, noise, misfit and flags at the solution `params`.
 
     `at_solution` is the `Evaluation` at `params` without its features (a solver's
@@ -131,7 +133,11 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     over the image tiles `tiles` (`Geometry.tiles`). `geometry_check`: a fit that
     only the robust error keeps from converging asks whether its misfit is the
     geometry's (`geometry_check`; exact for the orthographic camera and a
-    directional light, the geometry it moves).
+    directional light, the geometry it moves). `blur`: the response's σ (px),
+    which with the pixel sets the narrowest highlight the image resolves (see
+    `resolution`); a narrower one makes alpha not identifiable. Where a highlight
+    is seen but alpha is not identifiable, with `bound` its lower bound is found
+    (else it is `inf` there, for the caller to find).
     """
     dtype = params.dtype
     free = problem.free
@@ -154,6 +160,24 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
     identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se)
+    # A highlight narrower than the response, or its core clipped: the image
+    # tells alpha only a bound.
+    seen = _seen(problem, f, colours, fisher.sigma2)
+    unresolved = seen & ((half_width(problem, params[:n]) < resolved_width(blur))
+                         | core_clipped(problem, f.spec))
+    identifiable = identifiable & ~unresolved
+    # Where a highlight is seen but alpha is not identifiable, the image still
+    # bounds it from below.
+    bounded = seen & ~identifiable
+    widened = fisher.sigma2 * jnp.maximum(
+        1.0, robust_var / jnp.maximum(fisher.free_se[0] ** 2, tiny(dtype)))
+    if bound:
+        alpha_bound = jax.lax.cond(
+            bounded,
+            lambda: lower_bound(problem, params[:n], e.squares, widened),
+            lambda: jnp.full((), jnp.nan, dtype))
+    else:
+        alpha_bound = jnp.where(bounded, jnp.inf, jnp.nan).astype(dtype)
     known = sampling_mode == GIVEN_MODE
     tolerance = jnp.where(
         sampling_mode == FOUND_MODE,
@@ -182,7 +206,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         material=Material(alpha, colours[6:9], colours[3:6], colours[0:3]),
         stderr=Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3]),
         light=light(problem, offset), rms=rms, pixels=pixels,
-        identifiable=identifiable, reason=reason, noise=noise, misfit=misfit,
+        identifiable=identifiable, reason=reason, alpha_lower_bound=alpha_bound,
+        noise=noise, misfit=misfit,
         adequate=misfit <= ADEQUATE_MISFIT)
 
 
@@ -218,6 +243,15 @@ def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se):
             & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
             & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level)
             & (alpha_se < IDENTIFIABLE_STDERR * alpha))
+
+
+def _seen(problem: Problem, f, colours, sigma2):
+    """The highlight stands above the noise and the image's level (whatever its
+    width)."""
+    w = problem.pixels.weight[: f.spec.size]
+    signal = jnp.max(colours[6:9]) * jnp.max(jnp.where(w > 0, f.spec, 0))
+    return ((signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
+            & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level))
 
 
 def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher,

@@ -70,15 +70,17 @@ def clipped_pixels(image: np.ndarray, clipped: np.ndarray, exclude: np.ndarray |
     return Clipped(index, np.asarray(image).reshape(-1, 3)[index] == CLIP_LEVEL)
 
 
-def predicted(scene, model, supersample: int, material, light: np.ndarray | None,
+def predicted(scene, model, response, material, light: np.ndarray | None,
               index: np.ndarray) -> np.ndarray:
     """`(n, 3)`: the radiance `material` gives the pixels `index` as the fit models
-    them, the mean over `K×K` sub-samples of `ambient + diffuse·max(N·L, 0) +
-    specular·lobe` (the fit's own lobe, `pixels.lobe_for`). `light`: a fitted
-    directional light's unit vector, or None for the scene's own light."""
+    them, the mean over the sub-samples of the pixel response `response`
+    (`fitshade.PixelResponse`) of `ambient + f·(diffuse·max(N·L, 0) +
+    specular·lobe)` (the fit's own lobe, `pixels.lobe_for`; `f` the light's
+    falloff). `light`: a fitted directional light's unit vector, or None for the
+    scene's own light."""
     from .pixels import padded_size, scene_samples
 
-    samples = scene_samples(scene, supersample, index)
+    samples = scene_samples(scene, response.offsets(), index)
     count = index.size
     # Padded as the fit pads its pixels, so that a few compiled shapes serve all.
     size = padded_size(count, least=64)
@@ -91,13 +93,18 @@ def predicted(scene, model, supersample: int, material, light: np.ndarray | None
         out[:, count:, 2] = 1
         return out
 
+    falloff = None
+    if samples.falloff is not None:
+        falloff = np.ones((samples.falloff.shape[0], size), np.float32)
+        falloff[:, :count] = samples.falloff
+
     towards = samples.light if light is None else np.asarray(light, np.float64)
     towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
     colours = np.stack([np.asarray(getattr(material, name), np.float32)
                         for name in ("ambient", "diffuse", "specular")])
     radiance = _radiance()(padded(samples.normal), padded(towards),
-                         padded(samples.view), np.float32(material.alpha), colours,
-                         model)
+                         padded(samples.view), falloff, np.float32(material.alpha),
+                         colours, model)
     return np.asarray(radiance, np.float64)[:count]
 
 
@@ -105,19 +112,18 @@ def predicted(scene, model, supersample: int, material, light: np.ndarray | None
 def _radiance():
     """The compiled per-pixel radiance of `predicted` (made at its first use)."""
     import jax
-    import jax.numpy as jnp
 
     from .._vectors import mean_samples
-    from .pixels import lobe_for
+    from .pixels import lobe_for, lobe_samples
 
-    def radiance(normal, light, view, alpha, colours, model):
-        lobe = lobe_for(normal, light.astype(normal.dtype), model, view)
-        spec = mean_samples(jnp.exp(alpha * lobe.log_cosine))
+    def radiance(normal, light, view, falloff, alpha, colours, model):
+        lobe = lobe_for(normal, light.astype(normal.dtype), model, view, falloff)
+        spec = mean_samples(lobe_samples(alpha, lobe.log_cosine, lobe.log_falloff))
         ambient, diffuse, specular = colours
         return (ambient + diffuse * lobe.cos_light[:, None]
                 + specular * spec[:, None])
 
-    return jax.jit(radiance, static_argnums=5)
+    return jax.jit(radiance, static_argnums=6)
 
 
 def left_out(clipped: Clipped, prediction: np.ndarray) -> np.ndarray:

@@ -449,26 +449,36 @@ def _arrange(normals: np.ndarray, source: np.ndarray, valid: np.ndarray, dtype):
     return on_device(arranged, dtype)
 
 
+# A fit's pixel codes (`gather`'s mask), bits of a uint8 per pixel.
+EXCLUDED = 1  # the pixel stays out of the fit
+CLIPPED = 2  # the pixel is at the file's top code (censored: it may be in or out)
+
+
 class Pixels(eqx.Module):
     """The target values of the pixels that enter a fit: one column per pixel."""
 
     target: Float[Array, "3 P"]  # channels first: per-channel sums run along pixels
     weight: Float[Array, " P"]  # 1 for used pixels, 0 for padding and excluded
     level: Array  # the largest |value| of the usable pixels
+    clipped: Bool[Array, " P"]  # at the top code (used or left out); False: padding
 
 
-def gather(image: Array, exclude: Array | None, geometry: Geometry) -> Pixels:
-    """The interior pixels of `image`, leaving out non-finite and excluded ones.
-    (Clipped pixels are the caller's: `fitshade._fit.censoring` decides on the host
-    which of them stay out, through `exclude`.)"""
+def gather(image: Array, codes: Array | None, geometry: Geometry) -> Pixels:
+    """The interior pixels of `image`, leaving out non-finite ones and those whose
+    code (`codes`, `(H, W)` uint8, or None) has `EXCLUDED` set. (Clipped pixels
+    are the caller's: `fitshade._fit.censoring` decides on the host which of them
+    stay out, and marks them all `CLIPPED`.)"""
     flat = image.reshape(-1, 3)
     target = flat[geometry.take].T
     # Per-channel tests are written out: XLA on CPU reduces a short major axis slowly.
     r, g, b = target
     usable = geometry.valid & jnp.isfinite(r) & jnp.isfinite(g) & jnp.isfinite(b)
-    if exclude is not None:
-        usable &= ~exclude.reshape(-1)[geometry.take]
+    clipped = jnp.zeros_like(usable)
+    if codes is not None:
+        code = codes.reshape(-1)[geometry.take]
+        usable &= (code & EXCLUDED) == 0
+        clipped = geometry.valid & ((code & CLIPPED) != 0)
     magnitude = jnp.maximum(jnp.maximum(jnp.abs(r), jnp.abs(g)), jnp.abs(b))
     level = jnp.max(jnp.where(usable, magnitude, 0))
     target = jnp.where(usable, target, 0)
-    return Pixels(target, usable.astype(flat.dtype), level)
+    return Pixels(target, usable.astype(flat.dtype), level, clipped)

@@ -11,6 +11,7 @@ honest statement is a bound: the smallest `alpha` the image does not rule out.
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Float
 
 from .._custom_types import Array
 from .evaluation import evaluate
@@ -20,6 +21,11 @@ from .problem import Problem, lobe_at, split
 # pixel's, or the blur's (a Gaussian's half-width is 1.1774 σ), whichever is larger.
 LEAST_HALF_WIDTH = 1.0
 _GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
+# The share of the highlight's core (where it is above half its peak) that may be
+# clipped: above it the image shows only the highlight's flanks, where a real
+# lamp's size and the lens's flare, not the lobe, set the shape. (A core clipped
+# over 60 % still tells alpha of a lobe fitted to its flanks.)
+CLIPPED_CORE = 0.75
 # The bound's scan: log alpha below the solution in steps of a quarter octave, over
 # a factor of 2^6.
 _SCAN_STEPS = 24
@@ -38,6 +44,19 @@ def half_width(problem: Problem, theta: Array) -> Array:
     samples = jnp.sum(log_cosine > -jnp.log(2.0) / alpha)
     area = samples / log_cosine.shape[0]
     return jnp.sqrt(area / jnp.pi)
+
+
+def core_clipped(problem: Problem, spec: Float[Array, " L"]) -> Array:
+    """Whether more than `CLIPPED_CORE` of the highlight's core is clipped: of the
+    interior pixels where the fitted highlight (`spec`, the lit rows' specular
+    basis) is above half its peak, the share at the file's top code."""
+    rows = spec.size
+    clipped = problem.pixels.clipped[:rows]
+    measured = (problem.pixels.weight[:rows] > 0) | clipped
+    peak = jnp.max(jnp.where(measured, spec, 0))
+    core = measured & (spec >= 0.5 * peak)
+    share = jnp.sum(core & clipped) / jnp.maximum(jnp.sum(core), 1)
+    return share > CLIPPED_CORE
 
 
 def resolved_width(blur: Array) -> Array:

@@ -91,6 +91,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
         diffuse_stderr=vectors(stderr.diffuse),
         ambient_stderr=vectors(stderr.ambient), pixels=plain(results.pixels, int),
         clipped=plain(results.clipped, int),
+        alpha_lower_bound=scalars(results.alpha_lower_bound),
     )
     camera = camera_record(args.fov)
     records = []
@@ -113,6 +114,7 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             **{name: value[name] for name in (
                 "specular_stderr", "diffuse_stderr", "ambient_stderr", "pixels")},
             "clipped": value["clipped"],
+            "alpha_lower_bound": value["alpha_lower_bound"],
             "light_auto": args.light == "auto",
             "sphere_auto": args.sphere == "auto",
             "camera": dict(camera),
@@ -194,6 +196,11 @@ _STATUS = {
 
 
 def _status(record) -> str:
+    bound = record.get("alpha_lower_bound")
+    if bound is not None:
+        return (f"alpha NOT IDENTIFIABLE: the highlight is narrower than the image "
+                f"resolves (its pixels and blur), alpha >= {num(bound, '.3g')}; a "
+                f"larger image of the sphere, or a shorter exposure, would tell more")
     reason = record.get("reason")
     if reason in _STATUS:
         return _STATUS[reason]
