@@ -106,6 +106,9 @@ def png_round_trip(folder, linear, *, bits=8, colorspace="srgb") -> LoadedImage:
     return read_image(path)
 
 
+# `../shared/` beside the project: foreign renders and real photographs, which
+# the tests that read them skip without.
+SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared"
 NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / (
     "alpha_equivalence.ipynb")
 

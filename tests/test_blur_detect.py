@@ -2,35 +2,16 @@
 response, read off the sphere's outline, against data_synth renders blurred by a
 float64 NumPy Gaussian of known σ."""
 
-import pathlib
 
 import numpy as np
 import pytest
+from helpers import SHARED
 
 import data_synth as ds
 from fitshade.detect import Response, estimate_response
 
 FINE = 4  # the render's samples per pixel side: K = 4, blurred before averaging
-REAL = pathlib.Path("/work/shared/real/uw_balls")
-
-
-def gaussian_blur(image, sigma):
-    """Separable float64 Gaussian blur of σ px over the first two axes, edges
-    replicated."""
-    image = np.asarray(image, dtype=np.float64)
-    if sigma <= 0:
-        return image.copy()
-    half = int(np.ceil(4 * sigma))
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
-    kernel /= kernel.sum()
-    for axis in (0, 1):
-        pad = [(0, 0)] * image.ndim
-        pad[axis] = (half, half)
-        padded = np.pad(image, pad, mode="edge")
-        n = image.shape[axis]
-        image = sum(w * np.take(padded, np.arange(i, i + n), axis=axis)
-                    for i, w in enumerate(kernel))
-    return image
+REAL = SHARED / "real" / "uw_balls"
 
 
 def _blurred(sigma, seed, size=160, sphere=(80.23, 79.69, 52.3), background=0.2,
@@ -42,7 +23,7 @@ def _blurred(sigma, seed, size=160, sphere=(80.23, 79.69, 52.3), background=0.2,
     fine = ds.render_sphere(size * FINE, size * FINE,
                             sphere=tuple(FINE * v for v in sphere),
                             background=background, supersample=1, **scene)
-    fine = gaussian_blur(fine, sigma * FINE)
+    fine = ds.gaussian_blur(fine, sigma * FINE)
     image = fine.reshape(size, FINE, size, FINE, 3).mean(axis=(1, 3))
     image = ds.add_noise(image, noise, seed)
     return ds.quantise(image, 16) / 65535.0

@@ -13,7 +13,7 @@ import pathlib
 
 import numpy as np
 import pytest
-from helpers import CompileCounter, run_cli
+from helpers import SHARED, CompileCounter, run_cli
 
 import data_synth as ds
 
@@ -169,7 +169,7 @@ def test_help_teaches_the_file_format(capsys):
         assert text in out
 
 
-UW_BALLS = "/work/shared/real/uw_balls"
+UW_BALLS = str(SHARED / "real" / "uw_balls")
 
 
 @pytest.mark.skipif(not os.path.isdir(UW_BALLS), reason="the real set is absent")
