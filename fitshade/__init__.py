@@ -34,6 +34,8 @@ _EXPORTS = {
     "reason_name": "verdict",
     "fit": "fitting",
     "fit_batch": "fitting",
+    "JointResult": "joint",
+    "fit_joint": "joint",
     "Equivalence": "equivalence",
     "equivalent_alpha": "equivalence",
     "Selection": "selection",
@@ -47,6 +49,8 @@ if TYPE_CHECKING:
     from .fitting import Free as Free
     from .fitting import fit as fit
     from .fitting import fit_batch as fit_batch
+    from .joint import JointResult as JointResult
+    from .joint import fit_joint as fit_joint
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong

@@ -1,0 +1,390 @@
+"""Many photographs of one sphere, each under its own known light, fitted together.
+
+A material is one thing and a photograph under one light is one view of it: the
+exponent `alpha`, the specular and the diffuse colour are shared by every image,
+the ambient is each image's own. For a given `alpha` every colour is linear, so
+the joint fit is variable projection over the images: each image contributes its
+sums (`Σ1, Σd, Σs, Σd², Σds, Σs²` and `Σy, Σdy, Σsy` per channel), its ambient is
+eliminated in closed form (the sums are centred per image), the shared colours
+come from one 2×2 system per channel, and the solver sees `log alpha` alone.
+"""
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jaxtyping import Bool, Float
+
+from . import _checks
+from ._custom_types import Array, Scalar, Vector
+from ._fit import censoring, pixels
+from ._vectors import mean_samples
+from .models import AbstractSpecular
+from .rendering import Material
+from .response import PixelResponse, resolve
+from .scene import Scene
+from .solvers import default
+from .verdict import REASONS
+
+_LOG_GRID = np.log(np.geomspace(0.5, 8000.0, 41))  # starting exponents, 27 % apart
+_JACKKNIFE_STEPS = 3  # Gauss-Newton steps from the joint alpha, per image left out
+# Thresholds as the single-image assessment's: a seen highlight, alpha identified
+# within 10 %, three standard errors within 5 %, one more step moving it < 0.1 %.
+_SEEN_LOBE = 0.25
+_IDENTIFIED = 0.10
+_PRECISE = 0.05 / 3
+_STATIONARY = 1e-3
+_ADEQUATE_MISFIT = 1.5
+# χ²/dof of the per-image exponents about the joint one. Above 4 the images
+# disagree by about twice what their own errors allow: for white noise that is
+# improbable at any number of images (p < 5 % for 2, < 1e-4 for 10), so the images
+# are not of one material under the lights given (or a light is wrong).
+_CONSISTENT = 4.0
+
+JOINT_REASONS = REASONS + ("inconsistent",)
+"""`JointResult.reason`'s names: `fitshade.Reason`'s, and `inconsistent` (the
+per-image exponents scatter about the joint one by more than their errors allow)."""
+
+
+class JointResult(eqx.Module):
+    """The outcome of `fit_joint` for `N` images.
+
+    - `alpha`, `specular`, `diffuse`: the shared material (`specular` and
+      `diffuse` are `ks` and `kd` times the light colour); `ambient` `(N, 3)`:
+      each image's ambient radiance.
+    - `alpha_stderr`: the larger of the classical standard error and the
+      delete-one-image jackknife's (errors clustered over images);
+      `specular_stderr`, `diffuse_stderr`: the jackknife's.
+    - `consistency`: χ²/dof of the identifiable per-image fits' `log alpha`
+      (each with its own relative error) about the joint one; NaN with fewer than
+      two. `z`: each image's `(log alpha_i − log alpha) / (stderr_i / alpha_i)`,
+      NaN where its own fit does not identify `alpha`.
+    - `per_image`: each image's own `fitshade.fit` (`FitResult`, stacked).
+    - `image_rms`: the joint fit's rms on each image; `rms` over all of them.
+    - `misfit`: the joint rms over the images' own noise (as `FitResult.misfit`);
+      `adequate`: `misfit <= 1.5` and `consistency <= 4`.
+    - `identifiable`, `converged`, `reason` (one of `JOINT_REASONS`): as a single
+      fit's, with `inconsistent` asked before `imprecise`.
+    - `steps`, `result`: the solver's step count and `optimistix.RESULTS`.
+    """
+
+    alpha: Scalar
+    specular: Vector
+    diffuse: Vector
+    ambient: Float[Array, "N 3"]
+    alpha_stderr: Scalar
+    specular_stderr: Vector
+    diffuse_stderr: Vector
+    consistency: Scalar
+    z: Float[Array, " N"]
+    per_image: object  # a stacked `FitResult`
+    image_rms: Float[Array, " N"]
+    rms: Scalar
+    misfit: Scalar
+    identifiable: Bool[Array, ""]
+    converged: Bool[Array, ""]
+    adequate: Bool[Array, ""]
+    steps: Array
+    result: optx.RESULTS
+    reason: str = eqx.field(static=True)
+
+    def material(self, index: int) -> Material:
+        """The `Material` of image `index` (the shared colours, its ambient)."""
+        clamp = lambda x: jnp.maximum(x, 0)  # noqa: E731
+        return Material(self.alpha, clamp(self.specular), clamp(self.diffuse),
+                        clamp(self.ambient[index]))
+
+
+class _Data(eqx.Module):
+    """The images' used pixels in one row layout (every sphere row, every image)."""
+
+    log_cosine: Float[Array, "N S P"]
+    log_falloff: Float[Array, "N S P"] | None
+    diffuse: Float[Array, "N P"]  # f·max(N·L, 0), centred per image
+    target: Float[Array, "N 3 P"]  # centred per image
+    weight: Float[Array, "N P"]
+    offsets: Float[Array, "N 4"]  # the centring: mean diffuse, mean target rgb
+
+
+class _Solution(NamedTuple):
+    colours: Array  # (3, 2): kd, ks per channel
+    ambient: Array  # (N, 3), in the centred units
+    residual: Array  # (N, 3, P), weighted
+
+
+def _spec(theta, log_cosine, log_falloff):
+    """The specular basis of one image's rows at `log alpha = theta`."""
+    lobes = pixels.lobe_samples(jnp.exp(theta), log_cosine, log_falloff)
+    return mean_samples(lobes)
+
+
+def _solve_colours(theta, data: _Data, image_weight) -> _Solution:
+    """The shared colours for `theta` from the images' sums weighted by
+    `image_weight` `(N,)` (0 leaves an image out), each image's ambient in closed
+    form, and the weighted residual."""
+    falloff = data.log_falloff
+    spec = jax.vmap(_spec, (None, 0, 0 if falloff is not None else None))(
+        theta, data.log_cosine, falloff)
+    w, d, y = data.weight, data.diffuse, data.target
+    count = jnp.maximum(jnp.sum(w, axis=1), 1)  # (N,)
+    # Centre d, s and y on each image's means: that eliminates its ambient.
+    d_mean = jnp.sum(w * d, axis=1) / count
+    s_mean = jnp.sum(w * spec, axis=1) / count
+    y_mean = jnp.sum(w[:, None] * y, axis=2) / count[:, None]
+    dc = (d - d_mean[:, None]) * w
+    sc = (spec - s_mean[:, None]) * w
+    yc = (y - y_mean[..., None]) * w[:, None]
+    gram_per_image = jnp.stack([
+        jnp.stack([jnp.sum(dc * dc, 1), jnp.sum(dc * sc, 1)], -1),
+        jnp.stack([jnp.sum(dc * sc, 1), jnp.sum(sc * sc, 1)], -1)], -2)  # (N, 2, 2)
+    cross_per_image = jnp.stack([jnp.einsum("np,ncp->nc", dc, yc),
+                                 jnp.einsum("np,ncp->nc", sc, yc)], -1)  # (N, 3, 2)
+    gram = jnp.einsum("n,nij->ij", image_weight, gram_per_image)
+    cross = jnp.einsum("n,ncj->cj", image_weight, cross_per_image)
+    # A tiny ridge keeps the system solvable where no image shows a highlight.
+    gram = gram + jnp.eye(2, dtype=gram.dtype) * 1e-12 * jnp.trace(gram)
+    colours = jnp.linalg.solve(gram, cross.T).T  # (3, 2)
+    kd, ks = colours[:, 0], colours[:, 1]
+    residual = (yc - kd[None, :, None] * dc[:, None] - ks[None, :, None] * sc[:, None])
+    ambient = y_mean - kd * d_mean[:, None] - ks * s_mean[:, None]
+    return _Solution(colours, ambient, residual)
+
+
+def _residual(theta, data: _Data, image_weight):
+    solution = _solve_colours(theta[0], data, image_weight)
+    return solution.residual * jnp.sqrt(image_weight)[:, None, None]
+
+
+def _gauss_newton(theta, data: _Data, image_weight):
+    """`(JᵀJ, Jᵀr, rᵀr)` of the projected residual in `log alpha` (its exact
+    variable-projection Jacobian, by forward differentiation)."""
+    residual, tangent = jax.jvp(lambda t: _residual(t, data, image_weight),
+                                (theta,), (jnp.ones_like(theta),))
+    return (jnp.sum(tangent * tangent), jnp.sum(tangent * residual),
+            jnp.sum(residual * residual))
+
+
+def _start(data: _Data, image_weight) -> Array:
+    """The vertex of the parabola through the best of the grid's losses."""
+    grid = jnp.asarray(_LOG_GRID, data.target.dtype)
+    losses = jax.vmap(lambda t: jnp.sum(_residual(t[None], data, image_weight) ** 2)
+                      )(grid)
+    best = jnp.clip(jnp.argmin(losses), 1, grid.size - 2)
+    left, middle, right = losses[best - 1], losses[best], losses[best + 1]
+    step = grid[1] - grid[0]
+    curvature = left - 2 * middle + right
+    shift = jnp.where(curvature > 0, 0.5 * (left - right) / curvature, 0.0)
+    return (grid[best] + step * jnp.clip(shift, -1, 1))[None]
+
+
+def _jackknife(theta, data: _Data):
+    """`log alpha` and the colours refitted without each image in turn, by a few
+    Gauss-Newton steps from the joint `theta`."""
+    count = data.weight.shape[0]
+
+    def without(i):
+        image_weight = jnp.ones(count, data.target.dtype).at[i].set(0)
+
+        def step(_, t):
+            jtj, jtr, _ = _gauss_newton(t, data, image_weight)
+            return t - jnp.where(jtj > 0, jtr / jtj, 0)
+
+        t = jax.lax.fori_loop(0, _JACKKNIFE_STEPS, step, theta)
+        return t[0], _solve_colours(t[0], data, image_weight).colours
+
+    return jax.vmap(without)(jnp.arange(count))
+
+
+def _jackknife_stderr(values):
+    """The delete-one jackknife's standard error along the leading axis."""
+    n = values.shape[0]
+    spread = values - jnp.mean(values, axis=0)
+    return jnp.sqrt((n - 1) / n * jnp.sum(spread**2, axis=0))
+
+
+@eqx.filter_jit
+def _joint(data: _Data, solver, max_steps: int):
+    dtype = data.target.dtype
+    count = data.weight.shape[0]
+    everyone = jnp.ones(count, dtype)
+    theta0 = _start(data, everyone)
+    solution = optx.least_squares(
+        lambda t, _: _residual(t, data, everyone), solver, theta0,
+        max_steps=max_steps, throw=False)
+    theta = solution.value
+    jtj, jtr, squares = _gauss_newton(theta, data, everyone)
+    fitted = _solve_colours(theta[0], data, everyone)
+    used = jnp.sum(data.weight)
+    freedoms = 3 * count + 6 + 1  # the ambients, kd and ks, alpha
+    variance = squares / jnp.maximum(3 * used - freedoms, 1)
+    classical = jnp.sqrt(variance / jtj)
+    jack_theta, jack_colours = _jackknife(theta, data)
+    robust = jnp.where(count > 2, _jackknife_stderr(jack_theta), 0.0)
+    image_squares = jnp.sum(fitted.residual**2, axis=(1, 2))
+    image_count = jnp.maximum(jnp.sum(data.weight, axis=1), 1)
+    spec = jax.vmap(_spec, (None, 0, 0 if data.log_falloff is not None else None))(
+        theta[0], data.log_cosine, data.log_falloff)
+    seen = jnp.max(jnp.where(data.weight > 0, spec, 0))
+    return dict(
+        theta=theta[0], colours=fitted.colours,
+        ambient=fitted.ambient + data.offsets[:, 1:]
+        - fitted.colours[:, 0] * data.offsets[:, :1],
+        classical=classical, robust=robust,
+        colour_stderr=_jackknife_stderr(jack_colours),
+        step=jnp.where(jtj > 0, jtr / jtj, jnp.inf),
+        image_rms=jnp.sqrt(image_squares / (3 * image_count)),
+        rms=jnp.sqrt(squares / jnp.maximum(3 * used, 1)),
+        sigma=jnp.sqrt(variance), seen=seen,
+        steps=solution.stats["num_steps"], result=solution.result)
+
+
+def _stack_exclude(exclude, count, shape) -> np.ndarray:
+    if exclude is None:
+        return np.zeros((count, *shape), bool)
+    exclude = np.asarray(exclude)
+    if exclude.dtype != bool:
+        raise TypeError("exclude must be a boolean mask")
+    if exclude.shape == shape:
+        exclude = np.broadcast_to(exclude, (count, *shape))
+    if exclude.shape != (count, *shape):
+        raise ValueError(f"exclude must have shape {shape} or {(count, *shape)}, "
+                         f"got {exclude.shape}")
+    return exclude
+
+
+def _data(images, scenes, model, response, exclude, dtype) -> _Data:
+    """Every image's pixels in the one row layout that lights every sphere row
+    (`free_light=True`), their lobes under their own lights; clipped pixels
+    (`censoring.top_code`) and `exclude`d ones left out."""
+    geometries = [pixels.geometry(scene, model, response, dtype, free_light=True)
+                  for scene in scenes]
+    take = np.asarray(geometries[0].take)
+    valid = np.asarray(geometries[0].valid)
+    for g in geometries[1:]:
+        if not np.array_equal(np.asarray(g.take), take):
+            raise ValueError("fit_joint needs one camera and sphere for every "
+                             "scene; the scenes' pixels differ")
+    clipped = censoring.top_code(images)
+    out = exclude if clipped is None else exclude | clipped
+    flat = images.reshape(len(images), -1, 3)[:, take]  # (N, P, 3)
+    finite = np.all(np.isfinite(flat), axis=2)
+    weight = valid[None] & finite & ~out.reshape(len(images), -1)[:, take]
+    target = np.where(weight[..., None], flat, 0).transpose(0, 2, 1)
+    diffuse = np.stack([np.asarray(g.lobe.cos_light) for g in geometries])
+    log_cosine = np.stack([np.asarray(g.lobe.log_cosine) for g in geometries])
+    falloffs = [g.lobe.log_falloff for g in geometries]
+    log_falloff = (None if falloffs[0] is None
+                   else jnp.asarray(np.stack([np.asarray(f) for f in falloffs])))
+    count = np.maximum(weight.sum(axis=1), 1)
+    d_mean = (weight * diffuse).sum(axis=1) / count
+    y_mean = (weight[:, None] * target).sum(axis=2) / count[:, None]
+    target = np.where(weight[:, None], target - y_mean[..., None], 0)
+    diffuse = np.where(weight, diffuse - d_mean[:, None], 0)
+    offsets = np.concatenate([d_mean[:, None], y_mean], axis=1)
+    return _Data(jnp.asarray(log_cosine, dtype), log_falloff,
+                 jnp.asarray(diffuse, dtype), jnp.asarray(target, dtype),
+                 jnp.asarray(weight, dtype), jnp.asarray(offsets, dtype))
+
+
+def fit_joint(images, scenes, model: AbstractSpecular, *, response=None,
+              exclude=None, solver=None, max_steps: int = 256) -> JointResult:
+    """Fit one material to `N` linear images of one sphere, each under its own light.
+
+    **Arguments:**
+
+    - `images`: `(N, height, width, 3)` linear radiance (or a sequence of images).
+    - `scenes`: one `Scene` per image: the same camera and sphere, each with its
+      own light (held fixed).
+    - `model`: `Phong()` or `Blinn()`.
+    - `response`: the pixel response (`PixelResponse`, `"auto"` (found on the
+      first image) or None: pixel centres, assumed).
+    - `exclude`: a `(height, width)` or `(N, height, width)` boolean mask of pixels
+      to leave out. Clipped pixels (`fitshade.fit`'s rule) are left out too.
+    - `solver`: an optimistix least-squares solver for `log alpha`; default
+      `default_solver()`.
+    - `max_steps`: the solver's step limit.
+
+    `alpha`, the specular and the diffuse colour are shared; each image has its own
+    ambient. Each image is also fitted alone (`fitshade.fit`, `layout="sphere"`, so
+    all share one compiled program) for `consistency`. The joint fit is one
+    compiled program per image shape, pixel count and `N`.
+
+    **Returns:**
+
+    A `JointResult`. `converged` asks that the solver succeeded, that `alpha` is
+    identifiable (a used pixel where the lobe reaches 0.25, its peak above 5σ of
+    the residual, a relative error under 10 %), stationary, consistent
+    (`consistency <= 4`) and precise (three standard errors within 5 %). The
+    pixel sampling is not varied here: each image's own fit asks that.
+    """
+    from .fitting import fit  # the single-image fit, for each image's own verdict
+
+    images = np.stack([_checks.image_array(np.asarray(i)) for i in images])
+    scenes = list(scenes)
+    if len(scenes) != len(images):
+        raise ValueError(f"fit_joint needs one scene per image: {len(images)} "
+                         f"images, {len(scenes)} scenes")
+    if len(images) == 0:
+        raise ValueError("fit_joint needs at least one image")
+    for image, scene in zip(images, scenes):
+        scene.check_image(image)
+    response = resolve(None, response, images[0], scenes[0], batched=False)
+    if not isinstance(response, PixelResponse):
+        raise TypeError("response must be a PixelResponse, 'auto' or None")
+    exclude = _stack_exclude(exclude, len(images), images.shape[1:3])
+    dtype = images.dtype if images.dtype == np.float64 else np.float32
+    data = _data(images.astype(dtype), scenes, model, response, exclude, dtype)
+    out = _joint(data, default() if solver is None else solver, int(max_steps))
+    out = jax.tree_util.tree_map(np.asarray, out)
+    own = [fit(image, scene, model, response=response, layout="sphere",
+               exclude=None if not mask.any() else mask, max_steps=max_steps)
+           for image, scene, mask in zip(images, scenes, exclude)]
+    per_image = jax.tree_util.tree_map(lambda *x: np.stack(x), *own)
+    level = float(np.max(np.abs(np.where(np.isfinite(images), images, 0))))
+    return _assessed(out, per_image, level)
+
+
+def _assessed(out: dict, per_image, level: float) -> JointResult:
+    """The joint fit's flags, from the compiled fit's values and the per-image fits."""
+    alpha = float(np.exp(out["theta"]))
+    log_stderr = float(max(out["classical"], out["robust"]))
+    ks, kd = out["colours"][:, 1], out["colours"][:, 0]
+    own_alpha = np.asarray(per_image.material.alpha, float)
+    own_relative = np.asarray(per_image.stderr.alpha, float) / own_alpha
+    used = np.asarray(per_image.identifiable, bool) & np.isfinite(own_relative)
+    z = np.where(used, (np.log(own_alpha) - math.log(alpha)) / own_relative, np.nan)
+    consistency = (float(np.nansum(z**2) / (used.sum() - 1)) if used.sum() >= 2
+                   else math.nan)
+    consistent = not consistency > _CONSISTENT  # NaN: nothing to compare
+    # The noise each image's own fit measured (with its floor, as its misfit's).
+    floor = np.asarray(per_image.rms, float) / np.asarray(per_image.misfit, float)
+    misfit = float(np.sqrt(np.mean((out["image_rms"] / floor) ** 2)))
+    peak = float(np.max(ks)) * float(out["seen"])
+    seen = (out["seen"] >= _SEEN_LOBE and peak > 5 * float(out["sigma"])
+            and peak > 1e-3 * level)
+    finite = np.isfinite(alpha) and np.isfinite(log_stderr)
+    identifiable = bool(seen and finite and log_stderr < _IDENTIFIED)
+    solved = bool(out["result"] == optx.RESULTS.successful) and finite
+    stationary = abs(float(out["step"])) < _STATIONARY
+    precise = log_stderr <= _PRECISE
+    reason = ("not_identifiable" if not identifiable else
+              "solver_failed" if not solved else
+              "not_stationary" if not stationary else
+              "inconsistent" if not consistent else
+              "imprecise" if not precise else "converged")
+    return JointResult(
+        alpha=jnp.asarray(alpha), specular=jnp.asarray(ks), diffuse=jnp.asarray(kd),
+        ambient=jnp.asarray(out["ambient"]),
+        alpha_stderr=jnp.asarray(alpha * log_stderr),
+        specular_stderr=jnp.asarray(out["colour_stderr"][:, 1]),
+        diffuse_stderr=jnp.asarray(out["colour_stderr"][:, 0]),
+        consistency=jnp.asarray(consistency), z=jnp.asarray(z), per_image=per_image,
+        image_rms=jnp.asarray(out["image_rms"]), rms=jnp.asarray(out["rms"]),
+        misfit=jnp.asarray(misfit), identifiable=jnp.asarray(identifiable),
+        converged=jnp.asarray(reason == "converged"),
+        adequate=jnp.asarray(misfit <= _ADEQUATE_MISFIT and consistent),
+        steps=jnp.asarray(out["steps"]), result=out["result"], reason=reason)
