@@ -10,6 +10,7 @@ come from one 2×2 system per channel, and the solver sees `log alpha` alone.
 """
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -290,8 +291,9 @@ def _data(images, scenes, model, response, exclude, dtype) -> _Data:
                  jnp.asarray(weight, dtype), jnp.asarray(offsets, dtype))
 
 
-def fit_joint(images, scenes, model: AbstractSpecular, *, response=None,
-              exclude=None, solver=None, max_steps: int = 256) -> JointResult:
+def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
+              response=None, exclude=None, solver=None,
+              max_steps: int = 256) -> JointResult:
     """Fit one material to `N` linear images of one sphere, each under its own light.
 
     **Arguments:**

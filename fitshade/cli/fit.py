@@ -40,7 +40,14 @@ from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
 from .prepare import PreparedImage, prepare_image, read_mask
 from .progress import Progress
-from .records import fit_record, fit_records, fitted, summary
+from .records import (
+    fit_record,
+    fit_records,
+    fitted,
+    joint_record,
+    joint_summary,
+    summary,
+)
 
 # A batched fit takes at most this many images, and at most this many bytes of
 # pixels: it runs while the next chunk is read, and bounds the memory held.
@@ -137,6 +144,8 @@ def fit_command(args) -> int:
     # One mask for every image: read once, before any image.
     args.mask_pixels = (None if args.mask is None
                         else read_mask(args.mask, args.max_pixels))
+    if getattr(args, "joint", False):
+        return _joint_command(args, paths, lights)
     run = _Run(args, len(paths), lights)
     interrupted = None
     with interruptible():
@@ -163,6 +172,64 @@ def fit_command(args) -> int:
     if run.stdout.error is not None:
         report(run.stdout.error)
     return run.status()
+
+
+def _joint_command(args, paths, lights) -> int:
+    """`fit --joint`: one material fitted to all the images, one record. Every
+    image needs a light: its own (`--lights`, `--light-positions`) or one
+    `--light X,Y,Z`; the sphere is the first image's."""
+    one_light = args.light not in (None, "auto") or args.light_position is not None
+    if not light_list.given(args) and not one_light:
+        report("--joint needs a light per image (--lights FILE or "
+               "--light-positions FILE) or one --light X,Y,Z")
+        return EXIT_USAGE
+    if args.model == "auto" or args.free == "auto":
+        report("--joint fits one --model (phong or blinn), not auto")
+        return EXIT_USAGE
+    started = time.perf_counter()
+    group, bad = [], 0
+    with interruptible(), native_output_discarded():
+        for path, light in zip(paths, lights or itertools.repeat(None)):
+            try:
+                group.append(_prepare(path, light, args))
+            except Failure as failure:
+                report(str(failure))
+                bad += 1
+        if not group:
+            return EXIT_USAGE
+        shapes = {p.loaded.shape for p in group}
+        if len(shapes) > 1 or any(p.factor > 1 for p in group):
+            report("--joint needs images of one size (and unbinned): got "
+                   + ", ".join(f"{w}x{h}" for h, w in sorted(shapes)))
+            return EXIT_USAGE
+        record = _joint_record(group, args, started)
+    stdout = Stdout()
+    stdout.line(json.dumps(record) if args.json else joint_summary(record))
+    if args.output is not None:
+        write_text_atomic(args.output, json.dumps(record) + "\n")
+    if stdout.broken:
+        return EXIT_BROKEN_PIPE
+    if bad or stdout.error is not None:
+        return EXIT_USAGE
+    return EXIT_OK if fitted(record) else EXIT_UNCONVERGED
+
+
+def _joint_record(group, args, started) -> dict:
+    import equinox as eqx
+    import numpy as np
+
+    context = _fit_context(args)
+    fs = context["fs"]
+    first = _scene(fs, group[0], args.fov, args.falloff)
+    scenes = [eqx.tree_at(lambda s: s.light, first,
+                          _scene(fs, p, args.fov, args.falloff).light)
+              for p in group]
+    result = fs.fit_joint(np.stack([p.loaded.linear for p in group]), scenes,
+                          context["model"],
+                          response=_set_sampling(group, first, args, context),
+                          exclude=np.stack([p.exclude for p in group]),
+                          solver=context["solver"], max_steps=args.max_steps)
+    return joint_record(group, result, args, time.perf_counter() - started)
 
 
 def batchable(args) -> bool:

@@ -437,6 +437,11 @@ def build_parser(bench=False):
             help="each image's light intensity, r g b (or one grey value) a line: "
             "the image is divided by it, so that the colours are per unit light "
             "and compare across images; with --lights, --light-positions or alone")
+    fit.add("--joint", action="store_true",
+            help="fit one material to all the images (one record): alpha, the "
+            "specular and the diffuse colour shared, the ambient each image's own; "
+            "each image under its own light (--lights, --light-positions) or one "
+            "--light")
     fit.add("--sphere", type=arguments.sphere, default=None, metavar="CX,CY,R|auto",
             help="outline centre and radius in pixels; or auto (default): found "
             "from the silhouette (with --fov: the sphere's eye-space centre, found "

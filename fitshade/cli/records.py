@@ -232,3 +232,74 @@ def _inadequate(record) -> str:
             f"(rms {num(record['rms'], '.3g')}, noise {num(record['noise'], '.3g')}): "
             f"usually another reflectance model, a wrong sphere or light, or a "
             f"background that is not uniform")
+
+
+def joint_record(prepared, result, args, seconds: float) -> dict:
+    """The one JSON record of `fit --joint`: the shared material of the images of
+    `prepared` (a `fitshade.JointResult`), with each image's own fit."""
+    own = result.per_image
+    own_alpha = np.asarray(own.material.alpha, np.float64).reshape(-1)
+    own_stderr = np.asarray(own.stderr.alpha, np.float64).reshape(-1)
+    own_converged = np.asarray(own.converged, bool).reshape(-1)
+    z = np.asarray(result.z, np.float64)
+    rms = np.asarray(result.image_rms, np.float64)
+    per_image = []
+    for k, image in enumerate(prepared):
+        light = np.asarray(image.light, np.float64)
+        per_image.append({
+            "image": json_name(image.path), "alpha": json_float(own_alpha[k]),
+            "alpha_stderr": json_float(own_stderr[k]),
+            "converged": bool(own_converged[k]),
+            "light": [json_float(v) for v in light / np.linalg.norm(light)],
+            "rms": json_float(rms[k]), "z": json_float(z[k], 4)})
+    return {
+        "images": len(prepared),
+        "model": args.model,
+        "alpha": json_float(result.alpha),
+        "alpha_stderr": json_float(result.alpha_stderr),
+        "specular": [json_float(v) for v in np.asarray(result.specular)],
+        "diffuse": [json_float(v) for v in np.asarray(result.diffuse)],
+        "converged": bool(result.converged),
+        "identifiable": bool(result.identifiable),
+        "adequate": bool(result.adequate),
+        "reason": result.reason,
+        "consistency": json_float(result.consistency, 4),
+        "rms": json_float(result.rms),
+        "misfit": json_float(result.misfit, 4),
+        "sphere": [json_float(v) for v in prepared[0].sphere],
+        "solver": args.solver,
+        "steps": int(result.steps),
+        "seconds": round(seconds, 3),
+        "per_image": per_image,
+    }
+
+
+_JOINT_STATUS = {
+    "inconsistent": "NOT CONVERGED: the images' own alphas disagree "
+                    "(consistency over 4)",
+}
+
+
+def joint_summary(record) -> str:
+    """A few lines of text for `fit --joint`'s record, naming the images that
+    disagree most with the joint alpha (largest |z|)."""
+    reason = record["reason"]
+    status = _JOINT_STATUS.get(reason) or _STATUS.get(reason, reason)
+    stderr = record["alpha_stderr"]
+    spread = f" +/- {stderr:.3g}" if stderr is not None else ""
+    consistency = record["consistency"]
+    scored = [p for p in record["per_image"] if p["z"] is not None]
+    scored.sort(key=lambda p: -abs(p["z"]))
+    disagree = ", ".join(f"{escaped(p['image'])} alpha {num(p['alpha'], '.4g')} "
+                         f"(z {p['z']:+.1f})" for p in scored[:3])
+    return (
+        f"{record['images']} images jointly: {record['model']} alpha "
+        f"{num(record['alpha'], '.4g')}{spread}, {status} "
+        f"({record['seconds']:.2f} s)\n"
+        f"  specular {fmt(record['specular'])}  diffuse {fmt(record['diffuse'])}  "
+        f"rms {num(record['rms'], '.3g')}  consistency "
+        f"{num(consistency, '.3g')}"
+        + ("" if record["adequate"] else "  (NOT ADEQUATE)")
+        + (f"\n  most in disagreement: {disagree}" if disagree else
+           "\n  no image determines alpha on its own")
+    )
