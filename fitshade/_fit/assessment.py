@@ -155,8 +155,12 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     fisher = _fisher(e, tie, problem.colours.used, pixels)
     alpha = jnp.exp(log_alpha)
     residual = _residual_rows(problem, colours, f)
-    robust_var = (_robust_variance(problem, e, f, colours, residual, tiles)[0, 0]
-                  if robust else jnp.zeros((), dtype))
+    if robust:
+        theta_cov, free_cov = _robust_variance(problem, e, f, colours, residual, tiles,
+                                               fisher, tie)
+        robust_var = theta_cov[0, 0]
+    else:
+        robust_var, free_cov = jnp.zeros((), dtype), None
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
     identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se)
@@ -197,8 +201,11 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
             problem, e, f, params[:n], colours, robust_se, tiles))
         precise = precise | lobe_misfit
     reason = _reason(identifiable, solved, stationary, resolved, precise)
-    colour_cov = tie @ fisher.inverse[n:, n:] @ tie.T * fisher.sigma2
-    colour_se = jnp.sqrt(jnp.maximum(jnp.diag(colour_cov), 0))
+    colour_var = jnp.diag(tie @ fisher.inverse[n:, n:] @ tie.T) * fisher.sigma2
+    if free_cov is not None:
+        # The larger of the classical and the tile sandwich variance, as alpha's.
+        colour_var = jnp.maximum(colour_var, jnp.diag(tie @ free_cov[n:, n:] @ tie.T))
+    colour_se = jnp.sqrt(jnp.maximum(colour_var, 0))
     colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
     rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
     misfit = rms / jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
@@ -351,7 +358,7 @@ def _lobe_misfit(problem: Problem, e, f, theta, colours, robust_se, tiles):
 def _geometry_stderr(problem: Problem, e, f, colours, explained, tiles):
     """The cluster sandwich standard error of `log alpha` from the `explained` part
     of the residual (per channel, as `_residual_rows` gives the whole)."""
-    variance = _robust_variance(problem, e, f, colours, explained, tiles)[0, 0]
+    variance = _robust_variance(problem, e, f, colours, explained, tiles)[0][0, 0]
     return jnp.sqrt(jnp.maximum(variance, 0))
 
 
@@ -366,13 +373,21 @@ def _residual_rows(problem: Problem, colours, f) -> list:
              - data.target[c]) * data.weight for c in range(3)]
 
 
-def _robust_variance(problem: Problem, e, f, colours, residual, tiles: Tiles):
-    """The cluster sandwich covariance of the nonlinear parameters `(n, n)`.
+def _robust_variance(problem: Problem, e, f, colours, residual, tiles: Tiles,
+                     fisher: _Fisher | None = None, tie=None):
+    """The cluster sandwich covariance of the nonlinear parameters `(n, n)`, and
+    with `fisher` and the colour map `tie` also that of the full parameter vector
+    `(n + k, n + k)` (log alpha, the light offsets, the free colours), else None.
 
     Per row, `u = Σ_c r_c·(D_c − X β_c)`: the residual against Kaufman's Jacobian,
     the derivative `D` with its projection on the colour bases `X` (per channel,
     on the bases in use) taken out. Summed per tile, centred, outer products summed.
     The small systems are unrolled (`spd_solve`), as LAPACK calls cost more.
+
+    The full one needs the tiles' colour gradients `b = Σ r_c·X_c` too (nine more
+    running sums); with them the tiles' full gradient is `(u + β·b, Tᵀb)`, and
+    the sandwich is `(JᵀJ)⁻¹ (Σ_g s_g s_gᵀ) (JᵀJ)⁻¹` with the full Gauss-Newton
+    matrix whose inverse the classical errors use.
     """
     dtype = colours.dtype
     data = problem.pixels
@@ -402,18 +417,36 @@ def _robust_variance(problem: Problem, e, f, colours, residual, tiles: Tiles):
             jac = jac - beta[c, 0, k] - beta[c, 1, k] * d - beta[c, 2, k] * spec
             total = total + residual[c] * jac
         u.append(total)
-    sums = tile_sums([*u, data.weight], tiles.starts, tiles.ends)
+    # The colour gradients' rows, in the nine colours' order (basis, channel).
+    colour_rows = [] if fisher is None else [
+        residual[c] if x is None else residual[c] * x
+        for x in (None, d, spec) for c in range(3)]
+    sums = tile_sums([*u, data.weight, *colour_rows], tiles.starts, tiles.ends)
     g, used = sums[:n].T, sums[n] > 0  # (tiles, n), (tiles,)
     count = jnp.sum(used)
-    mean = jnp.sum(g, 0) / jnp.maximum(count, 1)
-    g = jnp.where(used[:, None], g - mean, 0)
-    meat = g.T @ g * count / jnp.maximum(count - 1, 1)
+    correction = count / jnp.maximum(count - 1, 1)
+
+    def centred(x):
+        mean = jnp.sum(jnp.where(used[:, None], x, 0), 0) / jnp.maximum(count, 1)
+        return jnp.where(used[:, None], x - mean, 0)
+
+    gc = centred(g)
+    meat = gc.T @ gc * correction
     _, matrix = reduced(problem, e)
     scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(matrix), tiny(dtype)))
     eye = jnp.eye(n, dtype=dtype)
     inverse = spd_solve(matrix * scale[:, None] * scale + 1e-7 * eye, eye)
     inverse = inverse * scale[:, None] * scale
-    return inverse @ meat @ inverse
+    theta_cov = inverse @ meat @ inverse
+    if fisher is None:
+        return theta_cov, None
+    b = sums[n + 1:].T  # (tiles, 9)
+    # β·b: beta is (channel, basis, n), b's columns (basis, channel).
+    raw = g + jnp.einsum("cbk,tbc->tk", beta, b.reshape(-1, 3, 3))
+    keep = jnp.concatenate([jnp.ones(n, bool), problem.colours.used])
+    s = centred(jnp.where(keep, jnp.concatenate([raw, b @ tie], 1), 0))
+    full = fisher.inverse @ (s.T @ s * correction) @ fisher.inverse
+    return theta_cov, full
 
 
 def _noise(problem: Problem, colours, f) -> jnp.ndarray:
