@@ -25,6 +25,8 @@ from ._fit import pixels as _pixels
 from ._fit.assessment import assess
 from ._fit.cache import BoundedCache, value_key
 from ._fit.colour_map import colour_map_of
+from ._fit.geometry_check import sphere_sensitivity
+from ._fit.problem import colour_map as problem_colour_map
 from ._fit.problem import make_problem
 from ._fit.residual import (
     compact_loss,
@@ -374,6 +376,7 @@ def fit(
     supersample: int | Literal["auto"] | None = None,
     response: PixelResponse | Literal["auto"] | None = None,
     layout: Literal["lit", "sphere"] = "lit",
+    sphere_uncertainty=None,
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
 
@@ -430,6 +433,16 @@ def fit(
       general colour system, so that fits of one sphere under any light and with
       any `Free` (of one `light` setting) share one compiled program (as
       `select`'s candidates do).
+    - `sphere_uncertainty`: the sphere's standard errors `(σcx, σcy, σr)` in
+      pixels, or their covariance `(3, 3)`, for a sphere found from the image
+      (`fitshade.detect.find_sphere(image, with_stderr=True)`); orthographic
+      camera and directional light only. Every standard error then also holds
+      the part due to it, `∂p/∂s · cov · ∂p/∂sᵀ`, the derivative `∂p/∂s` of the
+      solution in the sphere from the Gauss-Newton normal equations with the
+      sphere free (the implicit function theorem; one more pass over the
+      pixels, a second compiled program). The flags judge the fit on the sphere
+      given. With clipped pixels, the derivative is taken on the pixels the fit
+      may use, the clipped ones included.
 
     An image whose peak is far from 1 (outside [2⁻¹⁰, 2²⁰]) is fitted multiplied
     by the power of two that brings it near 1, and its colours, their errors, the
@@ -452,11 +465,95 @@ def fit(
     """
     image = _checks.image_array(image)
     scene.check_image(image)
-    return _censored(image, scene, model, solver=solver, free=free, init=init,
-                     exclude=exclude, separable=separable, max_steps=max_steps,
-                     response=resolve(supersample, response, image, scene,
-                                      batched=False),
-                     every_row_lit=_every_row_lit(layout), robust=_robust(uncertainty))
+    covariance = _sphere_covariance(sphere_uncertainty, scene)
+    response = resolve(supersample, response, image, scene, batched=False)
+    every_row_lit = _every_row_lit(layout)
+    result = _censored(image, scene, model, solver=solver, free=free, init=init,
+                       exclude=exclude, separable=separable, max_steps=max_steps,
+                       response=response, every_row_lit=every_row_lit,
+                       robust=_robust(uncertainty))
+    if covariance is None:
+        return result
+    return _with_sphere_part(result, covariance, image, scene, model, free,
+                             separable, exclude, response, every_row_lit)
+
+
+def _sphere_covariance(uncertainty, scene: Scene) -> np.ndarray | None:
+    """`sphere_uncertainty` as a covariance `(3, 3)` in pixels², checked."""
+    if uncertainty is None:
+        return None
+    if not (isinstance(scene.camera, Orthographic)
+            and isinstance(scene.light, Directional)):
+        raise ValueError("sphere_uncertainty needs the orthographic camera and a "
+                         "directional light")
+    value = np.asarray(uncertainty, np.float64)
+    if value.shape == (3,) and np.all(np.isfinite(value)) and np.all(value >= 0):
+        return np.diag(value**2)
+    if (value.shape == (3, 3) and np.all(np.isfinite(value))
+            and np.allclose(value, value.T)
+            and np.all(np.linalg.eigvalsh(value) >= -1e-12 * np.abs(value).max())):
+        return value
+    raise ValueError("sphere_uncertainty must be (σcx, σcy, σr), each finite and "
+                     ">= 0, or a symmetric positive semi-definite (3, 3) covariance")
+
+
+def _with_sphere_part(result: FitResult, covariance, image, scene, model, free,
+                      separable, exclude, response, every_row_lit) -> FitResult:
+    """`result` with the sphere's uncertainty `covariance` (pixels²) added to its
+    standard errors."""
+    geometry = _pixels.geometry(scene, model, response, image.dtype,
+                                free.light or every_row_lit)
+    colour_map, keyed = _colour_layout(free, separable, every_row_lit)
+    m = result.material
+    light0 = (np.asarray(result.light) if free.light
+              else _arguments(scene, None, None, free)[0])
+    nine = np.concatenate([np.asarray(m.ambient), np.asarray(m.diffuse),
+                           np.asarray(m.specular)]).astype(image.dtype)
+    theta = np.zeros(1 + 2 * int(free.light), image.dtype)
+    theta[0] = np.log(float(m.alpha))
+    d_alpha, d_colours = _sphere_derivatives_program()(
+        _pixels.on_device(image), _check_exclude(exclude, image.shape[:-1]), geometry,
+        light0, nine, colour_map, theta, model, keyed, separable)
+    # Pixels to the derivative's sphere parameters: centre offsets in radii (eye
+    # space, y up: against the rows) and the log radius.
+    r = float(scene.sphere.radius)
+    to_eye = np.diag([1 / r, -1 / r, 1 / r])
+    eye = to_eye @ covariance @ to_eye.T
+    d_alpha, d_colours = np.asarray(d_alpha, np.float64), np.asarray(d_colours,
+                                                                     np.float64)
+    alpha_var = float(m.alpha) ** 2 * float(d_alpha @ eye @ d_alpha)
+    colour_var = np.einsum("is,st,it->i", d_colours, eye, d_colours)
+    se = result.stderr
+
+    def widened(value, extra):
+        return np.sqrt(np.asarray(value, np.float64) ** 2 + extra).astype(
+            np.asarray(value).dtype)
+
+    stderr = Material(widened(se.alpha, alpha_var),
+                      widened(se.specular, colour_var[6:9]),
+                      widened(se.diffuse, colour_var[3:6]),
+                      widened(se.ambient, colour_var[0:3]))
+    return eqx.tree_at(lambda x: x.stderr, result, stderr)
+
+
+def _sphere_derivatives(image, exclude, geometry, light0, nine, colours, theta,
+                        model, free, separable):
+    """The solution's derivatives in the sphere (`geometry_check.
+    sphere_sensitivity`): of `log alpha` `(3,)` and of the nine colours `(9, 3)`
+    in the image's units."""
+    image, level = _level.in_program(image)
+    pixels = _pixels.gather(image, exclude, geometry)
+    problem = make_problem(pixels, geometry, light0, jnp.zeros(9, image.dtype),
+                           colours, model, free, separable)
+    sensitivity = sphere_sensitivity(problem, theta, nine * level)
+    tie, _ = problem_colour_map(problem, image.dtype)
+    return sensitivity[0], tie @ sensitivity[theta.size:] / level
+
+
+@functools.cache
+def _sphere_derivatives_program():
+    return jax.jit(_sphere_derivatives, static_argnums=(7, 8, 9),
+                   compiler_options=compiler_options())
 
 
 def _censored(image, scene, model, *, init, exclude, **options) -> FitResult:

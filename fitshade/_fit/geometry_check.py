@@ -65,6 +65,56 @@ def geometry_explained(problem: Problem, theta: Array, colours: Array
     """
     dtype = colours.dtype
     n = nonlinear_count(problem.free)
+    q = n + geometry_count(problem)
+    jtj, jtr, to_free, keep, features, coefficients = _normal_equations(
+        problem, theta, colours)
+    # Only the geometry's share of the gradient drives the step.
+    size = jtj.shape[0]
+    geometry = jnp.zeros(size, bool).at[n:q].set(True)
+    gradient = jnp.where(geometry, to_free.T @ jtr, 0)
+    eye = jnp.eye(size, dtype=dtype)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
+    bounded = jnp.where(keep[:, None] & keep[None, :],
+                        jtj * scale[:, None] * scale, eye)
+    step = -scale * jnp.linalg.solve(bounded + 1e-7 * eye,
+                                     jnp.where(keep, gradient * scale, 0))
+    nine = to_free @ step
+    w = problem.pixels.weight
+    explained = [features.T @ (a @ nine) * w for a in coefficients]
+    return step, explained
+
+
+def sphere_sensitivity(problem: Problem, theta: Array, colours: Array) -> Array:
+    """How the fit's parameters move with the sphere `(n + k, 3)`: the derivative
+    of the solution (`log alpha`, the light offsets when free, the `k` free
+    colours; 0 for colours held at their bound) in the sphere's centre offsets
+    and log radius (in radii, eye space, y up), by the implicit function theorem
+    on the Gauss-Newton normal equations: `−(J_pᵀJ_p)⁻¹ J_pᵀJ_s`. A fixed light
+    stays fixed."""
+    dtype = colours.dtype
+    n = nonlinear_count(problem.free)
+    q = n + geometry_count(problem)
+    jtj, _, _, keep, _, _ = _normal_equations(problem, theta, colours)
+    fit = jnp.concatenate([jnp.arange(n), jnp.arange(q, jtj.shape[0])])
+    own = jtj[fit][:, fit]
+    cross = jtj[fit][:, n: n + SPHERE_COUNT]
+    kept = keep[fit]
+    eye = jnp.eye(fit.size, dtype=dtype)
+    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(own), tiny(dtype)))
+    bounded = jnp.where(kept[:, None] & kept[None, :], own * scale[:, None] * scale,
+                        eye)
+    return -scale[:, None] * jnp.linalg.solve(
+        bounded + 1e-7 * eye, jnp.where(kept[:, None], cross * scale[:, None], 0))
+
+
+def _normal_equations(problem: Problem, theta: Array, colours: Array):
+    """`(JᵀJ, Jᵀr, to_free, keep, features, coefficients)` at the solution with the
+    geometry free: `JᵀJ` in the parameters `(n + m + k)` (the fit's nonlinear
+    ones, the geometry's, the free colours), `Jᵀr` in `(n + m + 9)` and the map
+    `to_free` from the former to the latter, which parameters are off their
+    bound, and per channel the Jacobian as `features.T @ coefficients[c]`."""
+    dtype = colours.dtype
+    n = nonlinear_count(problem.free)
     m = geometry_count(problem)
     q = n + m
     psi = jnp.concatenate([theta, jnp.zeros(m, dtype)])
@@ -101,20 +151,8 @@ def geometry_explained(problem: Problem, theta: Array, colours: Array
     to_free = jnp.block([[jnp.eye(q, dtype=dtype), jnp.zeros((q, k), dtype)],
                          [jnp.zeros((9, q), dtype), tie_nine]])
     jtj = to_free.T @ jtj @ to_free
-    # Only the geometry's share of the gradient drives the step.
-    geometry = jnp.zeros(q + k, bool).at[n:q].set(True)
-    gradient = jnp.where(geometry, to_free.T @ jtr, 0)
     keep = jnp.concatenate([jnp.ones(q, bool), active])
-    size = q + k
-    eye = jnp.eye(size, dtype=dtype)
-    scale = 1 / jnp.sqrt(jnp.maximum(jnp.diag(jtj), tiny(dtype)))
-    bounded = jnp.where(keep[:, None] & keep[None, :],
-                        jtj * scale[:, None] * scale, eye)
-    step = -scale * jnp.linalg.solve(bounded + 1e-7 * eye,
-                                     jnp.where(keep, gradient * scale, 0))
-    nine = to_free @ step
-    explained = [features.T @ (a @ nine) * w for a in coefficients]
-    return step, explained
+    return jtj, jtr, to_free, keep, features, coefficients
 
 
 def _bases(problem: Problem, psi: Array) -> tuple[Array, Array]:

@@ -1,6 +1,8 @@
 """Sums over the pixels, the one place where their rounding is decided."""
 
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -41,11 +43,29 @@ def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
     """The sums of each row over the image tiles `(len(rows), C)`, where tile `t`
     is the rows `starts[g, t]:ends[g, t]` of each group `g` (`pixels.Tiles`), from
     the rows' running sums at those bounds. (A `segment_sum` is a scatter, which
-    XLA on the CPU runs as a loop over the rows.) The running sum's rounding is
-    float32's of the largest partial sum, a few tiles' sums at most over a residual
-    that sums to zero, and far below a tile's own."""
-    running = jnp.cumsum(jnp.stack(rows), axis=1)
+    XLA on the CPU runs as a loop over the rows.) The running sum is read in two
+    levels: over blocks of `_TILE_BLOCK` rows, and within the block a bound falls
+    in (a running sum over every row costs XLA on the CPU several times more).
+    Its rounding is float32's of the largest partial sum, a few tiles' sums at
+    most over a residual that sums to zero, and far below a tile's own."""
+    stacked = jnp.stack(rows)
+    count, size = stacked.shape
+    block = math.gcd(size, _TILE_BLOCK)
     bounds = jnp.stack([starts, ends])  # (2, groups, C)
-    # Read where it is needed only (a padded copy would be written out in full).
-    at = jnp.where(bounds > 0, running[:, jnp.maximum(bounds - 1, 0)], 0)
+    if block < 8:
+        running = jnp.cumsum(stacked, axis=1)
+        # Read where it is needed only (a padded copy would be written out in full).
+        at = jnp.where(bounds > 0, running[:, jnp.maximum(bounds - 1, 0)], 0)
+        return jnp.sum(at[:, 1] - at[:, 0], axis=1)
+    blocks = stacked.reshape(count, size // block, block)
+    sums = jnp.sum(blocks, 2)
+    before = jnp.cumsum(sums, 1) - sums  # the rows before each block
+    which = jnp.minimum(bounds // block, size // block - 1)
+    into = bounds - which * block  # rows of that block before the bound, ≤ block
+    inside = jnp.sum(jnp.where(jnp.arange(block) < into[..., None],
+                               blocks[:, which], 0), -1)
+    at = before[:, which] + inside
     return jnp.sum(at[:, 1] - at[:, 0], axis=1)
+
+
+_TILE_BLOCK = 64

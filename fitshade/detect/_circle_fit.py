@@ -66,13 +66,19 @@ def robust_fit(points, circle, weights=None):
     w = np.ones(len(points)) if weights is None else weights
     for _ in range(3):
         circle = geometric_fit(points[keep], circle, w[keep])
-        cx, cy, r = circle
-        residual = np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r
-        spread = 1.4826 * np.median(np.abs(residual[keep] - np.median(residual[keep])))
-        keep = np.abs(residual) < max(3 * spread, 0.1)
+        keep = consensus(points, circle, keep)
         if np.count_nonzero(keep) < 8:
             break
     return circle
+
+
+def consensus(points, circle, keep=None):
+    """The points within 3 MAD (≥ 0.1 px) of `circle`, the MAD over `keep`."""
+    cx, cy, r = circle
+    residual = np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r
+    kept = residual if keep is None else residual[keep]
+    spread = 1.4826 * np.median(np.abs(kept - np.median(kept)))
+    return np.abs(residual) < max(3 * spread, 0.1)
 
 
 def arc_degrees(points, circle) -> float:
@@ -84,3 +90,20 @@ def arc_degrees(points, circle) -> float:
     expected = len(points) / 36
     return 10.0 * np.count_nonzero(counts >= max(2, 0.2 * expected))
 
+
+
+def circle_covariance(points, circle, weights=None):
+    """The covariance `(3, 3)` of a least-squares circle `(cx, cy, r)` through
+    `points`, from its residuals: `s² (JᵀWJ)⁻¹`, `s²` the weighted residual
+    variance on `n − 3` degrees of freedom. (What the residuals show: an edge
+    offset the circle absorbs, the same all round or varying as the cosine of
+    the angle, is not among them; `sphere.EDGE_BIAS_PX` adds it.)"""
+    w = np.ones(len(points)) if weights is None else np.asarray(weights, float)
+    dx = points[:, 0] - circle[0]
+    dy = points[:, 1] - circle[1]
+    dist = np.maximum(np.hypot(dx, dy), 1e-12)
+    residual = dist - circle[2]
+    jac = np.stack([-dx / dist, -dy / dist, -np.ones_like(dist)], axis=-1)
+    s2 = np.sum(w * w * residual**2) / max(len(points) - 3, 1)
+    weighted = jac * w[:, None]
+    return s2 * np.linalg.pinv(weighted.T @ weighted)

@@ -18,6 +18,8 @@ from ._circle_fit import (
     INLIER_PX,
     MIN_RADIUS,
     arc_degrees,
+    circle_covariance,
+    consensus,
     geometric_fit,
     near_circle,
     ransac_circle,
@@ -31,9 +33,16 @@ MIN_ARC_DEGREES = 120  # less visible outline than this is too little to trust
 # sub-pixel edges read along it do: before refining, half of the arc suffices.
 FIRST_ARC_DEGREES = MIN_ARC_DEGREES / 2
 REFINEMENTS = 3
+# The part of a found circle's error (px, in each of cx, cy, r) that its edge
+# points' residuals do not show: an edge offset that the circle absorbs (the same
+# all round moves r; one that differs between the lit and the dark side moves
+# the centre). On data_synth's 8-bit renders (128 and 256 px, noiseless and
+# σ = 0.01) the found circles are 0.005-0.09 px off, the residuals' standard
+# errors 0.006-0.026 px.
+EDGE_BIAS_PX = 0.05
 
 
-def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
+def find_sphere(linear, *, coverage=None, with_stderr=False):
     """The sphere's silhouette `(cx, cy, r)` in pixels (pixel centres at `j + 0.5`).
 
     **Arguments:**
@@ -43,11 +52,15 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
       sphere: only the outline inside the image is used.
     - `coverage`: optional `(H, W)` alpha in [0, 1] (an RGBA file's alpha, or a
       coverage mask); when it shows a silhouette it is used instead of the colours.
+    - `with_stderr`: also return the circle's standard errors.
 
     **Returns:**
 
     `(cx, cy, r)` as floats. On noiseless anti-aliased images the centre and radius
     are within a few tenths of a pixel. The circle may reach outside the image.
+    With `with_stderr`, `((cx, cy, r), (σcx, σcy, σr))`: each the circle fit's
+    standard error from its edge points' residuals and `EDGE_BIAS_PX` together
+    (in quadrature), the uncertainty `fit(..., sphere_uncertainty=)` takes.
 
     **Raises:**
 
@@ -56,8 +69,9 @@ def find_sphere(linear, *, coverage=None) -> tuple[float, float, float]:
     inside the image) to tell.
     """
     image = check_image(linear)
-    return first_found(lambda s: _circle(s, *image.shape[:2]),
-                       silhouettes(image, coverage))
+    circle, stderr = first_found(lambda s: _circle(s, *image.shape[:2]),
+                                 silhouettes(image, coverage))
+    return (circle, stderr) if with_stderr else circle
 
 
 def first_found(find, attempts):
@@ -98,8 +112,11 @@ def _circle(s, height, width):
               framed_degrees(circle_outline(circle)[0], width, height),
               "--sphere CX,CY,R")
     _check_circle(circle, s.mask, s.fringe)
+    kept = consensus(edges.points, circle)
+    covariance = circle_covariance(edges.points[kept], circle, edges.weights[kept])
+    stderr = np.hypot(np.sqrt(np.maximum(np.diag(covariance), 0)), EDGE_BIAS_PX)
     cx, cy, r = circle
-    return float(cx), float(cy), float(r)
+    return (float(cx), float(cy), float(r)), tuple(float(x) for x in stderr)
 
 
 class Silhouette(NamedTuple):
