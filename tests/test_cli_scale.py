@@ -333,7 +333,7 @@ def test_the_note_on_other_spheres_gives_a_binned_sphere_in_file_pixels(capsys):
                              specular=0.5, diffuse=(0.5, 0.3, 0.2), ambient=0.02,
                              light=LIGHT, supersample=1)
     image = np.maximum(big, small).astype(np.float32)
-    sphere = prepare.locate_sphere("two.png", image, None, factor=4)
+    sphere, _ = prepare.locate_sphere("two.png", image, None, factor=4)
     err = capsys.readouterr().err
     assert "2 separate spheres" in err
     assert np.allclose(sphere, (20, 32, 15), atol=0.5)

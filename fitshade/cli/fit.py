@@ -343,10 +343,13 @@ def _start(group, args, context):
         return _each_under_its_light(group, scene, args, context, options)
     if len(group) == 1:
         (prepared,) = group
+        # A sphere found from the outline: its uncertainty enters the errors.
+        found = (prepared.sphere_stderr if prepared.centre is None
+                 and prepared.light_position is None else None)
         return fs.fit(prepared.loaded.linear, scene, context["model"],
                       exclude=prepared.exclude,
                       response=_response_of(prepared.loaded.linear, scene, args),
-                      **options)
+                      sphere_uncertainty=found, **options)
     images = np.stack([p.loaded.linear for p in group])
     # Every chunk of this size of image is padded to the most a chunk holds, so
     # that one compiled program serves them all (a short last chunk, or a second

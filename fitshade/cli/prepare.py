@@ -58,6 +58,8 @@ class PreparedImage:
     notes: tuple = ()  # one-line notes for stderr, said in input order
     mismatch: str | None = None  # how a given --sphere disagrees with the outline
     intensity: tuple | None = None  # (r, g, b) the image was divided by
+    # A found outline's standard errors (σcx, σcy, σr), `loaded`'s pixels.
+    sphere_stderr: tuple | None = None
 
     @property
     def fit_sphere(self) -> tuple:
@@ -135,13 +137,14 @@ def _prepare(path, args, own: ImageLight) -> PreparedImage:
     if mask is not None:
         # The mask's own edge pixels may be partly background.
         exclude |= ~eroded(mask)
-    centre = None
+    centre, sphere_stderr = None, None
     if args.fov is not None:
         centre, sphere, depth = _pinhole_sphere(path, image, loaded, args, mask)
     elif args.sphere == "auto" and mask is not None:
         sphere = _mask_sphere(path, mask, None)
     elif args.sphere == "auto":
-        sphere = locate_sphere(path, image, loaded.coverage, factor, notes)
+        sphere, sphere_stderr = locate_sphere(path, image, loaded.coverage, factor,
+                                              notes)
     else:
         sphere = tuple(value / factor for value in args.sphere)
     if args.fov is None:
@@ -183,7 +186,7 @@ def _prepare(path, args, own: ImageLight) -> PreparedImage:
             notes.append(f"{path}: {mismatch}; not converged")
     return PreparedImage(path, loaded, full_sphere, light, exclude, clipped, 0.0,
                          centre, position, factor, supersample,
-                         tuple(notes), mismatch, own.intensity)
+                         tuple(notes), mismatch, own.intensity, sphere_stderr)
 
 
 def per_unit_light(path, loaded: LoadedImage, intensity) -> LoadedImage:
@@ -327,9 +330,10 @@ def _towards(path, position, centre) -> tuple:
 def locate_sphere(path, image, coverage, factor=1, notes=None):
     """The largest sphere in the image; a one-line note when there are others
     (which gives the sphere in the file's pixels: `image` holds the means of
-    `factor` x `factor` of them), appended to `notes` (None: reported at once)."""
+    `factor` x `factor` of them), appended to `notes` (None: reported at once);
+    with its standard errors `(σcx, σcy, σr)`."""
     try:
-        sphere = find_sphere(image, coverage=coverage)
+        sphere, stderr = find_sphere(image, coverage=coverage, with_stderr=True)
     except DetectionError as exc:
         raise Failure(path, str(exc)) from None
     others = count_other_spheres(image, coverage, sphere)
@@ -342,7 +346,7 @@ def locate_sphere(path, image, coverage, factor=1, notes=None):
         else:
             with OUTPUT_LOCK:  # images are prepared in threads (see `pipeline`)
                 report(note)
-    return sphere
+    return sphere, stderr
 
 
 def count_other_spheres(image, coverage, sphere) -> int:
