@@ -180,8 +180,13 @@ Inputs: PNG (8 or 16 bit, read at full precision; greyscale as grey RGB),
 OpenEXR (linear float), and JPEG, TIFF, WebP and BMP. With --colorspace auto a
 PNG's sRGB or gAMA chunk decides (gAMA 1.0 means linear, no chunk means sRGB);
 OpenEXR and float TIFF are linear, other integer files sRGB. An alpha channel
-is a coverage mask: pixels with alpha < 1 do not enter the fit. Pixels clipped at
-the top code value (any channel) and pixels on the sphere's outline do not either.
+is a coverage mask: pixels with alpha < 1 do not enter the fit, nor do pixels on
+the sphere's outline. Pixels clipped at the top code value (any channel) are
+censored: they say "at least this bright" (JSON's clipped counts them). A
+highlight narrower than the pixels and the lens's blur resolve, or with its core
+clipped, leaves alpha not identifiable: the record then gives alpha_lower_bound,
+the smallest alpha the image does not rule out (3 standard errors), and the text
+says "alpha >= N". A photo taken closer, or a shorter exposure, tells more.
 The sphere stands on a uniform background; the image's frame may cut it (its
 pixels inside the image are fitted, and --sphere auto reads the outline inside
 the image), as long as a tenth of it lies inside. --mask FILE gives the sphere's
@@ -412,8 +417,9 @@ def build_parser(bench=False):
             help="model each pixel as blurred by a lens's Gaussian point-spread of "
             f"SIGMA pixels (0 to {arguments.MAX_BLUR:g}), which widens a highlight "
             "a few pixels across and makes alpha come out low if not modelled; "
-            "given, it is known; auto (default): found from the outline (for now "
-            "0, no blur); JSON's blur says which SIGMA was used")
+            "given, it is known; auto (default): read from the outline's edge with "
+            "its uncertainty, and alpha converges only if it holds across it "
+            "(under 0.3 px: none); JSON's blur says which SIGMA was used")
     fit.add("--free", choices=("rgb", "grey", "auto"), default="rgb",
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "
