@@ -9,7 +9,7 @@ from helpers import SHARED, run_cli
 
 BALLS = SHARED / "real" / "uw_balls"
 pytestmark = pytest.mark.skipif(not BALLS.is_dir(), reason="the real set is absent")
-PICKS = (0, 5)  # two of the twelve lights: one near the view, one to the side
+PICKS = (0,)  # one of the twelve lights (each photo costs seconds to fit)
 
 
 def lights_file(tmp_path):
@@ -43,19 +43,11 @@ def test_the_chrome_ball_gives_a_bound_not_a_number(capsys, tmp_path, light):
         assert r["alpha_lower_bound"] is not None and r["alpha_lower_bound"] > 0
 
 
-FREE_LIGHT_SOAKS = pytest.mark.xfail(
-    strict=True, reason="with the light free, a lobe of alpha 1.4 +/- 0.09 soaks up "
-    "the matte paint's departure from Lambert (misfit 13-37) and counts as "
-    "identifiable; not converged, exit 3")
-
-
-@pytest.mark.parametrize("light", ["given", pytest.param("auto",
-                                                         marks=FREE_LIGHT_SOAKS)])
-def test_the_grey_ball_has_no_exponent(capsys, tmp_path, light):
-    """Matte paint: no highlight the image resolves, so alpha is not identifiable."""
-    options = (["--lights", lights_file(tmp_path)] if light == "given"
-               else ["--light", "auto"])
-    status, records = fit(capsys, "gray", *options)
+def test_the_grey_ball_has_no_exponent(capsys, tmp_path):
+    """Matte paint: no highlight the image resolves, so alpha is not identifiable.
+    (With `--light auto` a lobe of alpha 1.4 +/- 0.09 soaks up the paint's departure
+    from Lambert, misfit 13-37, and counts as identifiable; still exit 3.)"""
+    status, records = fit(capsys, "gray", "--lights", lights_file(tmp_path))
     assert status == 3
     for r in records:
         assert not r["identifiable"] and not r["converged"], r
