@@ -1,10 +1,11 @@
 """`fitshade bench`: speed against accuracy, compile cost and the stability map.
 
 Writes to `--out DIR`: `sweep.csv`, `stability.csv`, `headline.csv`, `foreign.csv`,
-the charts `speed_accuracy.png`, `time_vs_size.png`, `compile.png`, `stability.png`,
-`stability_noisy.png`, `foreign.png` (fits to images fitshade did not shade, see
-`foreign`), and `summary.md` (Markdown tables for the README). Progress goes to
-stderr.
+`photos.csv`, the charts `speed_accuracy.png`, `time_vs_size.png`, `compile.png`,
+`stability.png`, `stability_noisy.png`, `foreign.png` (fits to images fitshade did
+not shade, see `foreign`), `photos.png` (α and the verdict against a lens's blur,
+clipping and noise, see `photos`), and `summary.md` (Markdown tables for the
+README). Progress goes to stderr.
 
 The measurements run in subprocesses (`worker`): float32 and the SciPy peer in one,
 float64 in another with `JAX_ENABLE_X64=1`, both with BLAS limited to
@@ -148,6 +149,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         + ", ".join(m.name for m in METHODS))
     parser.add_argument("--no-stability", action="store_true",
                         help="skip the stability map")
+    parser.add_argument("--only-photos", action="store_true",
+                        help="run only the photos panel (photos.csv, photos.png)")
     parser.add_argument("--blas-threads", metavar="N", type=int, default=1,
                         help="BLAS threads for the SciPy peer (default 1, its best "
                         "on a shared 2-core machine; 0 leaves the default)")
@@ -182,6 +185,9 @@ def run(args: argparse.Namespace) -> int:
     if args.blas_threads < 0:
         print("fitshade bench: --blas-threads must be >= 0", file=sys.stderr)
         return 2
+    if args.only_photos:
+        _run_photos(args.out, args.quick)
+        return 0
     try:
         _run(plan(args.quick, methods), args.out, args.quick,
              stability_map=not args.no_stability, blas_threads=args.blas_threads)
@@ -193,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
          blas_threads: int | None = 1) -> None:
-    from . import charts, foreign, report, stability, sweep, worker
+    from . import charts, foreign, photos, report, stability, sweep, worker
     from .timing import Progress
 
     here, x64 = configs(p)
@@ -226,6 +232,9 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
     foreign_rows = foreign.run(quick)
     print(f"fitshade bench: foreign images: {foreign.counts(foreign_rows)}",
           file=sys.stderr)
+    photo_rows = photos.run(quick)
+    print(f"fitshade bench: photo-like images: {photos.counts(photo_rows)}",
+          file=sys.stderr)
     # The headline ran after the default fit's sweep config had compiled it; that
     # config's first call, the first fit of the process, is the compile time.
     head["first_call_s"] = results[0][0]["first_call_s"]
@@ -254,7 +263,10 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
                                  grid, title, os.path.join(out, name))
     report.write_csv(foreign_rows, foreign.COLUMNS, os.path.join(out, "foreign.csv"))
     foreign.chart(foreign_rows, title, os.path.join(out, "foreign.png"))
+    report.write_csv(photo_rows, photos.COLUMNS, os.path.join(out, "photos.csv"))
+    photos.chart(photo_rows, title, os.path.join(out, "photos.png"))
     text = report.summary(head, batch, rows, stability_rows, foreign_rows,
+                          photo_rows,
                           ref_size=p.ref_size, quick=quick, machine_text=machine_text,
                           backend_text=backend_text, date=date)
     with open(os.path.join(out, "summary.md"), "w") as file:
@@ -262,6 +274,21 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
     minutes, seconds = divmod(int(time.perf_counter() - started), 60)
     print(f"fitshade bench: done in {minutes}:{seconds:02d}; results in {out}/",
           file=sys.stderr)
+
+
+def _run_photos(out: str, quick: bool) -> None:
+    """The photos panel alone: `photos.csv`, `photos.png` and `photos.md`."""
+    from . import photos, report
+
+    started = time.perf_counter()
+    rows = photos.run(quick)
+    title = f"fitshade bench — {report.machine()} — {report.today()}"
+    report.write_csv(rows, photos.COLUMNS, os.path.join(out, "photos.csv"))
+    photos.chart(rows, title, os.path.join(out, "photos.png"))
+    with open(os.path.join(out, "photos.md"), "w") as file:
+        file.write("\n".join(photos.markdown_table(rows)) + "\n")
+    print(f"fitshade bench: photo-like images: {photos.counts(rows)} in "
+          f"{time.perf_counter() - started:.0f} s; results in {out}/", file=sys.stderr)
 
 
 def main(argv=None) -> int:

@@ -6,7 +6,7 @@ import math
 import os
 import platform
 
-from . import charts, foreign, stability
+from . import charts, foreign, photos, stability
 from .methods import DEFAULT, describe
 
 
@@ -51,7 +51,8 @@ def _yes(flag) -> str:
     return "yes" if flag else "**no**"
 
 
-def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), *, ref_size,
+def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), photo_rows=(),
+            *, ref_size,
             quick, machine_text, backend_text, date) -> str:
     """The Markdown summary (DIR/summary.md) the README embeds."""
     case = head["case"]
@@ -102,13 +103,15 @@ def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), *, ref_siz
     lines += ["", *_stability_table(stability_rows)]
     if foreign_rows:
         lines += ["", *foreign.markdown_table(foreign_rows)]
+    if photo_rows:
+        lines += ["", *photos.markdown_table(photo_rows)]
     lines += ["", *_front_lines(sweep_rows, ref_size)]
     names = list(dict.fromkeys(r["method"] for r in sweep_rows))
     lines += [
         "",
         "Charts: `speed_accuracy.png`, `time_vs_size.png`, `compile.png`, "
-        "`stability.png`, `stability_noisy.png`, `foreign.png`; data: `sweep.csv`, "
-        "`stability.csv`, `headline.csv`, `foreign.csv`.",
+        "`stability.png`, `stability_noisy.png`, `foreign.png`, `photos.png`; data: "
+        "`sweep.csv`, `stability.csv`, `headline.csv`, `foreign.csv`, `photos.csv`.",
         "",
         methods_table(names),
         "",
