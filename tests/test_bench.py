@@ -216,3 +216,36 @@ def test_quick_plan_is_a_subset_of_the_full_plan():
     here, x64 = bench.configs(full)
     assert all(c.dtype == "float64" for c in x64)
     assert {c.size for c in here} == set(bench.SIZES)
+
+
+def test_photos_panel_under_quick_writes_its_files(tmp_path, monkeypatch):
+    from fitshade.bench import photos
+
+    quick, full = photos.QUICK, photos.FULL
+    assert set(quick.blurs) <= set(full.blurs) and set(quick.clipped) <= set(
+        full.clipped)
+    assert full.blurs == (0.0, 0.5, 1.0, 2.0) and full.clipped == (0.0, 0.3, 0.6, 0.9)
+    assert len(full.noises) == 3 and len(full.seeds) > 1
+    # The quick panel cut to its base image and one clipped one (one compiled
+    # program), run as `fitshade bench --quick --only-photos` runs it.
+    tiny = dataclasses.replace(quick, blurs=(0.0,), clipped=(0.0, 0.3), noises=())
+    monkeypatch.setattr(photos, "QUICK", tiny)
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    out = tmp_path / "out"
+    assert bench.run(parser.parse_args(["--quick", "--only-photos", "--out",
+                                        str(out)])) == 0
+    assert (out / "photos.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open(out / "photos.csv") as file:
+        read = list(csv.DictReader(file))
+    assert [(r["axis"], float(r["value"])) for r in read] == [
+        ("blur", 0.0), ("clipped", 0.0), ("clipped", 0.3)]
+    assert all(r["outcome"] in stability.OUTCOMES and not r["error"] for r in read)
+    # The base image (16-bit, noise 0.004, the highlight some 5 px wide) is the
+    # model's: its right answer is claimed.
+    base = read[0]
+    assert base["converged"] == "True" and base["outcome"] == "correct", base
+    assert abs(float(base["alpha_fit"]) / tiny.alpha - 1) < 0.02
+    assert int(read[2]["clipped"]) > 0
+    text = (out / "photos.md").read_text()
+    assert "Photo-like images" in text and "| highlight clipped (share) | 0.3 |" in text
