@@ -191,15 +191,18 @@ def _groups(rows):
 
 def chart(rows, title, path) -> None:
     """One panel per axis: each fit's α error (%) against the axis's value, coloured
-    by outcome; the line is the median |error| of the converged fits."""
+    by outcome, with the converged count above each value."""
     from matplotlib.patches import Patch
 
     from .charts import OUTCOME_COLOURS, pyplot
 
     plt = pyplot()
     groups = _groups(rows)
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.2),
-                             squeeze=False)
+    errors = [abs(100 * r["alpha_err"]) for r in rows
+              if math.isfinite(r["alpha_err"])]
+    limit = 1.15 * max(errors + [1.0])
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.4),
+                             squeeze=False, sharey=True)
     for ax, (axis, by_value) in zip(axes[0], groups.items()):
         values = list(by_value)
         for k, value in enumerate(values):
@@ -211,15 +214,12 @@ def chart(rows, title, path) -> None:
                 shift = 0.25 * (j / max(len(fits) - 1, 1) - 0.5)
                 ax.plot(k + shift, err, "o", color=OUTCOME_COLOURS[r["outcome"]],
                         markersize=6, zorder=3)
-            good = [abs(100 * r["alpha_err"]) for r in fits if r["converged"]]
             ax.annotate(f"{sum(r['converged'] for r in fits)}/{len(fits)} conv.",
                         (k, 1.0), xycoords=("data", "axes fraction"),
-                        textcoords="offset points", xytext=(0, -10), ha="center",
+                        textcoords="offset points", xytext=(0, 4), ha="center",
                         fontsize=7)
-            if good:
-                ax.plot(k, float(np.median(good)), "_", color="0.3", markersize=14)
         ax.axhline(0, color="0.5", linewidth=0.8)
-        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylim(-limit, limit)
         ax.set_xticks(range(len(values)), [f"{v:g}" for v in values])
         ax.set_xlim(-0.6, len(values) - 0.4)
         ax.set_xlabel(AXIS_LABELS[axis], fontsize=9)
@@ -235,7 +235,7 @@ def chart(rows, title, path) -> None:
     fig.suptitle(f"Photo-like images (Phong α {first['alpha_true']:g}, "
                  f"{first['size']} px, 16-bit, response found from the outline)\n"
                  f"{title}", fontsize=9)
-    fig.subplots_adjust(left=0.07, right=0.98, top=0.84, bottom=0.2, wspace=0.25)
+    fig.subplots_adjust(left=0.07, right=0.98, top=0.8, bottom=0.2, wspace=0.1)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
