@@ -25,7 +25,7 @@ _GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
 # clipped: above it the image shows only the highlight's flanks, where a real
 # lamp's size and the lens's flare, not the lobe, set the shape. (A core clipped
 # over 60 % still tells alpha of a lobe fitted to its flanks.)
-CLIPPED_CORE = 0.75
+CLIPPED_CORE = 0.9
 # The bound's scan: log alpha below the solution in steps of a quarter octave, over
 # a factor of 2^6.
 _SCAN_STEPS = 24
