@@ -200,11 +200,6 @@ def test_inverse_square_lamp():
     _assert_converged_and_right(_fit(image, scene), ALPHA)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the pixel sampling read from an outline cut at the frame's left and top is "
-    "K = 1, known (the render's is 4×4; the same sphere cut at the right and "
-    "bottom reads 4), and the fit converges at alpha 98.44 ± 0.32 for a true 100 "
-    "(−1.56 %, −4.9 σ); given K = 4 it gives 99.94 ± 0.33"))
 def test_frame_that_cuts_the_sphere():
     # The frame cuts 14 px off the sphere's left and 6 px off its top; the
     # highlight (up and to the left of the centre) stays inside, so α is fixed.

@@ -105,12 +105,18 @@ def _outline_of(image, sphere, fov):
 
 def _read_sampling(signal, outline) -> _Reading:
     band = None if outline.radius < _MIN_RADIUS else _gather(signal, outline)
+    if band is not None:
+        band = _whole_arcs(band, outline)
     if band is None:
         return _UNREAD
     # The shading model is refitted each time the outline moves: depths read off a
-    # an outline 0.2 px off skew it, and it would hold the outline there.
+    # an outline 0.2 px off skew it, and it would hold the outline there. On a
+    # part of the outline (a frame cuts the sphere) the centre and the radius
+    # trade off, and the outline is read where it is given.
     sigma = None
-    for error, steps in _PLACING:
+    placing = _PLACING if (np.unique(band.sector).size
+                           >= _PLACED_SHARE * band.sectors) else ()
+    for error, steps in placing:
         edge = _fit_edge(band, outline, _EDGE + error, _PLACER_SPREAD, sigma)
         if edge is None:
             return _UNREAD
@@ -249,6 +255,25 @@ def _gather(signal, outline, depths=(_OUTER[0] - _SEARCH, _INNER[1] + _SEARCH),
     order = np.argsort(sector, kind="stable")
     return _Band(x[order], y[order], values[order], sector[order], arc[order],
                  sectors, background, spread, clipped)
+
+
+_WHOLE_ARC = 3  # pixels an arc needs outside and inside the outline to be read
+_PLACED_SHARE = 0.75  # the share of arcs read for the outline to be placed anew
+
+
+def _whole_arcs(band: _Band, outline) -> _Band | None:
+    """`band` without the arcs that the image does not hold on both sides of the
+    outline (where the frame cuts the sphere): their edge pixels have no
+    background of their own to be compared with. None when none is left."""
+    depth = outline.depth(band.x, band.y)
+    outside = np.bincount(band.sector[depth < -1.5], minlength=band.sectors)
+    inside = np.bincount(band.sector[depth > 1.5], minlength=band.sectors)
+    whole = (outside >= _WHOLE_ARC) & (inside >= _WHOLE_ARC)
+    keep = whole[band.sector]
+    if not np.any(keep):
+        return None
+    return band._replace(x=band.x[keep], y=band.y[keep], values=band.values[keep],
+                         sector=band.sector[keep], arc=band.arc[keep])
 
 
 def _profile(depth, r):
