@@ -349,7 +349,8 @@ def test_non_utf8_names_and_notes_in_order(balls, tmp_path, capsys, monkeypatch)
     said = []
     monkeypatch.setattr(output, "say", lambda text: said.append(("out", text)))
     monkeypatch.setattr(fit_command, "report", lambda text: said.append(("err", text)))
-    status, _, _ = run_cli(capsys, "fit", odd, balls[1], two, "--json")
+    # Renders, without a lens: their outlines' blur is not what is tested here.
+    status, _, _ = run_cli(capsys, "fit", odd, balls[1], two, "--json", "--blur", "0")
     assert status == 0, said
     assert [kind for kind, _ in said] == ["out", "out", "err", "out"]
     first = json.loads(said[0][1])
@@ -536,7 +537,7 @@ def test_two_spheres_fit_the_largest_and_say_so(tmp_path, capsys):
     sphere = find_sphere(image)
     assert np.allclose(sphere, (34, 48, 26), atol=0.5)
     assert prepare.count_other_spheres(image, None, sphere) == 1
-    status, out, err = run_cli(capsys, "fit", path, "--json")
+    status, out, err = run_cli(capsys, "fit", path, "--json", "--blur", "0")
     assert status == 0, err
     one_line(err, "two.png", "2 separate spheres", "largest")
     assert np.allclose(json.loads(out)["sphere"], (34, 48, 26), atol=0.5)

@@ -37,7 +37,13 @@ def test_noiseless_16_bit_recovers_alpha_and_specular(model, alpha):
     assert abs(float(result.material.alpha) / alpha - 1) <= 1e-3
     assert np.abs(np.asarray(result.material.specular) - SPECULAR).max() <= 5e-3
     assert np.abs(np.asarray(result.material.diffuse) - DIFFUSE).max() <= 5e-3
-    assert bool(result.identifiable)
+    if alpha < 1000:
+        assert bool(result.identifiable)
+    else:
+        # Under a pixel across, fitted at pixel centres as an assumption, the
+        # highlight is not resolved: the image's bound on alpha holds the truth.
+        assert bool(result.identifiable) or (
+            float(result.alpha_lower_bound) <= 1.001 * alpha)
     # Up to 100 the highlight spans enough pixels at this size that alpha does not
     # hang on the pixel sampling, so the fit claims convergence.
     if alpha <= 100:
@@ -75,10 +81,14 @@ def test_clipped_pixels_are_left_out_by_default():
 
 
 def test_under_resolved_highlight_is_not_converged():
-    # A Phong highlight about a pixel wide: alpha is not claimed.
-    image = reference("phong", 3000.0).astype(np.float32)
+    # A Phong highlight about a pixel wide, fitted at pixel centres as an
+    # assumption: alpha is not claimed, and the image still bounds it.
+    alpha = 3000.0
+    image = reference("phong", alpha).astype(np.float32)
     result = fs.fit(image, scene(), fs.Phong())
-    assert bool(result.identifiable) and not bool(result.converged)
+    assert not bool(result.identifiable) and not bool(result.converged)
+    bound = float(result.alpha_lower_bound)
+    assert 0 < bound <= 1.02 * alpha
 
 
 def test_no_highlight_is_not_identifiable():

@@ -1,9 +1,10 @@
-"""Highlights the image does not resolve: narrower than the pixel response, or with
-their core clipped. alpha is then not identifiable, and the fit says the smallest
-alpha the image does not rule out. Against data_synth renders."""
+"""Highlights the image does not resolve: narrower than the pixel response. alpha
+is then not identifiable, and the fit says the smallest alpha the image does not
+rule out; a clipped core whose flanks the lobe explains still tells alpha. (A core
+clipped where the lobe does not explain the flanks, a lamp's disk on a mirror, is
+`tests/test_real_photos.py`'s.) Against data_synth renders."""
 
 import numpy as np
-import pytest
 
 import data_synth
 import fitshade as fs
@@ -52,37 +53,30 @@ def test_a_resolved_highlight_behind_the_same_blur_is_a_number():
     assert abs(float(result.material.alpha) - alpha) < 0.05 * alpha
 
 
-@pytest.fixture(scope="module")
-def clipped_core():
-    """A point-sampled Phong render whose highlight core is all at the top code."""
+def test_a_clipped_core_that_the_lobe_explains_is_a_number():
+    """The right answer is not flagged: the flanks of a Phong highlight whose core
+    is clipped are Phong's, and tell alpha."""
     alpha = 200.0
     image = data_synth.add_noise(data_synth.render_sphere(
         width=SIZE, height=SIZE, sphere=SPHERE, model="phong", alpha=alpha,
         light=LIGHT, **COLOURS), 1e-3, 1)
-    spec = data_synth.render_sphere(
-        width=SIZE, height=SIZE, sphere=SPHERE, model="phong", alpha=alpha,
-        light=LIGHT, specular=1.0, diffuse=0.0)[..., 0]
-    # The clip level: a tenth of the way down the highlight, so that everything
-    # above 0.1 of its peak (the core and most of its flanks) is clipped.
-    level = float(np.min(image.max(-1)[spec > 0.1]))
-    return alpha, (np.minimum(image, level) / level).astype(np.float32)
-
-
-def test_a_clipped_core_is_a_bound(clipped_core):
-    alpha, image = clipped_core
-    result = fs.fit(image, SCENE, fs.Phong(), supersample=1)
+    level = float(np.quantile(image.max(-1), 0.995))
+    result = fs.fit((np.minimum(image, level) / level).astype(np.float32), SCENE,
+                    fs.Phong(), supersample=1)
     assert int(result.clipped) > 10
-    assert not bool(result.identifiable) and not bool(result.converged)
-    bound = float(result.alpha_lower_bound)
-    assert np.isfinite(bound) and bound <= 1.02 * alpha
+    assert bool(result.identifiable)
+    a, se = float(result.material.alpha), float(result.stderr.alpha)
+    assert abs(a - alpha) < 3 * se + 0.01 * alpha
 
 
-def test_a_batch_finds_the_bound_as_fit_does(clipped_core):
+def test_a_batch_finds_the_bound_as_fit_does():
     """`fit_batch` leaves the bound out of its vmapped program and finds it one
     image at a time: the same verdict and bound as `fit`."""
-    alpha, image = clipped_core
-    single = fs.fit(image, SCENE, fs.Phong(), supersample=1)
-    batch = fs.fit_batch(np.stack([image, image]), SCENE, fs.Phong(), supersample=1)
+    image = blurred(5000.0, 1.5)
+    response = fs.PixelResponse(1, blur=1.5)
+    single = fs.fit(image, SCENE, fs.Phong(), response=response)
+    batch = fs.fit_batch(np.stack([image, image]), SCENE, fs.Phong(),
+                         response=response)
     assert not np.any(np.asarray(batch.identifiable))
     bounds = np.asarray(batch.alpha_lower_bound)
     assert np.all(np.isfinite(bounds))

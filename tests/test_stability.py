@@ -195,9 +195,13 @@ def test_float32_tiny_tolerances_terminate_honestly(noise, alpha):
                                               (1000.0, 85.0)])
 def test_highlight_of_a_few_pixels(alpha, angle):
     """1/e radius about 1 pixel: exact data give α exactly (whether the fit claims
-    it depends on the pixels at half the peak, at least 4); noisy data honestly."""
+    it depends on the pixels at half the peak, at least 4; under a pixel across,
+    at pixel centres as an assumption, the image bounds it); noisy data
+    honestly."""
     result, error = _fit(cases.Case("phong", SIZE, alpha, angle))
-    assert error < 1e-4 and bool(result.identifiable)
+    assert error < 1e-4
+    assert bool(result.identifiable) or (
+        float(result.alpha_lower_bound) <= 1.001 * alpha)
     assert _honest(result, error)
     noisy, noisy_error = _fit(cases.Case("phong", SIZE, alpha, angle, noise=0.01,
                                          seed=3))

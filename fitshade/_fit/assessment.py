@@ -48,14 +48,20 @@ import optimistix as optx
 from .._custom_types import Array
 from .._vectors import tiny
 from ..rendering import Material
-from ..response import FOUND_MODE, GIVEN_MODE
+from ..response import ASSUMED_MODE, FOUND_MODE, GIVEN_MODE
 from ..verdict import Reason
 from .evaluation import evaluate, features
 from .geometry_check import geometry_explained
 from .pixels import Tiles
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
-from .resolution import core_clipped, half_width, lower_bound, resolved_width
+from .resolution import (
+    core_clipped,
+    half_width,
+    lobe_peak,
+    lower_bound,
+    resolved_width,
+)
 from .small_linalg import spd_solve
 from .sums import blocked_sums, tile_sums
 
@@ -163,12 +169,17 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         robust_var, free_cov = jnp.zeros((), dtype), None
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
-    identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se)
-    # A highlight narrower than the response, or its core clipped: the image
-    # tells alpha only a bound.
-    seen = _seen(problem, f, colours, fisher.sigma2)
-    unresolved = seen & ((half_width(problem, params[:n]) < resolved_width(blur))
-                         | core_clipped(problem, f.spec))
+    identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se,
+                                 params[:n])
+    rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
+    misfit = rms / jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
+    # A highlight narrower than the response, or its core clipped where the lobe
+    # does not explain the flanks that are left: the image tells alpha only a bound.
+    seen = _seen(problem, colours, fisher.sigma2, params[:n])
+    width = resolved_width(blur, sampling_mode != ASSUMED_MODE)
+    unresolved = seen & ((half_width(problem, params[:n]) < width)
+                         | (core_clipped(problem, f.spec)
+                            & (misfit > ADEQUATE_MISFIT)))
     identifiable = identifiable & ~unresolved
     # Where a highlight is seen but alpha is not identifiable, the image still
     # bounds it from below.
@@ -207,8 +218,6 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         colour_var = jnp.maximum(colour_var, jnp.diag(tie @ free_cov[n:, n:] @ tie.T))
     colour_se = jnp.sqrt(jnp.maximum(colour_var, 0))
     colour_se = jnp.where(jnp.any(tie != 0, axis=1), colour_se, jnp.nan)
-    rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
-    misfit = rms / jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
     return Assessment(
         material=Material(alpha, colours[6:9], colours[3:6], colours[0:3]),
         stderr=Material(alpha_se, colour_se[6:9], colour_se[3:6], colour_se[0:3]),
@@ -240,11 +249,10 @@ def _fisher(e, tie, used, pixels) -> _Fisher:
     return _Fisher(jtj, scale, inverse, sigma2, free_se)
 
 
-def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se):
+def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se, theta):
     """The highlight's shoulder is seen, its signal stands above the noise and the
     image's own level, and alpha's standard error is small."""
-    w = problem.pixels.weight[: f.spec.size]  # the lit rows
-    spec_peak = jnp.max(jnp.where(w > 0, f.spec, 0))
+    spec_peak = lobe_peak(problem, theta)
     signal = jnp.max(colours[6:9]) * spec_peak
     return ((spec_peak >= SHOULDER)
             & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
@@ -252,11 +260,10 @@ def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se):
             & (alpha_se < IDENTIFIABLE_STDERR * alpha))
 
 
-def _seen(problem: Problem, f, colours, sigma2):
+def _seen(problem: Problem, colours, sigma2, theta):
     """The highlight stands above the noise and the image's level (whatever its
     width)."""
-    w = problem.pixels.weight[: f.spec.size]
-    signal = jnp.max(colours[6:9]) * jnp.max(jnp.where(w > 0, f.spec, 0))
+    signal = jnp.max(colours[6:9]) * lobe_peak(problem, theta)
     return ((signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
             & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level))
 

@@ -14,11 +14,15 @@ import jax.numpy as jnp
 from jaxtyping import Float
 
 from .._custom_types import Array
+from .._vectors import mean_samples
 from .evaluation import evaluate
+from .pixels import lobe_samples
 from .problem import Problem, lobe_at, split
 
-# The half-width (at half maximum, px) of a highlight the response resolves: a
-# pixel's, or the blur's (a Gaussian's half-width is 1.1774 σ), whichever is larger.
+# The half-width (at half maximum, px) of a highlight the response resolves: the
+# blur's (a Gaussian's half-width is 1.1774 σ), and where the sampling is assumed
+# a pixel's too. (A known sampling without blur, a render's, is modelled exactly:
+# there a highlight of a fraction of a pixel still tells alpha.)
 LEAST_HALF_WIDTH = 1.0
 _GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
 # The share of the highlight's core (where it is above half its peak) that may be
@@ -59,9 +63,25 @@ def core_clipped(problem: Problem, spec: Float[Array, " L"]) -> Array:
     return share > CLIPPED_CORE
 
 
-def resolved_width(blur: Array) -> Array:
-    """The least half-width (px) the response resolves, for a blur of σ `blur` px."""
-    return jnp.maximum(LEAST_HALF_WIDTH, _GAUSSIAN_HALF_WIDTH * blur)
+def lobe_peak(problem: Problem, theta: Array) -> Array:
+    """The pixel-averaged lobe's largest value on the pixels the image measures:
+    those used, and the clipped ones left out (the lobe's rows of those are
+    masked in the fit's own lobe; a clipped pixel still shows the highlight
+    reaching it)."""
+    _, offset, _ = split(problem, theta)
+    lobe = lobe_at(problem, offset)
+    spec = mean_samples(lobe_samples(jnp.exp(theta[0]), lobe.log_cosine,
+                                     lobe.log_falloff))
+    rows = spec.size
+    measured = (problem.pixels.weight[:rows] > 0) | problem.pixels.clipped[:rows]
+    return jnp.max(jnp.where(measured, spec, 0))
+
+
+def resolved_width(blur: Array, sampling_known: Array) -> Array:
+    """The least half-width (px) the response resolves, for a blur of σ `blur` px
+    and a pixel sampling known (given, or found from the outline) or assumed."""
+    pixel = jnp.where(sampling_known, 0.0, LEAST_HALF_WIDTH)
+    return jnp.maximum(pixel, _GAUSSIAN_HALF_WIDTH * blur)
 
 
 def lower_bound(problem: Problem, theta: Array, squares: Array, variance: Array
