@@ -40,7 +40,8 @@ def problem_of(model, alpha):
         specular=(0.6, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), ambient=(0.02, 0.02, 0.03),
         light=LIGHT)
     image = data_synth.add_noise(linear, 0.01, seed=3).astype(np.float32)
-    geometry = scene_geometry(scene, model_named(model), 1, np.float32)
+    geometry = scene_geometry(scene, model_named(model), fs.PixelResponse(1),
+                              np.float32)
     pixels = gather(jnp.asarray(image), None, geometry)
     problem = make_problem(pixels, geometry, np.asarray(LIGHT), np.zeros(9),
                            colour_map_of(fs.Free(), padded=True),
