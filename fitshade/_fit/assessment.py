@@ -178,7 +178,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     seen = _seen(problem, colours, fisher.sigma2, params[:n])
     width = resolved_width(blur, sampling_mode != ASSUMED_MODE)
     unresolved = seen & ((half_width(problem, params[:n]) < width)
-                         | (core_clipped(problem, f.spec)
+                         | (core_clipped(problem, params[:n])
                             & (misfit > ADEQUATE_MISFIT)))
     identifiable = identifiable & ~unresolved
     # Where a highlight is seen but alpha is not identifiable, the image still

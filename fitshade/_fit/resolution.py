@@ -11,7 +11,6 @@ honest statement is a bound: the smallest `alpha` the image does not rule out.
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Float
 
 from .._custom_types import Array
 from .._vectors import mean_samples
@@ -50,31 +49,36 @@ def half_width(problem: Problem, theta: Array) -> Array:
     return jnp.sqrt(area / jnp.pi)
 
 
-def core_clipped(problem: Problem, spec: Float[Array, " L"]) -> Array:
-    """Whether more than `CLIPPED_CORE` of the highlight's core is clipped: of the
-    interior pixels where the fitted highlight (`spec`, the lit rows' specular
-    basis) is above half its peak, the share at the file's top code."""
-    rows = spec.size
-    clipped = problem.pixels.clipped[:rows]
-    measured = (problem.pixels.weight[:rows] > 0) | clipped
-    peak = jnp.max(jnp.where(measured, spec, 0))
-    core = measured & (spec >= 0.5 * peak)
-    share = jnp.sum(core & clipped) / jnp.maximum(jnp.sum(core), 1)
-    return share > CLIPPED_CORE
-
-
-def lobe_peak(problem: Problem, theta: Array) -> Array:
-    """The pixel-averaged lobe's largest value on the pixels the image measures:
-    those used, and the clipped ones left out (the lobe's rows of those are
-    masked in the fit's own lobe; a clipped pixel still shows the highlight
-    reaching it)."""
+def _measured_lobe(problem: Problem, theta: Array):
+    """`(spec, measured)` on the lit rows: the pixel-averaged lobe at `theta`,
+    unmasked (the fit's own lobe is 0 on rows left out), and which rows the
+    image measures: those used, and the clipped ones left out (a clipped pixel
+    still shows the highlight reaching it)."""
     _, offset, _ = split(problem, theta)
     lobe = lobe_at(problem, offset)
     spec = mean_samples(lobe_samples(jnp.exp(theta[0]), lobe.log_cosine,
                                      lobe.log_falloff))
     rows = spec.size
     measured = (problem.pixels.weight[:rows] > 0) | problem.pixels.clipped[:rows]
+    return spec, measured
+
+
+def lobe_peak(problem: Problem, theta: Array) -> Array:
+    """The pixel-averaged lobe's largest value on the pixels the image measures."""
+    spec, measured = _measured_lobe(problem, theta)
     return jnp.max(jnp.where(measured, spec, 0))
+
+
+def core_clipped(problem: Problem, theta: Array) -> Array:
+    """Whether more than `CLIPPED_CORE` of the highlight's core is clipped: of the
+    measured pixels where the fitted highlight is above half its peak, the share
+    at the file's top code."""
+    spec, measured = _measured_lobe(problem, theta)
+    clipped = problem.pixels.clipped[: spec.size]
+    peak = jnp.max(jnp.where(measured, spec, 0))
+    core = measured & (spec >= 0.5 * peak)
+    share = jnp.sum(core & clipped) / jnp.maximum(jnp.sum(core), 1)
+    return share > CLIPPED_CORE
 
 
 def resolved_width(blur: Array, sampling_known: Array) -> Array:
