@@ -343,14 +343,19 @@ def _check_exclude(exclude, shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
                          f"{tuple(shape)} (one flag per pixel)")
     if mask.dtype != np.uint8:
-        mask = (mask != 0).astype(np.uint8) * _pixels.EXCLUDED
+        mask = _excluded(mask != 0)
     return _pixels.on_device(mask, np.uint8)
+
+
+def _excluded(masks) -> np.ndarray:
+    """Pixel codes (uint8) with `pixels.EXCLUDED` where boolean `masks` is set."""
+    return masks.astype(np.uint8) * _pixels.EXCLUDED
 
 
 def _codes(masks: np.ndarray, clipped_index) -> np.ndarray:
     """Pixel codes (uint8) from boolean `masks` (`(H, W)`, or a stack) and the
     clipped pixels' flat indices (per image of a stack), all marked `CLIPPED`."""
-    codes = masks.astype(np.uint8) * _pixels.EXCLUDED
+    codes = _excluded(masks)
     if masks.ndim == 2:
         codes.reshape(-1)[clipped_index] |= _pixels.CLIPPED
         return codes
@@ -745,7 +750,7 @@ def fit_batch(
         """The stack's fits with the pixels of `masks` left out (None: none),
         each started at `starts` (per image; None: `init`'s start)."""
         if masks is not None and masks.dtype != np.uint8:
-            masks = np.asarray(masks, bool).astype(np.uint8) * _pixels.EXCLUDED
+            masks = _excluded(np.asarray(masks, bool))
         masks = None if masks is None else _pixels.on_device(
             _in_groups(masks, groups, size))
         alphas = init_alpha if starts is None else _pixels.on_device(

@@ -439,20 +439,13 @@ def _shading_model(values, profile, curvature, arc, sector, sectors):
     """
     one, depth, rim = profile
     basis = np.stack([one, arc, depth, rim, arc * rim], axis=1)
-    count, size = basis.shape
+    size = basis.shape[1]
     channels = values.shape[1]
     # Each pixel's row: the basis against itself, the values and the curvature.
     against = np.concatenate(
         [basis, values, curvature[:, None], (arc * curvature)[:, None]], axis=1
     )
-    # A last row of zeros is what an empty sector at the end sums to.
-    products = np.empty((count + 1, size, against.shape[1]))
-    np.multiply(basis[:, :, None], against[:, None, :], out=products[:-1])
-    products[-1] = 0.0
-    # Per-sector sums in one pass: the pixels come sorted by sector.
-    starts = np.searchsorted(sector, np.arange(sectors))
-    sums = np.add.reduceat(products, starts, axis=0)
-    sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
+    sums = _sector_sums(basis, against, sector, sectors)
     normal, rhs = sums[:, :, :size], sums[:, :, size:]
     # A sector with few pixels (cut off by the image's border) falls back on the
     # mean level: the ridge keeps its system solvable.
@@ -750,15 +743,23 @@ def _sector_solve(basis, values, sector, sectors, weight):
     `coef (sectors, functions, channels)`; the pixels come sorted by sector."""
     size = basis.shape[1]
     against = np.concatenate([basis, values], axis=1) * weight[:, None]
-    products = np.empty((len(values) + 1, size, against.shape[1]))
+    sums = _sector_sums(basis, against, sector, sectors)
+    normal, rhs = sums[:, :, :size], sums[:, :, size:]
+    ridge = 1e-9 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
+    return np.linalg.solve(normal + ridge[:, None, None] * np.eye(size), rhs)
+
+
+def _sector_sums(basis, against, sector, sectors):
+    """`Σ basis_i · against_j` per sector, `(sectors, functions, columns)`, in one
+    pass: the pixels come sorted by sector, and an empty sector sums to 0."""
+    # A last row of zeros is what an empty sector at the end sums to.
+    products = np.empty((len(basis) + 1, basis.shape[1], against.shape[1]))
     np.multiply(basis[:, :, None], against[:, None, :], out=products[:-1])
     products[-1] = 0.0
     starts = np.searchsorted(sector, np.arange(sectors))
     sums = np.add.reduceat(products, starts, axis=0)
     sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
-    normal, rhs = sums[:, :, :size], sums[:, :, size:]
-    ridge = 1e-9 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
-    return np.linalg.solve(normal + ridge[:, None, None] * np.eye(size), rhs)
+    return sums
 
 
 def _parabola_minimum(grid, chi2):
