@@ -57,6 +57,7 @@ from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
 from .resolution import (
     core_clipped,
+    flanks_misfit,
     half_width,
     lobe_peak,
     lower_bound,
@@ -172,14 +173,17 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se,
                                  params[:n])
     rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
-    misfit = rms / jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
+    noise_floor = jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
+    misfit = rms / noise_floor
     # A highlight narrower than the response, or its core clipped where the lobe
-    # does not explain the flanks that are left: the image tells alpha only a bound.
+    # does not explain the flanks that are left (their shape is then the lamp's):
+    # the image tells alpha only a bound.
     seen = _seen(problem, colours, fisher.sigma2, params[:n])
     width = resolved_width(blur, sampling_mode != ASSUMED_MODE)
     unresolved = seen & ((half_width(problem, params[:n]) < width)
                          | (core_clipped(problem, params[:n])
-                            & (misfit > ADEQUATE_MISFIT)))
+                            & flanks_misfit(problem, params[:n], colours, residual,
+                                            noise_floor)))
     identifiable = identifiable & ~unresolved
     # Where a highlight is seen but alpha is not identifiable, the image still
     # bounds it from below.

@@ -29,6 +29,13 @@ _GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
 # lamp's size and the lens's flare, not the lobe, set the shape. (A core clipped
 # over 60 % still tells alpha of a lobe fitted to its flanks.)
 CLIPPED_CORE = 0.9
+# Where the core is clipped, the flanks left (the unclipped pixels where the lobe
+# is above `FLANK` of its peak) must show the lobe's shape: their residual's rms
+# over the highlight's there may be at most `FLANK_MISFIT` (a lobe of another
+# model over another diffuse, a render's, leaves ~2 %; a lamp's disk and the
+# lens's flare, a photo's, 40-100 %), or at most the noise.
+FLANK = 0.1
+FLANK_MISFIT = 0.15
 # The bound's scan: log alpha below the solution in steps of a quarter octave, over
 # a factor of 2^6.
 _SCAN_STEPS = 24
@@ -79,6 +86,25 @@ def core_clipped(problem: Problem, theta: Array) -> Array:
     core = measured & (spec >= 0.5 * peak)
     share = jnp.sum(core & clipped) / jnp.maximum(jnp.sum(core), 1)
     return share > CLIPPED_CORE
+
+
+def flanks_misfit(problem: Problem, theta: Array, colours: Array, residual,
+                  noise: Array) -> Array:
+    """Whether the lobe fails to explain the highlight's unclipped flanks: their
+    weighted residual (`residual`, per channel) over `FLANK_MISFIT` of the
+    highlight's own value there, and over 1.5 × the `noise`."""
+    spec, measured = _measured_lobe(problem, theta)
+    rows = spec.size
+    weight = problem.pixels.weight[:rows]
+    peak = jnp.max(jnp.where(measured, spec, 0))
+    flanks = measured & ~problem.pixels.clipped[:rows] & (spec >= FLANK * peak)
+    count = jnp.maximum(jnp.sum(flanks), 1)
+    misfit = sum(jnp.where(flanks, r[:rows] ** 2, 0) for r in residual)
+    signal = sum(jnp.where(flanks, (colours[6 + c] * spec * weight) ** 2, 0)
+                 for c in range(3))
+    misfit, signal = jnp.sum(misfit), jnp.sum(signal)
+    return ((misfit > FLANK_MISFIT**2 * signal)
+            & (misfit > 3 * (1.5 * noise) ** 2 * count))
 
 
 def resolved_width(blur: Array, sampling_known: Array) -> Array:
