@@ -37,6 +37,7 @@ def render_foreign(
     alpha: float | None = None,
     ior: float = 1.5,
     fresnel: str = "schlick",
+    masking: str = "v-cavity",
     ambient: Colour = 0.0,
     light: Vector3,
     light_colour: Colour = 1.0,
@@ -68,6 +69,11 @@ def render_foreign(
       `G1(c) = 2c / (c + √(m² + (1 − m²) c²))` (Walter et al. 2007). Its tails
       are far longer than Beckmann's, so no Phong or Blinn lobe has its shape.
 
+    With `masking="smith"` Beckmann's `G` is Smith's separable `G1(n_l) G1(n_v)`
+    in the rational approximation of Walter et al. (2007) (what Mitsuba 3 uses):
+    `a = 1/(m tanθ)`, `G1 = (3.535a + 2.181a²)/(1 + 2.276a + 2.577a²)` below
+    `a = 1.6`, else 1.
+
     `F` is Schlick's `F0 + (1 − F0)(1 − cos)^5` with `F0 = ((n − 1)/(n + 1))²`, or
     the exact unpolarised dielectric Fresnel reflectance (`fresnel="exact"`).
 
@@ -86,12 +92,15 @@ def render_foreign(
     - `alpha`: the Phong/Blinn exponent, needed by those two only.
     - `ior`: the refractive index n > 1 of the Fresnel terms.
     - `fresnel`: `"schlick"` or `"exact"`.
+    - `masking`: Beckmann's geometry term, `"v-cavity"` or `"smith"`.
 
     **Returns:**
 
     A float64 array of shape `(height, width, 3)`.
     """
     _check_models(diffuse_model, specular_model, fresnel)
+    if masking not in ("v-cavity", "smith"):
+        raise ValueError(f"masking must be 'v-cavity' or 'smith', got {masking!r}")
     _check_parameters(specular_model, diffuse_roughness, specular_roughness, alpha,
                       ior)
     width, height = _check_image(width, height, sphere, supersample)
@@ -103,6 +112,7 @@ def render_foreign(
         alpha=None if alpha is None else float(alpha),
         ior=float(ior),
         fresnel=fresnel,
+        masking=masking,
     )
     kd = _colour(diffuse, "diffuse")
     ks = _colour(specular, "specular")
@@ -171,8 +181,19 @@ def smith_ggx_masking(cosine, roughness: float):
     return 2 * c / np.maximum(c + np.sqrt(m2 + (1 - m2) * c * c), 1e-300)
 
 
+def smith_beckmann_masking(cosine, roughness: float):
+    """Smith's masking of Beckmann for one direction at `cosine = N·ω` in [0, 1], in
+    the rational approximation of Walter et al. (2007): `a = 1/(m tanθ)`,
+    `(3.535a + 2.181a²)/(1 + 2.276a + 2.577a²)` for `a < 1.6`, else 1."""
+    c = np.clip(np.asarray(cosine, dtype=np.float64), 0.0, 1.0)
+    tan = np.sqrt(np.maximum(1 - c * c, 0.0)) / np.maximum(c, 1e-300)
+    a = 1 / np.maximum(roughness * tan, 1e-300)
+    rational = (3.535 * a + 2.181 * a * a) / (1 + 2.276 * a + 2.577 * a * a)
+    return np.where(c <= 0, 0.0, np.where(a >= 1.6, 1.0, rational))
+
+
 def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness,
-           specular_roughness, alpha, ior, fresnel):
+           specular_roughness, alpha, ior, fresnel, masking="v-cavity"):
     """The diffuse factor `d` and specular factor `s` of every sample."""
     view = np.array([0.0, 0.0, 1.0])
     n_l = normal @ to_light
@@ -199,9 +220,13 @@ def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness
         # L = −V leaves no half vector, but then nothing is lit either.
         v_h = max(float(half @ view), 1e-300)
         distribution = beckmann_distribution(n_h, specular_roughness)
-        s = np.pi * distribution * reflectance(v_h, ior) * _geometry_over_n_v(
-            n_h, n_l, n_v, v_h
-        ) / 4
+        if masking == "smith":
+            geometry = (smith_beckmann_masking(n_l, specular_roughness)
+                        * smith_beckmann_masking(n_v, specular_roughness)
+                        / np.where(n_v > 0, n_v, 1.0))
+        else:
+            geometry = _geometry_over_n_v(n_h, n_l, n_v, v_h)
+        s = np.pi * distribution * reflectance(v_h, ior) * geometry / 4
     else:
         v_h = max(float(half @ view), 1e-300)
         distribution = ggx_distribution(n_h, specular_roughness)

@@ -13,6 +13,9 @@ _EXPORTS = {
     "AbstractSpecular": "models",
     "Blinn": "models",
     "Phong": "models",
+    "GGX": "microfacet",
+    "Beckmann": "microfacet",
+    "AbstractMicrofacet": "microfacet",
     "Material": "rendering",
     "render": "rendering",
     "shade": "rendering",
@@ -51,6 +54,9 @@ if TYPE_CHECKING:
     from .fitting import fit_batch as fit_batch
     from .joint import JointResult as JointResult
     from .joint import fit_joint as fit_joint
+    from .microfacet import GGX as GGX
+    from .microfacet import AbstractMicrofacet as AbstractMicrofacet
+    from .microfacet import Beckmann as Beckmann
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong

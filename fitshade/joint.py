@@ -325,6 +325,8 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
     """
     from .fitting import fit  # the single-image fit, for each image's own verdict
 
+    if model.name not in ("phong", "blinn"):
+        raise ValueError(f"fit_joint fits Phong or Blinn, not {model.name}")
     images = np.stack([_checks.image_array(np.asarray(i)) for i in images])
     scenes = list(scenes)
     if len(scenes) != len(images):

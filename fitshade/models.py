@@ -89,13 +89,22 @@ def halfway(light: Directions, view: Directions) -> Directions:
 
 
 MODELS = {"phong": Phong(), "blinn": Blinn()}
+MODEL_NAMES = ("phong", "blinn", "ggx", "beckmann")
 
 
 def model_named(name: str) -> AbstractSpecular:
-    """The model for `"phong"` or `"blinn"`; ValueError for anything else."""
-    try:
+    """The model for `"phong"`, `"blinn"`, `"ggx"` or `"beckmann"` (the microfacet
+    lobes with their defaults); ValueError for anything else."""
+    if name in MODELS:
         return MODELS[name]
-    except KeyError:
-        raise ValueError(
-            f"unknown model {name!r}; choose one of {', '.join(MODELS)}"
-        ) from None
+    if name in MODEL_NAMES:
+        from . import microfacet
+
+        return microfacet.GGX() if name == "ggx" else microfacet.Beckmann()
+    raise ValueError(
+        f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
+
+
+def is_microfacet(model: AbstractSpecular) -> bool:
+    """Whether `model` is a microfacet lobe, whose `alpha` is `1/roughness²`."""
+    return model.name in ("ggx", "beckmann")

@@ -28,12 +28,28 @@ class Material(eqx.Module):
     - `diffuse`: `kd` per channel (multiplied by the light colour).
     - `ambient`: the ambient radiance added everywhere on the sphere (a renderer's
       scalar ambient times `kd`).
+
+    For the microfacet models (`GGX`, `Beckmann`) `alpha` is `1/m²` of the roughness
+    `m`: `Material.from_roughness(m, ...)` makes one, `roughness` reads it.
     """
 
     alpha: Scalar = eqx.field(converter=lambda a: jnp.asarray(a, dtype=float))
     specular: Vector = eqx.field(converter=_vector, default=1.0)
     diffuse: Vector = eqx.field(converter=_vector, default=0.0)
     ambient: Vector = eqx.field(converter=_vector, default=0.0)
+
+    @classmethod
+    def from_roughness(cls, roughness, specular=1.0, diffuse=0.0, ambient=0.0
+                       ) -> "Material":
+        """A material for a microfacet model of roughness `m > 0` (`alpha = 1/m²`)."""
+        _checks.positive(jnp.asarray(roughness, dtype=float), "Material roughness")
+        return cls(jnp.asarray(roughness, dtype=float) ** -2, specular, diffuse,
+                   ambient)
+
+    @property
+    def roughness(self) -> Array:
+        """The microfacet roughness `m = 1/√alpha`."""
+        return self.alpha ** -0.5
 
     def __check_init__(self):
         _checks.positive(self.alpha, "Material alpha")

@@ -60,6 +60,7 @@ from .resolution import (
     flanks_misfit,
     half_width,
     lobe_peak,
+    lobe_reach,
     lower_bound,
     resolved_width,
 )
@@ -258,7 +259,8 @@ def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se, theta):
     image's own level, and alpha's standard error is small."""
     spec_peak = lobe_peak(problem, theta)
     signal = jnp.max(colours[6:9]) * spec_peak
-    return ((spec_peak >= SHOULDER)
+    reach = spec_peak if problem.lobe.kind == "power" else lobe_reach(problem, theta)
+    return ((reach >= SHOULDER)
             & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
             & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level)
             & (alpha_se < IDENTIFIABLE_STDERR * alpha))

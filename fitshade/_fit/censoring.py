@@ -114,11 +114,11 @@ def _radiance():
     import jax
 
     from .._vectors import mean_samples
-    from .pixels import lobe_for, lobe_samples
+    from .pixels import lobe_for, lobe_of
 
     def radiance(normal, light, view, falloff, alpha, colours, model):
         lobe = lobe_for(normal, light.astype(normal.dtype), model, view, falloff)
-        spec = mean_samples(lobe_samples(alpha, lobe.log_cosine, lobe.log_falloff))
+        spec = mean_samples(lobe_of(alpha, lobe))
         ambient, diffuse, specular = colours
         return (ambient + diffuse * lobe.cos_light[:, None]
                 + specular * spec[:, None])

@@ -10,7 +10,7 @@ from jaxtyping import Float
 
 from .._custom_types import Array
 from .._vectors import mean_samples
-from .pixels import lobe_samples
+from .pixels import lobe_of, lobe_samples
 from .problem import Problem, lobe_at
 from .projection import project
 from .sums import blocked_sums, constant_sums, pixel_sums
@@ -32,6 +32,12 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
         # The fit's own sampling has unused rows masked: spec is 0 there.
         log_cosine = lobe.log_cosine if other else problem.lit.log_cosine
         alpha = jnp.exp(theta[0])
+        if lobe.kind != "power":
+            # A microfacet lobe: its derivative in log alpha by forward mode.
+            spec, d_spec = jax.jvp(lambda t: mean_samples(lobe_samples(
+                jnp.exp(t), log_cosine, lobe.log_falloff, lobe.shape, lobe.kind)),
+                (theta[0],), (jnp.ones_like(theta[0]),))
+            return Features(spec, d_spec[None], lobe.cos_light[: spec.size], None)
         lobes = lobe_samples(alpha, log_cosine, lobe.log_falloff)
         spec = mean_samples(lobes)
         d_spec = alpha * mean_samples(log_cosine * lobes)
@@ -39,8 +45,7 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
 
     def at(t):
         lobe = lobe_at(problem, t[1:3], other)
-        spec = mean_samples(lobe_samples(jnp.exp(t[0]), lobe.log_cosine,
-                                         lobe.log_falloff))
+        spec = mean_samples(lobe_of(jnp.exp(t[0]), lobe))
         return spec, lobe.cos_light
 
     (spec, diffuse), linear = jax.linearize(at, theta)

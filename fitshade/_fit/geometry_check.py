@@ -31,6 +31,8 @@ import jax.numpy as jnp
 
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, normalise, tiny
+from ..models import is_microfacet
+from .pixels import lobe_for, lobe_of
 from .problem import Problem, colour_map, nonlinear_count
 from .projection import active_colours
 
@@ -166,6 +168,9 @@ def _bases(problem: Problem, psi: Array) -> tuple[Array, Array]:
     dtype = normal.dtype
     view = jnp.array([0.0, 0.0, 1.0], dtype)
     cos_light = dot(normal, to_light)
+    if is_microfacet(problem.model):
+        lobe = lobe_of(jnp.exp(log_alpha), lobe_for(normal, to_light, problem.model))
+        return mean_samples(jnp.maximum(cos_light, 0)), mean_samples(lobe)
     gap = problem.model.gap(normal, to_light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(dtype))
     lobe = jnp.where(positive, jnp.exp(

@@ -20,7 +20,7 @@ from jaxtyping import Bool, Float, Int
 from .. import disc, kept_traces, pinhole
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
-from ..models import AbstractSpecular
+from ..models import AbstractSpecular, is_microfacet
 from ..response import PixelResponse
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
 from .cache import BoundedCache, value_key
@@ -38,21 +38,42 @@ CLUSTERS = (_TILES_ACROSS + 1) ** 2  # tile ids are below this (13 × 13 at most
 class Lobe(eqx.Module):
     """What the light sets per pixel: `f·max(N·L, 0)` and `log` of the lobe cosine (a
     large negative number where the lobe is 0), and `log f` of the light's falloff
-    `f`, so that `spec = mean(exp(alpha*log_cosine + log_falloff))`."""
+    `f`, so that `spec = mean(exp(alpha*log_cosine + log_falloff))`.
+
+    For a microfacet model (`kind` its name) `log_cosine` is `−tan²θh`,
+    `log_falloff` also holds the log of the per-sample weight `F/(4 N·V)`, and
+    `shape` the tangents the masking needs (`AbstractMicrofacet.features`)."""
 
     cos_light: Float[Array, " P"]  # averaged over the pixel's sub-samples
     log_cosine: Float[Array, "S P"]  # per sub-sample
     log_falloff: Float[Array, "S P"] | None = None  # per sub-sample; None: f = 1
+    shape: Float[Array, "2 S P"] | None = None  # microfacet models only
+    kind: str = eqx.field(static=True, default="power")
 
 
-def lobe_samples(alpha: Array, log_cosine: Array, log_falloff: Array | None
-                 ) -> Array:
+def lobe_samples(alpha: Array, log_cosine: Array, log_falloff: Array | None,
+                 shape: Array | None = None, kind: str = "power") -> Array:
     """`f·cosine^alpha` per sub-sample, from the logs of a `Lobe` (its
-    derivative in `log alpha` is `alpha·log_cosine` times this)."""
+    derivative in `log alpha` is `alpha·log_cosine` times this); for a
+    microfacet `kind`, its lobe from the `Lobe`'s features."""
+    if kind != "power":
+        return _microfacet(kind).samples(alpha, log_cosine, log_falloff, shape)
     exponent = alpha * log_cosine
     if log_falloff is not None:
         exponent = exponent + log_falloff
     return jnp.exp(exponent)
+
+
+def lobe_of(alpha: Array, lobe: Lobe) -> Array:
+    """`lobe_samples` of a whole `Lobe`."""
+    return lobe_samples(alpha, lobe.log_cosine, lobe.log_falloff, lobe.shape,
+                        lobe.kind)
+
+
+def _microfacet(kind: str):
+    from .. import microfacet
+
+    return microfacet.GGX() if kind == "ggx" else microfacet.Beckmann()
 
 
 class Tiles(eqx.Module):
@@ -184,10 +205,16 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
     if view is None:
         view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
     cos_light = dot(normal, light)
+    diffuse = jnp.maximum(cos_light, 0)
+    if is_microfacet(model):
+        log_cosine, log_weight, shape = model.features(normal, light, view)
+        if falloff is not None:
+            diffuse = falloff * diffuse
+            log_weight = log_weight + jnp.log(falloff)
+        return Lobe(mean_samples(diffuse), log_cosine, log_weight, shape, model.name)
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
     log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), NO_LOBE)
-    diffuse = jnp.maximum(cos_light, 0)
     if falloff is None:
         return Lobe(mean_samples(diffuse), log_cosine)
     return Lobe(mean_samples(falloff * diffuse), log_cosine, jnp.log(falloff))
@@ -211,7 +238,9 @@ def _lobes(normal, other_normal, light, other_light, view, other_view, falloff,
               other_falloff)
     if kept_traces.enabled():
         # The structure of `_both_lobes`' result.
-        lobe = Lobe(0, 0, None if falloff is None else 0)
+        microfacet = is_microfacet(model)
+        lobe = Lobe(0, 0, 0 if microfacet or falloff is not None else None,
+                    0 if microfacet else None, model.name if microfacet else "power")
         return kept_traces.solve(_both_lobes, (lobe, lobe), arrays, (model,), {},
                                kind="lobes")
     return _jitted_lobes(*arrays, model)
@@ -239,7 +268,7 @@ def geometry(scene: Scene, model: AbstractSpecular, response: PixelResponse, dty
     and those of `response.other()`), in `dtype`; cached per scene."""
     check_supported(scene)
     sampling = _sampling_key(response), _sampling_key(response.other())
-    key = (value_key(scene), type(model), sampling, np.dtype(dtype), free_light)
+    key = (value_key(scene), repr(model), sampling, np.dtype(dtype), free_light)
     return _GEOMETRY.get(
         key, lambda: _build(scene, model, response, dtype, free_light))
 
@@ -314,8 +343,9 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
     def lobe_rows(v):
         log_falloff = (None if v.log_falloff is None
                        else rows(v.log_falloff, 0, lit_size))
+        shape = None if v.shape is None else rows(v.shape, 0, lit_size)
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, NO_LOBE, lit_size),
-                    log_falloff)
+                    log_falloff, shape, v.kind)
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
     # The reference colours come from dark rows, which spec does not touch, where

@@ -10,7 +10,7 @@ import numpy as np
 from .._custom_types import Array
 from .._vectors import mean_samples, tiny
 from .evaluation import evaluate
-from .pixels import lobe_samples
+from .pixels import lobe_of
 from .problem import Problem, colour_map, lobe_at, split
 from .projection import reduced
 from .small_linalg import cholesky, lower_solve
@@ -86,8 +86,7 @@ def joint_residual(params: Array, problem: Problem) -> Array:
     lobe = lobe_at(problem, offset)
     data = problem.pixels
     rows = data.weight.size
-    spec = mean_samples(lobe_samples(jnp.exp(log_alpha), lobe.log_cosine,
-                                     lobe.log_falloff))
+    spec = mean_samples(lobe_of(jnp.exp(log_alpha), lobe))
     b = jnp.stack([jnp.ones(rows, spec.dtype), lobe.cos_light,
                    jnp.pad(spec, (0, rows - spec.size))])  # no lobe past the lit rows
     return (colours.reshape(3, 3).T @ b - data.target) * data.weight

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from .._custom_types import Array
 from .._vectors import mean_samples
 from .evaluation import evaluate
-from .pixels import lobe_samples
+from .pixels import lobe_of
 from .problem import Problem, lobe_at, split
 
 # The half-width (at half maximum, px) of a highlight the response resolves: the
@@ -51,7 +51,10 @@ def half_width(problem: Problem, theta: Array) -> Array:
     _, offset, _ = split(problem, theta)
     log_cosine = lobe_at(problem, offset).log_cosine  # (S, L), padding NO_LOBE
     alpha = jnp.exp(theta[0])
-    samples = jnp.sum(log_cosine > -jnp.log(2.0) / alpha)
+    # Where the lobe's shape factor is 1/2: exp(alpha·log_cosine) = 1/2, or GGX's
+    # (1 − alpha·log_cosine)⁻² = 1/2.
+    half = jnp.sqrt(2.0) - 1 if problem.lobe.kind == "ggx" else jnp.log(2.0)
+    samples = jnp.sum(log_cosine > -half / alpha)
     area = samples / log_cosine.shape[0]
     return jnp.sqrt(area / jnp.pi)
 
@@ -63,8 +66,7 @@ def _measured_lobe(problem: Problem, theta: Array):
     still shows the highlight reaching it)."""
     _, offset, _ = split(problem, theta)
     lobe = lobe_at(problem, offset)
-    spec = mean_samples(lobe_samples(jnp.exp(theta[0]), lobe.log_cosine,
-                                     lobe.log_falloff))
+    spec = mean_samples(lobe_of(jnp.exp(theta[0]), lobe))
     rows = spec.size
     measured = (problem.pixels.weight[:rows] > 0) | problem.pixels.clipped[:rows]
     return spec, measured
@@ -74,6 +76,17 @@ def lobe_peak(problem: Problem, theta: Array) -> Array:
     """The pixel-averaged lobe's largest value on the pixels the image measures."""
     spec, measured = _measured_lobe(problem, theta)
     return jnp.max(jnp.where(measured, spec, 0))
+
+
+def lobe_reach(problem: Problem, theta: Array) -> Array:
+    """`lobe_peak` as a share of the lobe's peak: for Phong and Blinn that peak is
+    1; a microfacet lobe's (its scale set by Fresnel and the distribution's
+    normalisation) is taken as its largest value on the sphere's interior."""
+    spec, measured = _measured_lobe(problem, theta)
+    peak = jnp.max(jnp.where(measured, spec, 0))
+    if problem.lobe.kind == "power":
+        return peak
+    return peak / jnp.maximum(jnp.max(spec), jnp.finfo(spec.dtype).tiny)
 
 
 def core_clipped(problem: Problem, theta: Array) -> Array:

@@ -24,8 +24,10 @@ def grid_losses(problem: Problem, rows: Array, log_alphas: Array) -> Array:
     log_cosine = lobe.log_cosine[:, rows]
     log_falloff = None if lobe.log_falloff is None else lobe.log_falloff[:, None, rows]
     alphas = jnp.exp(log_alphas)[None, :, None]
+    shape = None if lobe.shape is None else lobe.shape[:, :, None, rows]
     # spec: (G, P)
-    spec = mean_samples(lobe_samples(alphas, log_cosine[:, None], log_falloff))
+    spec = mean_samples(lobe_samples(alphas, log_cosine[:, None], log_falloff, shape,
+                                     lobe.kind))
     rows_ = jnp.concatenate([jnp.stack([jnp.ones_like(d), d]), y]) * w  # (5, P)
     plain = rows_ @ jnp.stack([jnp.ones_like(d), d]).T  # (5, 2)
     with_spec = rows_ @ spec.T  # (5, G)
