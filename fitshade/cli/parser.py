@@ -25,7 +25,7 @@ from .render import (
 
 # The models' names, without importing JAX; `fitshade.models.model_named` maps them
 # to the models (the tests check that the two agree).
-MODEL_NAMES = ("phong", "blinn")
+MODEL_NAMES = ("phong", "blinn", "ggx", "beckmann")
 DEFAULT_MAX_PIXELS = 50_000_000
 
 
@@ -339,8 +339,11 @@ def build_parser(bench=False):
                help="the image to write: .png or .exr")
     render.add("--model", choices=MODEL_NAMES, default="phong",
                help="specular lobe (default: phong)")
-    render.add("--alpha", type=arguments.exponent, default=30.0, metavar="A",
-               help="shininess exponent, > 0 (default: 30)")
+    render.add("--alpha", type=arguments.exponent, default=None, metavar="A",
+               help="shininess exponent of phong or blinn, > 0 (default: 30)")
+    render.add("--roughness", type=arguments.exponent, default=None, metavar="M",
+               help="roughness of ggx or beckmann (GGX's alpha, Beckmann's RMS "
+               "slope), > 0 (default: 0.2)")
     render.add("--specular", type=arguments.colour, default=(0.5, 0.5, 0.5),
                metavar="S|R,G,B", help="specular reflectance ks (default: 0.5)")
     render.add("--diffuse", type=arguments.colour, default=(0.5, 0.3, 0.2),

@@ -121,7 +121,33 @@ def fit_records(prepared, results, args, seconds) -> list[dict]:
             "sphere_centre": vector_or_none(image.centre),
             "light_position": vector_or_none(image.light_position),
         })
+    if args.model in MICROFACET_NAMES:
+        records = [microfacet_record(r) for r in records]
     return records
+
+
+MICROFACET_NAMES = ("ggx", "beckmann")
+
+
+def microfacet_record(record: dict) -> dict:
+    """A record of a microfacet fit: the engine's exponent `alpha = 1/m²` as the
+    roughness `m` (`roughness`, `roughness_stderr` to first order, and
+    `roughness_upper_bound` for `alpha_lower_bound`), in the same places."""
+    out = {}
+    alpha, stderr = record["alpha"], record["alpha_stderr"]
+    for name, value in record.items():
+        if name == "alpha":
+            out["roughness"] = None if alpha is None else json_float(alpha ** -0.5)
+        elif name == "alpha_stderr":
+            out["roughness_stderr"] = (
+                None if alpha is None or stderr is None
+                else json_float(0.5 * alpha ** -0.5 * stderr / alpha))
+        elif name == "alpha_lower_bound":
+            out["roughness_upper_bound"] = (None if value is None
+                                            else json_float(value ** -0.5))
+        else:
+            out[name] = value
+    return out
 
 
 def _reasons(reason, count: int) -> list[str]:
@@ -158,7 +184,8 @@ def fitted(record) -> bool:
 def summary(record) -> str:
     """A few lines of text for one record."""
     status = _status(record)
-    stderr = record["alpha_stderr"]
+    parameter = "roughness" if "roughness" in record else "alpha"
+    stderr = record[f"{parameter}_stderr"]
     spread = f" +/- {stderr:.3g}" if stderr is not None else ""
     light = "fitted" if record["light_auto"] else "given"
     sphere = "found" if record["sphere_auto"] else "given"
@@ -168,8 +195,8 @@ def summary(record) -> str:
         chosen = (f"\n  chosen by {selection['criterion'].upper()}: "
                   f"{selection['reason']}")
     return (
-        f"{escaped(record['image'])}: {record['model']} alpha "
-        f"{num(record['alpha'], '.4g')}{spread}, "
+        f"{escaped(record['image'])}: {record['model']} {parameter} "
+        f"{num(record[parameter], '.4g')}{spread}, "
         f"{status} ({record['steps']} steps, {record['seconds']:.2f} s)\n"
         f"  specular {fmt(record['specular'])}  diffuse {fmt(record['diffuse'])}  "
         f"ambient {fmt(record['ambient'])}\n"
@@ -197,6 +224,10 @@ _STATUS = {
 
 def _status(record) -> str:
     bound = record.get("alpha_lower_bound")
+    if record.get("roughness_upper_bound") is not None:
+        return (f"roughness NOT IDENTIFIABLE: the highlight is narrower than the "
+                f"image resolves (its pixels and blur), roughness <= "
+                f"{num(record['roughness_upper_bound'], '.3g')}")
     if bound is not None:
         return (f"alpha NOT IDENTIFIABLE: the highlight is narrower than the image "
                 f"resolves (its pixels and blur), alpha >= {num(bound, '.3g')}; a "

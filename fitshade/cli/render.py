@@ -49,7 +49,22 @@ def default_centre(width: int, height: int, fov: float) -> tuple[float, float, f
     return 0.0, 0.0, -1 / math.sin(beta)
 
 
+def lobe_parameter(args) -> tuple[str, float]:
+    """`("alpha", A)` for Phong or Blinn, `("roughness", M)` for a microfacet model;
+    a flag that does not belong to the model is exit 2."""
+    if args.model in ("ggx", "beckmann"):
+        if args.alpha is not None:
+            raise Failure("--alpha", f"--model {args.model} takes --roughness M, not "
+                          "--alpha")
+        return "roughness", 0.2 if args.roughness is None else args.roughness
+    if args.roughness is not None:
+        raise Failure("--roughness", f"--model {args.model} takes --alpha A; "
+                      "--roughness is for --model ggx or beckmann")
+    return "alpha", 30.0 if args.alpha is None else args.alpha
+
+
 def render_command(args) -> int:
+    parameter, value = lobe_parameter(args)
     check_output(args.out, "-o", SUPPORTED_WRITE)
     width, height = args.size
     check_render_size(width, height, args.supersample)
@@ -69,7 +84,8 @@ def render_command(args) -> int:
         width, height, **_geometry(fs, args), light_colour=args.light_colour,
         background=args.background,
     )
-    material = fs.Material(args.alpha, specular=args.specular, diffuse=kd,
+    alpha = value if parameter == "alpha" else value ** -2  # roughness: 1/m²
+    material = fs.Material(alpha, specular=args.specular, diffuse=kd,
                            ambient=args.ambient * kd)
     image = np.asarray(fs.render(scene, material, model_named(args.model),
                                  supersample=args.supersample, blur=args.blur))
@@ -89,8 +105,8 @@ def render_command(args) -> int:
         if clipped:
             kind += f", {clipped} pixels clipped at 1"
     blurred = f", blur {args.blur:g} px" if args.blur else ""
-    say(f"wrote {args.out} ({width}x{height} {kind}; {args.model} alpha "
-          f"{args.alpha:g}, {_described(args)}{blurred})")
+    say(f"wrote {args.out} ({width}x{height} {kind}; {args.model} {parameter} "
+          f"{value:g}, {_described(args)}{blurred})")
     return EXIT_OK
 
 
