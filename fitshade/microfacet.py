@@ -50,10 +50,15 @@ class AbstractMicrofacet(AbstractSpecular):
       fitted `ks`, is its `F0`).
     - `ior`: the index of refraction `n > 1` (1.49, Mitsuba's `roughplastic`
       default, polypropylene: `F0 ≈ 0.0387`).
+    - `diffuse`: the diffuse term's factor: `"lambert"` (default, `max(N·L, 0)`) or
+      `"fresnel"`, `(1 − F(N·L))(1 − F(N·V)) N·L`: light that the surface
+      transmits in and out again, as a plastic's (Mitsuba's `roughplastic` has
+      that form, with the rough surface's transmittance for `1 − F`).
     """
 
     fresnel: str = eqx.field(static=True, default="schlick")
     ior: float = eqx.field(static=True, default=1.49)
+    diffuse: str = eqx.field(static=True, default="lambert")
 
     def __check_init__(self):
         if self.fresnel not in _FRESNELS:
@@ -61,6 +66,22 @@ class AbstractMicrofacet(AbstractSpecular):
                              f"{self.fresnel!r}")
         if not (isinstance(self.ior, int | float) and 1 < self.ior < 10):
             raise ValueError(f"ior must be a number from 1 to 10, got {self.ior!r}")
+        if self.diffuse not in ("lambert", "fresnel"):
+            raise ValueError(f"diffuse must be 'lambert' or 'fresnel', got "
+                             f"{self.diffuse!r}")
+        if self.diffuse == "fresnel" and self.fresnel == "none":
+            raise ValueError("diffuse='fresnel' needs a dielectric's Fresnel "
+                             "(fresnel='schlick' or 'dielectric')")
+
+    def diffuse_factor(self, normal: Directions, light: Directions,
+                       view: Directions) -> Array:
+        """The diffuse term's factor (without `kd`) for unit vectors: `max(N·L, 0)`,
+        or for `diffuse="fresnel"` that times `(1 − F(N·L))(1 − F(N·V))`."""
+        n_l = jnp.maximum(dot(normal, light), 0)
+        if self.diffuse == "lambert":
+            return n_l
+        n_v = jnp.maximum(dot(normal, view), 0)
+        return (1 - self.reflectance(n_l)) * (1 - self.reflectance(n_v)) * n_l
 
     def gap(self, normal, light, view):
         """`1 − N·H`, as Blinn's (the half vector is the lobe's axis)."""

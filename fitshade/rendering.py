@@ -9,7 +9,8 @@ import numpy as np
 
 from . import _checks
 from ._custom_types import Array, Image, Scalar, Vector
-from .models import AbstractSpecular
+from ._vectors import normalise
+from .models import AbstractSpecular, is_microfacet
 from .response import MAX_BLUR, MAX_PER_SIDE, spread_cdf
 from .scene import Scene, Surface
 
@@ -68,10 +69,14 @@ def shade(
 
     Samples outside the sphere get the same formula; callers mask them.
     """
-    cos_light = surface.cos_light()
     spec = model.specular(surface.normal, surface.light, surface.view, material.alpha)
+    if is_microfacet(model):
+        diffuse = model.diffuse_factor(surface.normal, normalise(surface.light),
+                                       normalise(surface.view))
+    else:
+        diffuse = jnp.maximum(surface.cos_light(), 0)
     direct = (
-        material.diffuse * jnp.maximum(cos_light, 0)[..., None]
+        material.diffuse * diffuse[..., None]
         + material.specular * spec[..., None]
     )
     if surface.falloff is not None:

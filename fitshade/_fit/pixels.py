@@ -207,6 +207,7 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
     cos_light = dot(normal, light)
     diffuse = jnp.maximum(cos_light, 0)
     if is_microfacet(model):
+        diffuse = model.diffuse_factor(normal, light, view)
         log_cosine, log_weight, shape = model.features(normal, light, view)
         if falloff is not None:
             diffuse = falloff * diffuse
