@@ -12,8 +12,9 @@ import jax.numpy as jnp
 
 from ._custom_types import Array
 from .fitting import Free, fit
-from .models import AbstractSpecular, Blinn, Phong
+from .models import AbstractSpecular, Blinn, Phong, is_microfacet
 from .rendering import Material, render
+from .response import PixelResponse
 from .scene import Directional, Scene, Sphere
 
 _LOBE_ONLY = Free(specular="grey", diffuse="zero", ambient="zero")
@@ -68,8 +69,17 @@ def equivalent_alpha(
     """
     scene = matching_scene() if scene is None else scene
     image = render(scene, Material(alpha, specular=1.0), source)
+    options = {}
+    if is_microfacet(source) or is_microfacet(target):
+        # A microfacet lobe's peak is not 1: the source scaled to a peak of 1, so
+        # that `rms` is for that peak. Both images are point-sampled (a known
+        # sampling): a lobe's misfit to another's shape must not read as the
+        # fit depending on the sampling.
+        image = image / jnp.max(image)
+        options["response"] = PixelResponse(1, known=True)
     # A lobe matched to another on purpose: its misfit is the question, not noise.
-    result = fit(image, scene, target, free=_LOBE_ONLY, uncertainty="white")
+    result = fit(image, scene, target, free=_LOBE_ONLY, uncertainty="white",
+                 **options)
     return Equivalence(
         result.material.alpha,
         result.material.specular[0],

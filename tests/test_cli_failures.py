@@ -27,7 +27,7 @@ import fitshade
 from fitshade.cli import parser, prepare, progress
 from fitshade.detect import find_sphere
 from fitshade.images import read_image
-from fitshade.models import MODELS
+from fitshade.models import MODEL_NAMES as MODELS
 from fitshade.solvers import BENCH_SOLVER_NAMES, SOLVER_NAMES, solver_named
 
 SIZE = 96  # the shape of every fitted image here

@@ -26,6 +26,7 @@ from .render import (
 # The models' names, without importing JAX; `fitshade.models.model_named` maps them
 # to the models (the tests check that the two agree).
 MODEL_NAMES = ("phong", "blinn", "ggx", "beckmann")
+CONVERT_NAMES = MODEL_NAMES + ("gltf",)
 DEFAULT_MAX_PIXELS = 50_000_000
 
 
@@ -493,12 +494,32 @@ def build_parser(bench=False):
         commands, "convert", help="convert an exponent between Phong and Blinn",
         description=_CONVERT_DESCRIPTION, epilog=_CONVERT_EPILOG,
     )
-    convert.add("--alpha", type=arguments.exponent, required=True, metavar="A",
-                help="the exponent to convert, > 0")
-    convert.add("--from", dest="source", choices=MODEL_NAMES, default="phong",
-                help="its model (default: phong)")
-    convert.add("--to", dest="target", choices=MODEL_NAMES, default="blinn",
-                help="the model to match (default: blinn)")
+    what = convert.add_mutually_exclusive_group(required=True)
+    for flag, metavar, text in (
+            ("--alpha", "A", "the phong or blinn exponent to convert, > 0"),
+            ("--roughness", "M", "the ggx or beckmann roughness (or with --from "
+             "gltf the perceptual roughness) to convert, > 0")):
+        action = what.add_argument(flag, type=arguments.exponent, metavar=metavar,
+                                   help=text)
+        convert.options.update(action.option_strings)
+        convert.value_options.update(action.option_strings)
+    action = what.add_argument(
+        "--mtl", metavar="FILE",
+        help="a Wavefront MTL file: after every Ns (an exponent of --from, "
+        "default phong) a Pr line with the matching glTF perceptual roughness; the "
+        "rest of the file as it is, printed or written to -o")
+    convert.options.update(action.option_strings)
+    convert.value_options.update(action.option_strings)
+    convert.add("--from", dest="source", choices=CONVERT_NAMES, default=None,
+                help="its model (default: phong for --alpha and --mtl, ggx for "
+                "--roughness)")
+    convert.add("--to", dest="target", choices=CONVERT_NAMES, default=None,
+                help="the model to match (default: blinn for --alpha from phong, "
+                "phong from blinn, gltf for --mtl, blinn for --roughness); gltf is "
+                "the perceptual roughness sqrt(GGX alpha) of a glTF "
+                "roughnessFactor")
+    convert.add("-o", "--output", metavar="OUT", default=None,
+                help="with --mtl: write the converted file here (atomically)")
     convert.add("--light-angle", type=arguments.angle, default=0.0, metavar="DEG",
                 help="angle between light and viewer in degrees, 0 to < 90 "
                 "(default: 0)")
