@@ -178,9 +178,12 @@ class Beckmann(AbstractMicrofacet):
     def masking(self, alpha, tan2):
         # a = 1/(m tanθ); G1 = 1 from a = 1.6 on (a is capped there: the rational
         # form of a huge a would overflow, and its gradient with it).
-        a = jnp.minimum(jnp.sqrt(alpha / jnp.maximum(tan2, 1e-30)), 1.6)
+        # A tan² near 0 (normal incidence) is G1 = 1, kept out of the division (its
+        # derivative would overflow).
+        tilted = tan2 > 1e-12
+        a = jnp.minimum(jnp.sqrt(alpha / jnp.where(tilted, tan2, 1.0)), 1.6)
         rational = (3.535 * a + 2.181 * a * a) / (1 + 2.276 * a + 2.577 * a * a)
-        return jnp.where(a >= 1.6, 1.0, rational)
+        return jnp.where(tilted & (a < 1.6), rational, 1.0)
 
 
 def _tan2(cosine: Array) -> Array:
