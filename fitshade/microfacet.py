@@ -20,8 +20,8 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._custom_types import Array, Directions
+from ._lobes import AbstractSpecular, blinn_gap
 from ._vectors import dot, normalise, tiny
-from .models import AbstractSpecular, Blinn
 
 NO_LOBE = -1e30  # as `fitshade._fit.pixels.NO_LOBE`: exp(alpha * this) is 0
 _FRESNELS = ("schlick", "dielectric", "none")
@@ -85,7 +85,7 @@ class AbstractMicrofacet(AbstractSpecular):
 
     def gap(self, normal, light, view):
         """`1 − N·H`, as Blinn's (the half vector is the lobe's axis)."""
-        return Blinn().gap(normal, light, view)
+        return blinn_gap(normal, light, view)
 
     def reflectance(self, cosine: Array) -> Array:
         """The Fresnel factor at `cosine = L·H` in [0, 1]."""

@@ -20,6 +20,7 @@ from jaxtyping import Bool, Float, Int
 from .. import disc, kept_traces, pinhole
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
+from ..microfacet import GGX, Beckmann
 from ..models import AbstractSpecular, is_microfacet
 from ..response import PixelResponse
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
@@ -71,9 +72,7 @@ def lobe_of(alpha: Array, lobe: Lobe) -> Array:
 
 
 def _microfacet(kind: str):
-    from .. import microfacet
-
-    return microfacet.GGX() if kind == "ggx" else microfacet.Beckmann()
+    return GGX() if kind == "ggx" else Beckmann()
 
 
 class Tiles(eqx.Module):
