@@ -43,22 +43,26 @@ class AbstractMicrofacet(AbstractSpecular):
 
     **Arguments:**
 
-    - `fresnel`: `"schlick"` (default: `F0 + (1 − F0)(1 − L·H)⁵`,
-      `F0 = ((n − 1)/(n + 1))²`, glTF's form), `"dielectric"` (the exact
-      unpolarised reflectance of a dielectric of index `n`, what Mitsuba's
-      `roughplastic` uses), or `"none"` (`F = 1`: a conductor whose colour, the
-      fitted `ks`, is its `F0`).
+    - `fresnel`: `"dielectric"` (default: the exact unpolarised reflectance of a
+      dielectric of index `n`, what Mitsuba's `roughplastic` uses), `"schlick"`
+      (`F0 + (1 − F0)(1 − L·H)⁵`, `F0 = ((n − 1)/(n + 1))²`, glTF's form), or
+      `"none"` (`F = 1`: a conductor whose colour, the fitted `ks`, is its `F0`).
+      With an orthographic camera and a directional light `L·H` is the same
+      everywhere, so the specular Fresnel is a constant that `ks` takes up; only
+      the `"fresnel"` diffuse term then depends on it.
     - `ior`: the index of refraction `n > 1` (1.49, Mitsuba's `roughplastic`
       default, polypropylene: `F0 ≈ 0.0387`).
-    - `diffuse`: the diffuse term's factor: `"lambert"` (default, `max(N·L, 0)`) or
-      `"fresnel"`, `(1 − F(N·L))(1 − F(N·V)) N·L`: light that the surface
-      transmits in and out again, as a plastic's (Mitsuba's `roughplastic` has
-      that form, with the rough surface's transmittance for `1 − F`).
+    - `diffuse`: the diffuse term's factor: `"fresnel"` (default),
+      `(1 − F(N·L))(1 − F(N·V)) N·L`, light that the surface transmits in and out
+      again, as a plastic's (Mitsuba's `roughplastic` has that form, with the
+      rough surface's transmittance for `1 − F`), or `"lambert"`, `max(N·L, 0)`
+      (also what `"fresnel"` is with `fresnel="none"`). A conductor's fitted
+      `kd` is 0 either way.
     """
 
-    fresnel: str = eqx.field(static=True, default="schlick")
+    fresnel: str = eqx.field(static=True, default="dielectric")
     ior: float = eqx.field(static=True, default=1.49)
-    diffuse: str = eqx.field(static=True, default="lambert")
+    diffuse: str = eqx.field(static=True, default="fresnel")
 
     def __check_init__(self):
         if self.fresnel not in _FRESNELS:
@@ -69,16 +73,13 @@ class AbstractMicrofacet(AbstractSpecular):
         if self.diffuse not in ("lambert", "fresnel"):
             raise ValueError(f"diffuse must be 'lambert' or 'fresnel', got "
                              f"{self.diffuse!r}")
-        if self.diffuse == "fresnel" and self.fresnel == "none":
-            raise ValueError("diffuse='fresnel' needs a dielectric's Fresnel "
-                             "(fresnel='schlick' or 'dielectric')")
 
     def diffuse_factor(self, normal: Directions, light: Directions,
                        view: Directions) -> Array:
         """The diffuse term's factor (without `kd`) for unit vectors: `max(N·L, 0)`,
         or for `diffuse="fresnel"` that times `(1 − F(N·L))(1 − F(N·V))`."""
         n_l = jnp.maximum(dot(normal, light), 0)
-        if self.diffuse == "lambert":
+        if self.diffuse == "lambert" or self.fresnel == "none":
             return n_l
         n_v = jnp.maximum(dot(normal, view), 0)
         return (1 - self.reflectance(n_l)) * (1 - self.reflectance(n_v)) * n_l

@@ -39,13 +39,17 @@ MODELS = {"phong": Phong(), "blinn": Blinn()}
 MODEL_NAMES = ("phong", "blinn", "ggx", "beckmann")
 
 
-def model_named(name: str) -> AbstractSpecular:
-    """The model for `"phong"`, `"blinn"`, `"ggx"` or `"beckmann"` (the microfacet
-    lobes with their defaults); ValueError for anything else."""
+def model_named(name: str, **options) -> AbstractSpecular:
+    """The model for `"phong"`, `"blinn"`, `"ggx"` or `"beckmann"`, the microfacet
+    lobes with `options` (`fresnel`, `ior`, `diffuse`; see `AbstractMicrofacet`);
+    ValueError for anything else."""
     if name in MODELS:
+        if options:
+            raise ValueError(f"{', '.join(options)} apply to ggx and beckmann, "
+                             f"not {name}")
         return MODELS[name]
     if name in MODEL_NAMES:
-        return GGX() if name == "ggx" else Beckmann()
+        return GGX(**options) if name == "ggx" else Beckmann(**options)
     raise ValueError(
         f"unknown model {name!r}; choose one of {', '.join(MODEL_NAMES)}")
 

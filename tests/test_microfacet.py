@@ -67,7 +67,7 @@ def test_roughness_and_exponent():
     with pytest.raises(ValueError, match="fresnel"):
         fs.GGX(fresnel="glass")
     with pytest.raises(ValueError, match="diffuse"):
-        fs.Beckmann(fresnel="none", diffuse="fresnel")
+        fs.Beckmann(diffuse="oren-nayar")
 
 
 @pytest.mark.parametrize("name", ["ggx", "beckmann"])
@@ -133,7 +133,8 @@ def fits():
         image = _reference(name, m, size=size, sphere=sphere, light=light,
                            specular=0.8, supersample=1)
         image = (image + rng.normal(0, 0.002, image.shape)).astype(np.float32)
-        out[name] = m, fs.fit(image, _scene(size, sphere, light), _model(name))
+        model = _model(name, fresnel="schlick", diffuse="lambert")
+        out[name] = m, fs.fit(image, _scene(size, sphere, light), model)
     return out
 
 
@@ -158,8 +159,10 @@ def test_render_and_fit_command(tmp_path, capsys):
                              "--light", "0.3,0.2,1")
     assert status == 0 and "ggx roughness 0.2" in out
     image = read_image(str(path)).linear
+    # The command's defaults: the dielectric's Fresnel, a Fresnel-weighted diffuse.
     truth = _reference("ggx", 0.2, size=96, sphere=(48, 48, 0.45 * 96),
-                       light=(0.3, 0.2, 1.0), diffuse=0.3, supersample=4)
+                       light=(0.3, 0.2, 1.0), diffuse=0.3, supersample=4,
+                       fresnel="dielectric", diffuse_term="fresnel")
     inside = truth[..., 1] > 0.05
     assert np.allclose(image[inside], truth[inside], rtol=0.01, atol=2e-3)
     status, out, _ = run_cli(capsys, "fit", path, "--model", "ggx", "--json",
@@ -174,6 +177,8 @@ def test_render_and_fit_command(tmp_path, capsys):
 @pytest.mark.parametrize("argv, where", [
     (("render", "-o", "x.png", "--model", "ggx", "--alpha", "3"), "--alpha"),
     (("render", "-o", "x.png", "--roughness", "0.2"), "--roughness"),
+    (("render", "-o", "x.png", "--fresnel", "schlick"), "--fresnel"),
+    (("render", "-o", "x.png", "--model", "ggx", "--ior", "0.5"), "--ior"),
     (("convert", "--alpha", "3", "--from", "ggx"), "--alpha"),
     (("convert", "--roughness", "0.2", "--from", "blinn"), "--roughness"),
     (("convert", "--alpha", "3", "-o", "out.mtl"), "-o"),
@@ -242,9 +247,7 @@ def test_mitsuba_renders_fitted_with_their_lobe(file, name, light, m, rel):
     except OSError:
         pytest.skip(f"{file} is not here")
     scene = _scene(256, (128, 128, 116.3636), light)
-    # Mitsuba's roughplastic: the dielectric's Fresnel, a Fresnel-weighted diffuse.
-    result = fs.fit(image, scene, _model(name, fresnel="dielectric",
-                                         diffuse="fresnel"))
+    result = fs.fit(image, scene, _model(name))  # the defaults are roughplastic's
     assert bool(result.converged)
     assert float(result.material.roughness) == pytest.approx(m, rel=rel)
 

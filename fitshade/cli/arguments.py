@@ -12,6 +12,8 @@ import os
 import re
 import struct
 
+from .errors import Failure
+
 # A point light's falloff, as `fitshade.Point(falloff=)` names them (without JAX).
 FALLOFFS = ("none", "inverse-square")
 MIN_SIDE = 8  # pixels; smaller images cannot show a sphere worth fitting
@@ -275,3 +277,19 @@ def shield_dash_files(argv, options, value_options):
         after_option = token in value_options
         shielded.append(token)
     return shielded, originals
+
+
+def model_options(args) -> dict:
+    """The `model_named` options of the microfacet flags given; exit 2 for a flag
+    that does not apply, or a bad combination."""
+    options = {name: value for name, value in (
+        ("fresnel", args.fresnel), ("ior", args.ior),
+        ("diffuse", args.diffuse_term)) if value is not None}
+    if not options:
+        return options
+    flag = "--" + next(iter(options)).replace("diffuse", "diffuse-term")
+    if args.model not in ("ggx", "beckmann"):
+        raise Failure(flag, f"applies to --model ggx or beckmann, not {args.model}")
+    if "ior" in options and not 1 < options["ior"] < 10:
+        raise Failure("--ior", f"must be from 1 to 10, got {options['ior']:g}")
+    return options

@@ -370,11 +370,13 @@ def _fit_context(args) -> dict:
 
     from ..models import model_named
     from ..solvers import solver_named
+    from .arguments import model_options
 
     specular = "grey" if args.free == "grey" else "rgb"
     return dict(
         fs=fs, solver=solver_named(args.solver),
-        model=None if args.model == "auto" else model_named(args.model),
+        model=None if args.model == "auto" else model_named(args.model,
+                                                            **model_options(args)),
         free=fs.Free(specular=specular, light=args.light == "auto"),
         sampling={},  # per scene: the pixel sampling found on its first chunk
     )

@@ -68,6 +68,8 @@ class Parser(argparse.ArgumentParser):
         checked and their defaults filled in (`check_scene_options`)."""
         parsed = super().parse_args(args, namespace)
         check_scene_options(parsed)
+        if getattr(parsed, "command", None) in ("render", "fit"):
+            arguments.model_options(parsed)  # a flag the model does not take
         return parsed
 
     def error(self, message):
@@ -345,6 +347,7 @@ def build_parser(bench=False):
     render.add("--roughness", type=arguments.exponent, default=None, metavar="M",
                help="roughness of ggx or beckmann (GGX's alpha, Beckmann's RMS "
                "slope), > 0 (default: 0.2)")
+    _microfacet_options(render)
     render.add("--specular", type=arguments.colour, default=(0.5, 0.5, 0.5),
                metavar="S|R,G,B", help="specular reflectance ks (default: 0.5)")
     render.add("--diffuse", type=arguments.colour, default=(0.5, 0.3, 0.2),
@@ -410,6 +413,7 @@ def build_parser(bench=False):
     fit.add("--model", choices=MODEL_NAMES + ("auto",), default="phong",
             help="specular lobe to fit (default: phong), or auto: the one the image "
             "supports, by BIC (see the selection field of --json)")
+    _microfacet_options(fit)
     fit.add("--supersample", type=arguments.count_or_auto(1, 8), default="auto",
             metavar="K|auto",
             help="model each pixel as the mean of KxK samples; auto (default): "
@@ -542,6 +546,20 @@ def _falloff_option(command) -> None:
                 help="with --light-position: none (default; POV-Ray's point lights) "
                 "or inverse-square (a real lamp: irradiance as 1/d^2, 1 at the "
                 "sphere's centre)")
+
+
+def _microfacet_options(command) -> None:
+    """The microfacet lobes' Fresnel, index and diffuse term (`AbstractMicrofacet`)."""
+    command.add("--fresnel", choices=("dielectric", "schlick", "none"), default=None,
+                help="ggx/beckmann: the Fresnel factor, dielectric (default, as "
+                "Mitsuba's roughplastic), schlick (as glTF) or none (a conductor, "
+                "its colour the specular)")
+    command.add("--ior", type=arguments.exponent, default=None, metavar="N",
+                help="ggx/beckmann: the index of refraction, > 1 (default: 1.49)")
+    command.add("--diffuse-term", choices=("fresnel", "lambert"), default=None,
+                help="ggx/beckmann: the diffuse term, fresnel (default: weighted "
+                "by the light the surface transmits in and out, as a plastic's) "
+                "or lambert")
 
 
 def check_scene_options(args) -> None:

@@ -75,6 +75,7 @@ def render_command(args) -> int:
 
     from ..models import model_named
     from ..rendering import blur_supersample
+    from .arguments import model_options
 
     # A blurred render may draw more samples per pixel than --supersample.
     check_render_size(width, height, blur_supersample(args.supersample, args.blur))
@@ -87,7 +88,8 @@ def render_command(args) -> int:
     alpha = value if parameter == "alpha" else value ** -2  # roughness: 1/m²
     material = fs.Material(alpha, specular=args.specular, diffuse=kd,
                            ambient=args.ambient * kd)
-    image = np.asarray(fs.render(scene, material, model_named(args.model),
+    model = model_named(args.model, **model_options(args))
+    image = np.asarray(fs.render(scene, material, model,
                                  supersample=args.supersample, blur=args.blur))
     if not np.all(np.isfinite(image)):
         raise Failure("-o", f"{args.out}: the render is not finite (the values "
