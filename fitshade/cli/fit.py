@@ -41,11 +41,13 @@ from .pipeline import Prepared
 from .prepare import PreparedImage, prepare_image, read_mask
 from .progress import Progress
 from .records import (
+    MICROFACET_NAMES,
     fit_record,
     fit_records,
     fitted,
     joint_record,
     joint_summary,
+    microfacet_record,
     summary,
 )
 
@@ -566,8 +568,10 @@ def _selected(prepared, scene, args, context) -> dict:
     from ..selection import freedoms, select, to_json
 
     fs = context["fs"]
-    models = ((fs.Phong(), fs.Blinn()) if args.model == "auto"
-              else (context["model"],))
+    # auto: the microfacet lobes (as Mitsuba's rough plastic) beside the classic
+    # ones; the criterion keeps Phong or Blinn where they explain the image.
+    models = ((fs.Phong(), fs.Blinn(), fs.GGX(), fs.Beckmann())
+              if args.model == "auto" else (context["model"],))
     free = (freedoms(light=args.light == "auto") if args.free == "auto"
             else context["free"])
     # A binned image's sampling is given with whether it is exact.
@@ -589,6 +593,8 @@ def _selected(prepared, scene, args, context) -> dict:
         prepared, fit_record(prepared, selection.fit, args, seconds))))
     best = selection.best
     record["model"] = best.name
+    if best.name in MICROFACET_NAMES:
+        record = microfacet_record(record)
     record["free"] = dict(specular=best.free.specular,
                           diffuse=best.free.diffuse, ambient=best.free.ambient)
     record["selection"] = to_json(selection)
