@@ -5,6 +5,7 @@ source lobe alone, over the visible sphere, for one light direction: the same `f
 that recovers materials from images.
 """
 
+import functools
 import math
 
 import equinox as eqx
@@ -77,6 +78,7 @@ def equivalent_alpha(
         # fit depending on the sampling.
         image = image / jnp.max(image)
         options["response"] = PixelResponse(1, known=True)
+        options["solver"] = _matching_solver()
     # A lobe matched to another on purpose: its misfit is the question, not noise.
     result = fit(image, scene, target, free=_LOBE_ONLY, uncertainty="white",
                  **options)
@@ -86,6 +88,19 @@ def equivalent_alpha(
         result.rms,
         result.converged,
     )
+
+
+@functools.cache
+def _matching_solver():
+    """The default solver with `atol = rtol`: a lobe fitted to another's shape
+    stops at a misfit, where float32's rounding of the loss can keep
+    `atol = 1e-5` from ever being met (one object, so that matches share their
+    compilation)."""
+    import lineax as lx
+
+    from .solvers import TolerantDogleg
+
+    return TolerantDogleg(rtol=3e-4, atol=3e-4, linear_solver=lx.Normal(lx.Cholesky()))
 
 
 def folklore_ratio() -> float:

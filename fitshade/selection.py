@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _checks
 from .fitting import FitResult, Free, fit
-from .models import AbstractSpecular, Blinn, Phong
+from .models import AbstractSpecular, Blinn, Phong, is_microfacet
 from .rendering import Material
 from .response import PixelResponse, resolve
 from .scene import Scene
@@ -288,6 +288,17 @@ def _number(x):
     return x if math.isfinite(x) else None
 
 
+def _lobe_parameter(candidate) -> dict:
+    """`alpha` and `alpha_stderr`, or for a microfacet lobe (`alpha = 1/m²`) its
+    `roughness` and `roughness_stderr`."""
+    alpha, stderr = _number(candidate.alpha), _number(candidate.alpha_stderr)
+    if not is_microfacet(candidate.model):
+        return dict(alpha=alpha, alpha_stderr=stderr)
+    m = None if alpha is None else alpha ** -0.5
+    return dict(roughness=m, roughness_stderr=(
+        None if m is None or stderr is None else 0.5 * m * stderr / alpha))
+
+
 def to_json(selection: Selection) -> dict:
     """The `selection` field of `fitshade fit --json`: the choice, the evidence, and
     every candidate (plain JSON types; non-finite numbers become `null`)."""
@@ -306,9 +317,8 @@ def to_json(selection: Selection) -> dict:
         pixels=selection.pixels,
         candidates=[
             dict(describe(c), k=c.k, rss=_number(c.rss), rms=_number(c.rms),
-                 score=_number(c.score), alpha=_number(c.alpha),
+                 score=_number(c.score), **_lobe_parameter(c),
                  light=[_number(v) for v in c.light],
-                 alpha_stderr=_number(c.alpha_stderr),
                  identifiable=c.identifiable, converged=c.converged,
                  reason=reason_name(c.fit.reason),
                  misfit=_number(c.fit.misfit), adequate=bool(c.fit.adequate),

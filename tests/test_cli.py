@@ -99,7 +99,8 @@ def test_model_auto_reports_its_selection(files, capsys):
     record = json.loads(out)
     selection = record["selection"]
     assert record["model"] == selection["choice"]["model"] == truth["model"]
-    assert len(selection["candidates"]) == 8
+    # Four models (Phong, Blinn, GGX, Beckmann) by four freedoms.
+    assert len(selection["candidates"]) == 16
     assert sum(c["chosen"] for c in selection["candidates"]) == 1
     assert abs(record["alpha"] / truth["alpha"] - 1) < 0.03
     # The record is its chosen candidate's fit: the same alpha and flags.
