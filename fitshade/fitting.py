@@ -392,8 +392,10 @@ def fit(
       camera (`Sphere`) or the pinhole (`SphereAt`), with a `Directional` or a
       `Point` light. The light is held fixed unless `free.light` (directional
       only).
-    - `model`: `Phong()` or `Blinn()`; a Phong image fitted with `Blinn()` gives the
-      best-matching Blinn exponent.
+    - `model`: `Phong()`, `Blinn()`, `GGX()` or `Beckmann()` (for these two
+      `alpha` is `1/m²` of the roughness `m`: `material.roughness` reads it, and
+      its standard error is `m·stderr.alpha/(2·alpha)`); a Phong image fitted with
+      `Blinn()` gives the best-matching Blinn exponent.
     - `solver`: any optimistix least-squares solver or minimiser; default
       `default_solver()`.
     - `free`: which parameters to fit (`Free()`: alpha, RGB specular, diffuse and

@@ -179,6 +179,7 @@ def test_render_and_fit_command(tmp_path, capsys):
     (("render", "-o", "x.png", "--roughness", "0.2"), "--roughness"),
     (("render", "-o", "x.png", "--fresnel", "schlick"), "--fresnel"),
     (("render", "-o", "x.png", "--model", "ggx", "--ior", "0.5"), "--ior"),
+    (("fit", "a.png", "b.png", "--joint", "--model", "ggx"), "--joint"),
     (("convert", "--alpha", "3", "--from", "ggx"), "--alpha"),
     (("convert", "--roughness", "0.2", "--from", "blinn"), "--roughness"),
     (("convert", "--alpha", "3", "-o", "out.mtl"), "-o"),

@@ -282,6 +282,9 @@ def shield_dash_files(argv, options, value_options):
 def model_options(args) -> dict:
     """The `model_named` options of the microfacet flags given; exit 2 for a flag
     that does not apply, or a bad combination."""
+    if getattr(args, "joint", False) and args.model in ("ggx", "beckmann"):
+        raise Failure("--joint", f"fits one Phong or Blinn material to many images, "
+                      f"not {args.model}")
     options = {name: value for name, value in (
         ("fresnel", args.fresnel), ("ior", args.ior),
         ("diffuse", args.diffuse_term)) if value is not None}
