@@ -291,6 +291,13 @@ a free brightness) to the source lobe over a sphere. Shown beside the folklore r
 (Blinn alpha = 4 x Phong alpha) and the large-alpha law 4*cos(theta/2), with the
 rms mismatch of the two lobes (for a lobe peak of 1).
 
+Microfacet lobes convert the same way: --to ggx|beckmann gives their roughness
+(GGX's alpha, Beckmann's RMS slope), --to gltf the perceptual roughness sqrt(GGX
+alpha) of a glTF roughnessFactor; --roughness M --from ggx|beckmann|gltf goes back,
+to the exponent whose own match is M (so that there and back returns where it
+started). --mtl FILE adds a Pr line (glTF perceptual roughness) after every Ns of a
+Wavefront MTL file and leaves the rest as it is.
+
 It assumes a directional light and a distant (orthographic) viewer, so that the
 angle between them is the same over the whole sphere; a point light or a pinhole
 camera near the sphere changes it from pixel to pixel, and the matching exponent
@@ -302,6 +309,9 @@ examples:
   fitshade convert --alpha 20
   fitshade convert --alpha 20 --light-angle 45
   fitshade convert --alpha 150 --from blinn --to phong --json
+  fitshade convert --alpha 100 --to gltf
+  fitshade convert --roughness 0.3 --from gltf --to blinn
+  fitshade convert --mtl scene.mtl -o scene-pbr.mtl
 """
 
 _DEMO_DESCRIPTION = """\
@@ -495,7 +505,8 @@ def build_parser(bench=False):
     _cache_option(fit)
 
     convert = parser.add_command(
-        commands, "convert", help="convert an exponent between Phong and Blinn",
+        commands, "convert", help="convert an exponent or roughness between "
+        "Phong, Blinn, GGX, Beckmann and glTF",
         description=_CONVERT_DESCRIPTION, epilog=_CONVERT_EPILOG,
     )
     what = convert.add_mutually_exclusive_group(required=True)
