@@ -7,6 +7,11 @@ the joint fit is variable projection over the images: each image contributes its
 sums (`Σ1, Σd, Σs, Σd², Σds, Σs²` and `Σy, Σdy, Σsy` per channel), its ambient is
 eliminated in closed form (the sums are centred per image), the shared colours
 come from one 2×2 system per channel, and the solver sees `log alpha` alone.
+
+With `free_light=True` each image's directional light is refined too: two
+tangent-plane offsets per image (`L = normalise(L0 + u·e1 + v·e2)`), so the solver
+sees `log alpha` and `2N` light parameters, and each image's lobe and diffuse
+shading are computed from the shared normals inside the compiled program.
 """
 
 import math
@@ -18,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Bool, Float
 
 from . import _checks
@@ -27,7 +33,7 @@ from ._vectors import mean_samples
 from .models import AbstractSpecular
 from .rendering import Material
 from .response import PixelResponse, resolve
-from .scene import Scene
+from .scene import Directional, Scene
 from .solvers import default
 from .verdict import REASONS
 
@@ -70,6 +76,9 @@ class JointResult(eqx.Module):
       `adequate`: `misfit <= 1.5` and `consistency <= 4`.
     - `identifiable`, `converged`, `reason` (one of `JOINT_REASONS`): as a single
       fit's, with `inconsistent` asked before `imprecise`.
+    - `light`: each image's unit light direction (refined with
+      `free_light=True`, else the given one); `light_moved`: the angle in degrees
+      between the refined and the given light (0 when held).
     - `steps`, `result`: the solver's step count and `optimistix.RESULTS`.
     """
 
@@ -89,6 +98,8 @@ class JointResult(eqx.Module):
     identifiable: Bool[Array, ""]
     converged: Bool[Array, ""]
     adequate: Bool[Array, ""]
+    light: Float[Array, "N 3"]
+    light_moved: Float[Array, " N"]
     steps: Array
     result: optx.RESULTS
     reason: str = eqx.field(static=True)
@@ -109,6 +120,38 @@ class _Data(eqx.Module):
     target: Float[Array, "N 3 P"]  # centred per image
     weight: Float[Array, "N P"]
     offsets: Float[Array, "N 4"]  # the centring: mean diffuse, mean target rgb
+
+
+class _Lights(eqx.Module):
+    """What a refined light needs: the shared sub-sample normals and views, each
+    image's given light and two unit vectors across it."""
+
+    normal: Float[Array, "S P 3"]
+    view: Float[Array, "S P 3"] | None  # None: the orthographic (0, 0, 1)
+    valid: Bool[Array, " P"]
+    given: Float[Array, "N 3"]
+    across: Float[Array, "N 2 3"]
+
+    def directions(self, offsets):
+        """Each image's unit light for tangent-plane `offsets` `(N, 2)`."""
+        moved = self.given + jnp.einsum("nk,nkc->nc", offsets, self.across)
+        return moved / jnp.linalg.norm(moved, axis=-1, keepdims=True)
+
+
+def _lit(data: _Data, lights: _Lights, offsets, model) -> _Data:
+    """`data` with every image's lobe and diffuse shading under the lights moved
+    by `offsets` (the diffuse uncentred, its offset 0)."""
+    directions = lights.directions(offsets)
+
+    def one(light):
+        lobe = pixels.lobe_for(lights.normal, light, model, lights.view)
+        log_cosine = jnp.where(lights.valid[None], lobe.log_cosine, pixels.NO_LOBE)
+        return log_cosine, lobe.cos_light
+
+    log_cosine, diffuse = jax.vmap(one)(directions)
+    diffuse = jnp.where(data.weight > 0, diffuse, 0)
+    return eqx.tree_at(lambda d: (d.log_cosine, d.diffuse, d.offsets), data,
+                       (log_cosine, diffuse, data.offsets.at[:, 0].set(0)))
 
 
 class _Solution(NamedTuple):
@@ -207,17 +250,56 @@ def _jackknife_stderr(values):
     return jnp.sqrt((n - 1) / n * jnp.sum(spread**2, axis=0))
 
 
+def _refine_lights(data: _Data, lights: _Lights, model, theta0, solver,
+                   max_steps: int):
+    """`log alpha` and every image's light fitted together from `theta0` and the
+    given lights; returns the solution, the lit data and `log alpha`'s variance
+    factor `[(JᵀJ)⁻¹]₀₀` (the lights' uncertainty included)."""
+    count = data.weight.shape[0]
+    everyone = jnp.ones(count, data.target.dtype)
+
+    def residual(params, _=None):
+        theta, offsets = params
+        return _residual(theta, _lit(data, lights, offsets, model), everyone)
+
+    start = (theta0, jnp.zeros((count, 2), data.target.dtype))
+    solution = optx.least_squares(residual, solver, start, max_steps=max_steps,
+                                  throw=False)
+    flat, unflatten = ravel_pytree(solution.value)
+
+    def normal_column(e):
+        # (JᵀJ)e by one forward and one reverse pass: no Jacobian is stored.
+        f = lambda x: residual(unflatten(x))  # noqa: E731
+        tangent = jax.jvp(f, (flat,), (e,))[1]
+        return jax.vjp(f, flat)[1](tangent)[0]
+
+    normal = jax.lax.map(normal_column, jnp.eye(flat.size, dtype=flat.dtype))
+    normal = normal + jnp.eye(flat.size, dtype=flat.dtype) * 1e-9 * jnp.trace(normal)
+    inverse = jnp.linalg.inv(normal)
+    lit = _lit(data, lights, solution.value[1], model)
+    return solution, lit, inverse[0, 0]
+
+
 @eqx.filter_jit
-def _joint(data: _Data, solver, max_steps: int):
+def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
+           model=None):
     dtype = data.target.dtype
     count = data.weight.shape[0]
     everyone = jnp.ones(count, dtype)
     theta0 = _start(data, everyone)
-    solution = optx.least_squares(
-        lambda t, _: _residual(t, data, everyone), solver, theta0,
-        max_steps=max_steps, throw=False)
-    theta = solution.value
+    if lights is None:
+        solution = optx.least_squares(
+            lambda t, _: _residual(t, data, everyone), solver, theta0,
+            max_steps=max_steps, throw=False)
+        theta = solution.value
+        offsets = jnp.zeros((count, 2), dtype)
+    else:
+        solution, data, factor = _refine_lights(data, lights, model, theta0, solver,
+                                                max_steps)
+        theta, offsets = solution.value
     jtj, jtr, squares = _gauss_newton(theta, data, everyone)
+    if lights is not None:
+        jtj = 1 / factor  # the lights' uncertainty widens alpha's
     fitted = _solve_colours(theta[0], data, everyone)
     used = jnp.sum(data.weight)
     freedoms = 3 * count + 6 + 1  # the ambients, kd and ks, alpha
@@ -239,7 +321,7 @@ def _joint(data: _Data, solver, max_steps: int):
         step=jnp.where(jtj > 0, jtr / jtj, jnp.inf),
         image_rms=jnp.sqrt(image_squares / (3 * image_count)),
         rms=jnp.sqrt(squares / jnp.maximum(3 * used, 1)),
-        sigma=jnp.sqrt(variance), seen=seen,
+        sigma=jnp.sqrt(variance), seen=seen, offsets=offsets,
         steps=solution.stats["num_steps"], result=solution.result)
 
 
@@ -286,14 +368,32 @@ def _data(images, scenes, model, response, exclude, dtype) -> _Data:
     target = np.where(weight[:, None], target - y_mean[..., None], 0)
     diffuse = np.where(weight, diffuse - d_mean[:, None], 0)
     offsets = np.concatenate([d_mean[:, None], y_mean], axis=1)
-    return _Data(jnp.asarray(log_cosine, dtype), log_falloff,
+    data = _Data(jnp.asarray(log_cosine, dtype), log_falloff,
                  jnp.asarray(diffuse, dtype), jnp.asarray(target, dtype),
                  jnp.asarray(weight, dtype), jnp.asarray(offsets, dtype))
+    return data, geometries[0]
+
+
+def _free_lights(scenes, geometry, dtype) -> _Lights:
+    """The refinable lights of `scenes` (directional only) over `geometry`'s rows."""
+    if not all(isinstance(s.light, Directional) for s in scenes):
+        raise ValueError("free_light refines directional lights only")
+    given = np.stack([np.asarray(s.light.direction(None), np.float64)
+                      for s in scenes])
+    given /= np.linalg.norm(given, axis=1, keepdims=True)
+    helper = np.where(np.abs(given[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    first = np.cross(given, helper)
+    first /= np.linalg.norm(first, axis=1, keepdims=True)
+    second = np.cross(given, first)
+    return _Lights(jnp.asarray(geometry.normal, dtype),
+                   None if geometry.view is None else jnp.asarray(geometry.view, dtype),
+                   jnp.asarray(geometry.valid), jnp.asarray(given, dtype),
+                   jnp.asarray(np.stack([first, second], axis=1), dtype))
 
 
 def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
               response=None, exclude=None, solver=None,
-              max_steps: int = 256) -> JointResult:
+              max_steps: int = 256, free_light: bool = False) -> JointResult:
     """Fit one material to `N` linear images of one sphere, each under its own light.
 
     **Arguments:**
@@ -309,6 +409,11 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
     - `solver`: an optimistix least-squares solver for `log alpha`; default
       `default_solver()`.
     - `max_steps`: the solver's step limit.
+    - `free_light`: refine each image's (directional) light within the joint fit,
+      two angles per image; `JointResult.light` holds the refined directions,
+      `light_moved` how far each moved, and each image's own fit uses its refined
+      light. `alpha_stderr`'s classical part includes the lights' uncertainty;
+      the jackknife refits `alpha` with the refined lights held.
 
     `alpha`, the specular and the diffuse colour are shared; each image has its own
     ambient. Each image is also fitted alone (`fitshade.fit`, `layout="sphere"`, so
@@ -339,15 +444,39 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
         raise TypeError("response must be a PixelResponse, 'auto' or None")
     exclude = _stack_exclude(exclude, len(images), images.shape[1:3])
     dtype = images.dtype if images.dtype == np.float64 else np.float32
-    data = _data(images.astype(dtype), scenes, model, response, exclude, dtype)
-    out = _joint(data, default() if solver is None else solver, int(max_steps))
+    data, geometry = _data(images.astype(dtype), scenes, model, response, exclude,
+                           dtype)
+    lights = _free_lights(scenes, geometry, dtype) if free_light else None
+    out = _joint(data, default() if solver is None else solver, int(max_steps),
+                 lights, model if free_light else None)
     out = jax.tree_util.tree_map(np.asarray, out)
+    given = np.stack([_direction(s) for s in scenes])
+    if free_light:
+        moved = given + np.einsum("nk,nkc->nc", out["offsets"].astype(np.float64),
+                                  np.asarray(lights.across, np.float64))
+        refined = moved / np.linalg.norm(moved, axis=1, keepdims=True)
+        scenes = [eqx.tree_at(lambda s: s.light, scene, Directional(light))
+                  for scene, light in zip(scenes, refined)]
+    else:
+        refined = given
+    out["light"] = refined
+    cosines = np.clip(np.sum(refined * given, axis=1), -1, 1)
+    out["light_moved"] = np.degrees(np.arccos(cosines)) if free_light else 0 * cosines
     own = [fit(image, scene, model, response=response, layout="sphere",
                exclude=None if not mask.any() else mask, max_steps=max_steps)
            for image, scene, mask in zip(images, scenes, exclude)]
     per_image = jax.tree_util.tree_map(lambda *x: np.stack(x), *own)
     level = float(np.max(np.abs(np.where(np.isfinite(images), images, 0))))
     return _assessed(out, per_image, level)
+
+
+def _direction(scene: Scene) -> np.ndarray:
+    """The unit direction to a scene's light (at the sphere's centre for a point
+    light)."""
+    light = scene.light
+    where = None if isinstance(light, Directional) else scene.sphere_centre()
+    d = np.asarray(light.direction(where), np.float64).reshape(-1)[:3]
+    return d / np.linalg.norm(d)
 
 
 def _assessed(out: dict, per_image, level: float) -> JointResult:
@@ -389,4 +518,5 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
         misfit=jnp.asarray(misfit), identifiable=jnp.asarray(identifiable),
         converged=jnp.asarray(reason == "converged"),
         adequate=jnp.asarray(misfit <= _ADEQUATE_MISFIT and consistent),
+        light=jnp.asarray(out["light"]), light_moved=jnp.asarray(out["light_moved"]),
         steps=jnp.asarray(out["steps"]), result=out["result"], reason=reason)
