@@ -144,6 +144,10 @@ def fit_command(args) -> int:
     # One mask for every image: read once, before any image.
     args.mask_pixels = (None if args.mask is None
                         else read_mask(args.mask, args.max_pixels))
+    if args.free == "light" and not getattr(args, "joint", False):
+        report("--free light refines each image's light within --joint "
+               "(for one image: --light auto)")
+        return EXIT_USAGE
     if getattr(args, "joint", False):
         return _joint_command(args, paths, lights)
     run = _Run(args, len(paths), lights)
@@ -185,6 +189,11 @@ def _joint_command(args, paths, lights) -> int:
         return EXIT_USAGE
     if args.model == "auto" or args.free == "auto":
         report("--joint fits one --model (phong or blinn), not auto")
+        return EXIT_USAGE
+    if args.free == "light" and (args.light_positions is not None
+                                 or args.light_position is not None):
+        report("--free light refines directional lights (--lights or --light), "
+               "not point lights")
         return EXIT_USAGE
     started = time.perf_counter()
     group, bad = [], 0
@@ -228,7 +237,8 @@ def _joint_record(group, args, started) -> dict:
                           context["model"],
                           response=_set_sampling(group, first, args, context),
                           exclude=np.stack([p.exclude for p in group]),
-                          solver=context["solver"], max_steps=args.max_steps)
+                          solver=context["solver"], max_steps=args.max_steps,
+                          free_light=args.free == "light")
     return joint_record(group, result, args, time.perf_counter() - started)
 
 

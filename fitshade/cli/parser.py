@@ -420,10 +420,12 @@ def build_parser(bench=False):
             "given, it is known; auto (default): read from the outline's edge with "
             "its uncertainty, and alpha converges only if it holds across it "
             "(under 0.3 px: none); JSON's blur says which SIGMA was used")
-    fit.add("--free", choices=("rgb", "grey", "auto"), default="rgb",
+    fit.add("--free", choices=("rgb", "grey", "auto", "light"), default="rgb",
             help="colours to fit: rgb (default: RGB specular, diffuse and ambient), "
             "grey (one specular value for all channels), or auto: grey or RGB "
-            "specular and ambient free or zero, as the image supports, by BIC")
+            "specular and ambient free or zero, as the image supports, by BIC; "
+            "light (with --joint): RGB colours, and each image's light refined "
+            "within the joint fit (JSON's per_image light_moved: degrees)")
     fit.add("--light", type=arguments.light, default=None, metavar="X,Y,Z|auto",
             help="direction towards the light, held fixed; or auto (default): "
             "estimated from the highlight or the shading, then fitted with the rest "

@@ -244,13 +244,17 @@ def joint_record(prepared, result, args, seconds: float) -> dict:
     z = np.asarray(result.z, np.float64)
     rms = np.asarray(result.image_rms, np.float64)
     per_image = []
+    refined = np.asarray(result.light, np.float64)
+    moved = np.asarray(result.light_moved, np.float64)
+    free_light = getattr(args, "free", None) == "light"
     for k, image in enumerate(prepared):
-        light = np.asarray(image.light, np.float64)
+        light = refined[k] if free_light else np.asarray(image.light, np.float64)
         per_image.append({
             "image": json_name(image.path), "alpha": json_float(own_alpha[k]),
             "alpha_stderr": json_float(own_stderr[k]),
             "converged": bool(own_converged[k]),
             "light": [json_float(v) for v in light / np.linalg.norm(light)],
+            "light_moved": json_float(moved[k], 4),
             "rms": json_float(rms[k]), "z": json_float(z[k], 4)})
     return {
         "images": len(prepared),
@@ -292,6 +296,10 @@ def joint_summary(record) -> str:
     scored.sort(key=lambda p: -abs(p["z"]))
     disagree = ", ".join(f"{escaped(p['image'])} alpha {num(p['alpha'], '.4g')} "
                          f"(z {p['z']:+.1f})" for p in scored[:3])
+    moved = sorted((p for p in record["per_image"] if p.get("light_moved")),
+                   key=lambda p: -p["light_moved"])
+    lights = ", ".join(f"{escaped(p['image'])} {p['light_moved']:.2f} deg"
+                       for p in moved[:3])
     return (
         f"{record['images']} images jointly: {record['model']} alpha "
         f"{num(record['alpha'], '.4g')}{spread}, {status} "
@@ -302,4 +310,5 @@ def joint_summary(record) -> str:
         + ("" if record["adequate"] else "  (NOT ADEQUATE)")
         + (f"\n  most in disagreement: {disagree}" if disagree else
            "\n  no image determines alpha on its own")
+        + (f"\n  lights moved most: {lights}" if lights else "")
     )
