@@ -38,7 +38,8 @@ from .solvers import default
 from .verdict import REASONS
 
 _LOG_GRID = np.log(np.geomspace(0.5, 8000.0, 41))  # starting exponents, 27 % apart
-_JACKKNIFE_STEPS = 3  # Gauss-Newton steps from the joint alpha, per image left out
+_JACKKNIFE_STEPS = 3  # Newton steps from the joint alpha, per image left out
+_REFITTED = 4  # images left out whose refit is taken on the pixels, not expanded
 # Thresholds as the single-image assessment's: a seen highlight, alpha identified
 # within 10 %, three standard errors within 5 %, one more step moving it < 0.1 %.
 _SEEN_LOBE = 0.25
@@ -225,22 +226,86 @@ def _start(data: _Data, image_weight) -> Array:
     return (grid[best] + step * jnp.clip(shift, -1, 1))[None]
 
 
+def _image_sums(theta, data: _Data):
+    """Each image's centred sums at `log alpha = theta`: the 2×2 Gram matrix of
+    its diffuse and specular bases `(N, 2, 2)` and their products with the target
+    `(N, 3, 2)` (the joint fit's colours solve the image-weighted sums of these)."""
+    falloff = data.log_falloff
+    spec = jax.vmap(_spec, (None, 0, 0 if falloff is not None else None))(
+        theta, data.log_cosine, falloff)
+    w, d, y = data.weight, data.diffuse, data.target
+    count = jnp.maximum(jnp.sum(w, axis=1), 1)
+    dc = (d - (jnp.sum(w * d, axis=1) / count)[:, None]) * w
+    sc = (spec - (jnp.sum(w * spec, axis=1) / count)[:, None]) * w
+    yc = (y - (jnp.sum(w[:, None] * y, axis=2) / count[:, None])[..., None]
+          ) * w[:, None]
+    gram = jnp.stack([
+        jnp.stack([jnp.sum(dc * dc, 1), jnp.sum(dc * sc, 1)], -1),
+        jnp.stack([jnp.sum(dc * sc, 1), jnp.sum(sc * sc, 1)], -1)], -2)
+    cross = jnp.stack([jnp.einsum("np,ncp->nc", dc, yc),
+                       jnp.einsum("np,ncp->nc", sc, yc)], -1)
+    return gram, cross
+
+
 def _jackknife(theta, data: _Data):
-    """`log alpha` and the colours refitted without each image in turn, by a few
-    Gauss-Newton steps from the joint `theta`."""
+    """`log alpha` and the colours refitted without each image in turn.
+
+    Without image `i` the projected loss is `Σyy − Σ_c b_cᵀ A⁻¹ b_c` over the
+    other images' summed sums `A`, `b`; those are expanded to second order in
+    `log alpha` about the joint `theta` (three passes over the pixels in all), and
+    a few Newton steps on that expansion refit each image left out. The
+    `_REFITTED` images whose absence moves alpha most are then refitted by
+    Gauss-Newton steps on the pixels, so the jackknife costs a few joint steps
+    whatever the number of images.
+    """
     count = data.weight.shape[0]
+    theta = jnp.reshape(theta, ())
+    sums = lambda t: _image_sums(t, data)  # noqa: E731
+    first = lambda t: jax.jvp(sums, (t,), (jnp.ones_like(t),))  # noqa: E731
+    (gram, cross), (gram1, cross1) = first(theta)
+    _, (gram2, cross2) = jax.jvp(lambda t: first(t)[1], (theta,),
+                                 (jnp.ones_like(theta),))
 
     def without(i):
+        keep = jnp.ones(count, data.target.dtype).at[i].set(0)
+
+        def summed(delta):
+            def at(x, x1, x2):
+                return jnp.tensordot(keep, x + delta * x1 + 0.5 * delta**2 * x2, 1)
+            a = at(gram, gram1, gram2)
+            a = a + jnp.eye(2, dtype=a.dtype) * 1e-12 * jnp.trace(a)
+            return a, at(cross, cross1, cross2)
+
+        def loss(delta):
+            a, b = summed(delta)
+            return -jnp.sum(b * jnp.linalg.solve(a, b.T).T)
+
+        def step(_, delta):
+            slope = jax.grad(loss)(delta)
+            curvature = jax.grad(jax.grad(loss))(delta)
+            return delta - jnp.where(curvature > 0, slope / curvature, 0)
+
+        delta = jax.lax.fori_loop(0, _JACKKNIFE_STEPS, step, jnp.zeros_like(theta))
+        a, b = summed(delta)
+        return theta + delta, jnp.linalg.solve(a, b.T).T
+
+    thetas, colours = jax.vmap(without)(jnp.arange(count))
+    # The images that move alpha most (an odd one) move it beyond where the
+    # expansion holds: those few are refitted on the pixels themselves.
+    far = jax.lax.top_k(jnp.abs(thetas - theta), min(_REFITTED, count))[1]
+
+    def refit(i):
         image_weight = jnp.ones(count, data.target.dtype).at[i].set(0)
 
-        def step(_, t):
+        def gauss_newton(_, t):
             jtj, jtr, _ = _gauss_newton(t, data, image_weight)
             return t - jnp.where(jtj > 0, jtr / jtj, 0)
 
-        t = jax.lax.fori_loop(0, _JACKKNIFE_STEPS, step, theta)
+        t = jax.lax.fori_loop(0, _JACKKNIFE_STEPS, gauss_newton, thetas[i][None])
         return t[0], _solve_colours(t[0], data, image_weight).colours
 
-    return jax.vmap(without)(jnp.arange(count))
+    far_thetas, far_colours = jax.vmap(refit)(far)
+    return thetas.at[far].set(far_thetas), colours.at[far].set(far_colours)
 
 
 def _jackknife_stderr(values):
