@@ -36,6 +36,8 @@ _EXPORTS = {
     "fit_batch": "fitting",
     "JointResult": "joint",
     "fit_joint": "joint",
+    "JointSelection": "joint",
+    "select_joint": "joint",
     "Equivalence": "equivalence",
     "equivalent_alpha": "equivalence",
     "Selection": "selection",
@@ -50,7 +52,9 @@ if TYPE_CHECKING:
     from .fitting import fit as fit
     from .fitting import fit_batch as fit_batch
     from .joint import JointResult as JointResult
+    from .joint import JointSelection as JointSelection
     from .joint import fit_joint as fit_joint
+    from .joint import select_joint as select_joint
     from .models import AbstractSpecular as AbstractSpecular
     from .models import Blinn as Blinn
     from .models import Phong as Phong

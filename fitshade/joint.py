@@ -30,7 +30,7 @@ from . import _checks
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring, pixels
 from ._vectors import mean_samples
-from .models import AbstractSpecular
+from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
 from .response import PixelResponse, resolve
 from .scene import Directional, Scene
@@ -80,6 +80,9 @@ class JointResult(eqx.Module):
     - `light`: each image's unit light direction (refined with
       `free_light=True`, else the given one); `light_moved`: the angle in degrees
       between the refined and the given light (0 when held).
+    - `pixels`: the pixels used, over all images (3 values each); `clipped`
+      `(N,)`: each image's clipped pixels left out (censored: predicted at or
+      above the clip level).
     - `steps`, `result`: the solver's step count and `optimistix.RESULTS`.
     """
 
@@ -101,6 +104,8 @@ class JointResult(eqx.Module):
     adequate: Bool[Array, ""]
     light: Float[Array, "N 3"]
     light_moved: Float[Array, " N"]
+    clipped: Array
+    pixels: Array
     steps: Array
     result: optx.RESULTS
     reason: str = eqx.field(static=True)
@@ -386,7 +391,7 @@ def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
         step=jnp.where(jtj > 0, jtr / jtj, jnp.inf),
         image_rms=jnp.sqrt(image_squares / (3 * image_count)),
         rms=jnp.sqrt(squares / jnp.maximum(3 * used, 1)),
-        sigma=jnp.sqrt(variance), seen=seen, offsets=offsets,
+        sigma=jnp.sqrt(variance), seen=seen, offsets=offsets, pixels=used,
         steps=solution.stats["num_steps"], result=solution.result)
 
 
@@ -406,8 +411,8 @@ def _stack_exclude(exclude, count, shape) -> np.ndarray:
 
 def _data(images, scenes, model, response, exclude, dtype) -> _Data:
     """Every image's pixels in the one row layout that lights every sphere row
-    (`free_light=True`), their lobes under their own lights; clipped pixels
-    (`censoring.top_code`) and `exclude`d ones left out."""
+    (`free_light=True`), their lobes under their own lights; the `exclude`d ones
+    `(N, H, W)` left out."""
     geometries = [pixels.geometry(scene, model, response, dtype, free_light=True)
                   for scene in scenes]
     take = np.asarray(geometries[0].take)
@@ -416,11 +421,9 @@ def _data(images, scenes, model, response, exclude, dtype) -> _Data:
         if not np.array_equal(np.asarray(g.take), take):
             raise ValueError("fit_joint needs one camera and sphere for every "
                              "scene; the scenes' pixels differ")
-    clipped = censoring.top_code(images)
-    out = exclude if clipped is None else exclude | clipped
     flat = images.reshape(len(images), -1, 3)[:, take]  # (N, P, 3)
     finite = np.all(np.isfinite(flat), axis=2)
-    weight = valid[None] & finite & ~out.reshape(len(images), -1)[:, take]
+    weight = valid[None] & finite & ~exclude.reshape(len(images), -1)[:, take]
     target = np.where(weight[..., None], flat, 0).transpose(0, 2, 1)
     diffuse = np.stack([np.asarray(g.lobe.cos_light) for g in geometries])
     log_cosine = np.stack([np.asarray(g.lobe.log_cosine) for g in geometries])
@@ -470,7 +473,10 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
     - `response`: the pixel response (`PixelResponse`, `"auto"` (found on the
       first image) or None: pixel centres, assumed).
     - `exclude`: a `(height, width)` or `(N, height, width)` boolean mask of pixels
-      to leave out. Clipped pixels (`fitshade.fit`'s rule) are left out too.
+      to leave out. Clipped pixels (`fitshade.fit`'s rule) are censored as
+      `fitshade.fit` censors them: left out, then those the joint material
+      predicts below the clip level refitted at their value (a few refits of the
+      same compiled program).
     - `solver`: an optimistix least-squares solver for `log alpha`; default
       `default_solver()`.
     - `max_steps`: the solver's step limit.
@@ -509,22 +515,57 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
         raise TypeError("response must be a PixelResponse, 'auto' or None")
     exclude = _stack_exclude(exclude, len(images), images.shape[1:3])
     dtype = images.dtype if images.dtype == np.float64 else np.float32
-    data, geometry = _data(images.astype(dtype), scenes, model, response, exclude,
-                           dtype)
-    lights = _free_lights(scenes, geometry, dtype) if free_light else None
-    out = _joint(data, default() if solver is None else solver, int(max_steps),
-                 lights, model if free_light else None)
-    out = jax.tree_util.tree_map(np.asarray, out)
+    solver = default() if solver is None else solver
     given = np.stack([_direction(s) for s in scenes])
+
+    def solve(mask):
+        data, geometry = _data(images.astype(dtype), scenes, model, response, mask,
+                               dtype)
+        lights = _free_lights(scenes, geometry, dtype) if free_light else None
+        out = _joint(data, solver, int(max_steps), lights,
+                     model if free_light else None)
+        out = jax.tree_util.tree_map(np.asarray, out)
+        if free_light:
+            moved = given + np.einsum("nk,nkc->nc", out["offsets"].astype(np.float64),
+                                      np.asarray(lights.across, np.float64))
+            out["light"] = moved / np.linalg.norm(moved, axis=1, keepdims=True)
+        else:
+            out["light"] = given
+        return out, geometry
+
+    # Clipped pixels are censored as `fitshade.fit` censors them: left out, then
+    # those the joint material predicts below the clip level put back, until the
+    # set stops changing.
+    clipped = censoring.top_code(images)
+    if clipped is None:
+        out, _ = solve(exclude)
+        left_out = np.zeros(len(images), int)
+    else:
+        out, geometry = solve(exclude | clipped)
+        interior = np.asarray(geometry.take)[np.asarray(geometry.valid)]
+        found = [censoring.clipped_pixels(image, c, e, interior)
+                 for image, c, e in zip(images, clipped, exclude)]
+        kept_out = [np.ones(f.index.size, bool) for f in found]
+        for _ in range(censoring.MAX_REFITS):
+            if not np.isfinite(out["theta"]):
+                break
+            now = [censoring.left_out(f, censoring.predicted(
+                       scene, model, response, _material(out, k),
+                       out["light"][k] if free_light else None, f.index))
+                   if f.index.size else np.ones(0, bool)
+                   for k, (f, scene) in enumerate(zip(found, scenes))]
+            if all(np.array_equal(a, b) for a, b in zip(now, kept_out)):
+                break
+            kept_out = now
+            mask = np.stack([censoring.mask_with(e, e.shape, f.index[o])
+                             for e, f, o in zip(exclude, found, kept_out)])
+            out, _ = solve(mask)
+        left_out = np.array([int(o.sum()) for o in kept_out])
+    out["clipped"] = left_out
+    refined = out["light"]
     if free_light:
-        moved = given + np.einsum("nk,nkc->nc", out["offsets"].astype(np.float64),
-                                  np.asarray(lights.across, np.float64))
-        refined = moved / np.linalg.norm(moved, axis=1, keepdims=True)
         scenes = [eqx.tree_at(lambda s: s.light, scene, Directional(light))
                   for scene, light in zip(scenes, refined)]
-    else:
-        refined = given
-    out["light"] = refined
     cosines = np.clip(np.sum(refined * given, axis=1), -1, 1)
     out["light_moved"] = np.degrees(np.arccos(cosines)) if free_light else 0 * cosines
     own = [fit(image, scene, model, response=response, layout="sphere",
@@ -533,6 +574,14 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
     per_image = jax.tree_util.tree_map(lambda *x: np.stack(x), *own)
     level = float(np.max(np.abs(np.where(np.isfinite(images), images, 0))))
     return _assessed(out, per_image, level)
+
+
+def _material(out: dict, index: int) -> Material:
+    """Image `index`'s material from the compiled fit's values (as
+    `JointResult.material`)."""
+    clamp = lambda x: np.maximum(np.asarray(x, np.float32), 0)  # noqa: E731
+    return Material(np.float32(np.exp(out["theta"])), clamp(out["colours"][:, 1]),
+                    clamp(out["colours"][:, 0]), clamp(out["ambient"][index]))
 
 
 def _direction(scene: Scene) -> np.ndarray:
@@ -584,4 +633,73 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
         converged=jnp.asarray(reason == "converged"),
         adequate=jnp.asarray(misfit <= _ADEQUATE_MISFIT and consistent),
         light=jnp.asarray(out["light"]), light_moved=jnp.asarray(out["light_moved"]),
+        pixels=jnp.asarray(int(round(float(out["pixels"])))),
+        clipped=jnp.asarray(out["clipped"]),
         steps=jnp.asarray(out["steps"]), result=out["result"], reason=reason)
+
+
+class JointSelection(NamedTuple):
+    """The outcome of `select_joint`.
+
+    - `best`: the chosen model's `JointResult`; `model`: its name.
+    - `scores`: each model's BIC (by name); `results`: each model's `JointResult`.
+    - `margin`: how much worse the best other model scores (≥ 0).
+    - `distinguishable`: the joint `alpha` is identifiable and `margin` at least
+      `evidence`; `reason`: one line saying why.
+    """
+
+    best: JointResult
+    model: str
+    scores: dict
+    results: dict
+    margin: float
+    distinguishable: bool
+    reason: str
+
+
+def select_joint(images, scenes: Sequence[Scene],
+                 models: Sequence[AbstractSpecular] | None = None, *,
+                 evidence: float = 10.0, **options) -> JointSelection:
+    """Choose the specular model on the joint fit of `images`, as
+    `fitshade.select` does for one image.
+
+    Every model in `models` (default `Phong()` and `Blinn()`) is fitted by
+    `fit_joint(images, scenes, model, **options)` and scored by BIC over the
+    `n = 3·pixels` values used: `n log(RSS/n) + k log n`, `k` counting `alpha`,
+    the shared colours, each image's ambient (and its light's two angles with
+    `free_light`) and the variance; the lowest wins. Every model has the same
+    `k`, so the choice is the lower residual, and the margin reads on the
+    `2 log` Bayes-factor scale (> 10: very strong).
+    """
+    models = tuple(models) if models is not None else (Phong(), Blinn())
+    if not models:
+        raise ValueError("select_joint needs at least one model")
+    results, scores = {}, {}
+    for model in models:
+        result = fit_joint(images, scenes, model, **options)
+        count = int(np.asarray(result.ambient).shape[0])
+        n = 3 * int(result.pixels)
+        k = 1 + 6 + 3 * count + 1 + (2 * count if options.get("free_light") else 0)
+        rss = float(result.rms) ** 2 * n
+        score = n * math.log(max(rss, 1e-300) / max(n, 1)) + k * math.log(max(n, 2))
+        results[model.name] = result
+        scores[model.name] = score if math.isfinite(score) else math.inf
+    name = min(scores, key=scores.get)
+    best = results[name]
+    others = [v for key, v in scores.items() if key != name]
+    margin = min(others) - scores[name] if others else math.inf
+    if not others:
+        distinguishable, reason = True, f"only {name} was offered"
+    elif not bool(best.identifiable):
+        distinguishable, reason = False, (
+            "the images do not determine alpha: "
+            f"{' and '.join(scores)} cannot be told apart")
+    elif margin < evidence:
+        distinguishable, reason = False, (
+            f"{name} over the others by BIC {margin:.1f} < {evidence:g}: the images "
+            "cannot tell the models apart")
+    else:
+        distinguishable, reason = True, (
+            f"{name} over the others by BIC {margin:.1f} >= {evidence:g}")
+    return JointSelection(best, name, scores, results, float(margin),
+                          distinguishable, reason)

@@ -46,6 +46,7 @@ from .records import (
     fitted,
     joint_record,
     joint_summary,
+    json_float,
     summary,
 )
 
@@ -187,8 +188,11 @@ def _joint_command(args, paths, lights) -> int:
         report("--joint needs a light per image (--lights FILE or "
                "--light-positions FILE) or one --light X,Y,Z")
         return EXIT_USAGE
-    if args.model == "auto" or args.free == "auto":
-        report("--joint fits one --model (phong or blinn), not auto")
+    if args.free == "auto":
+        report("--joint fits RGB colours (--free rgb or light), not --free auto")
+        return EXIT_USAGE
+    if args.model not in ("auto", "phong", "blinn"):
+        report(f"--joint fits --model phong, blinn or auto, not {args.model}")
         return EXIT_USAGE
     if args.free == "light" and (args.light_positions is not None
                                  or args.light_position is not None):
@@ -233,13 +237,24 @@ def _joint_record(group, args, started) -> dict:
     scenes = [eqx.tree_at(lambda s: s.light, first,
                           _scene(fs, p, args.fov, args.falloff).light)
               for p in group]
-    result = fs.fit_joint(np.stack([p.loaded.linear for p in group]), scenes,
-                          context["model"],
-                          response=_set_sampling(group, first, args, context),
-                          exclude=np.stack([p.exclude for p in group]),
-                          solver=context["solver"], max_steps=args.max_steps,
-                          free_light=args.free == "light")
-    return joint_record(group, result, args, time.perf_counter() - started)
+    images = np.stack([p.loaded.linear for p in group])
+    options = dict(response=_set_sampling(group, first, args, context),
+                   exclude=np.stack([p.exclude for p in group]),
+                   solver=context["solver"], max_steps=args.max_steps,
+                   free_light=args.free == "light")
+    if args.model != "auto":
+        result = fs.fit_joint(images, scenes, context["model"], **options)
+        return joint_record(group, result, args, time.perf_counter() - started)
+    selection = fs.select_joint(images, scenes, **options)
+    record = joint_record(group, selection.best, args, time.perf_counter() - started)
+    record["model"] = selection.model
+    record["selection"] = dict(
+        criterion="bic", choice=selection.model,
+        distinguishable=selection.distinguishable, reason=selection.reason,
+        margin=json_float(selection.margin, 4),
+        scores={k: json_float(v, 10) for k, v in selection.scores.items()},
+        alphas={k: json_float(r.alpha) for k, r in selection.results.items()})
+    return record
 
 
 def batchable(args) -> bool:
