@@ -34,10 +34,11 @@ from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
 from .response import PixelResponse, resolve
 from .scene import Directional, Scene
-from .solvers import default
+from .solvers import solver_named
 from .verdict import REASONS
 
 _LOG_GRID = np.log(np.geomspace(0.5, 8000.0, 41))  # starting exponents, 27 % apart
+_START_ROWS = 256  # rows of each image the starting grid looks at
 _JACKKNIFE_STEPS = 3  # Newton steps from the joint alpha, per image left out
 _REFITTED = 4  # images left out whose refit is taken on the pixels, not expanded
 # Thresholds as the single-image assessment's: a seen highlight, alpha identified
@@ -71,7 +72,8 @@ class JointResult(eqx.Module):
       (each with its own relative error) about the joint one; NaN with fewer than
       two. `z`: each image's `(log alpha_i − log alpha) / (stderr_i / alpha_i)`,
       NaN where its own fit does not identify `alpha`.
-    - `per_image`: each image's own `fitshade.fit` (`FitResult`, stacked).
+    - `per_image`: each image's own `fitshade.fit` (`FitResult`, stacked); None
+      with `own_fits=False`.
     - `image_rms`: the joint fit's rms on each image; `rms` over all of them.
     - `misfit`: the joint rms over the images' own noise (as `FitResult.misfit`);
       `adequate`: `misfit <= 1.5` and `consistency <= 4`.
@@ -126,6 +128,7 @@ class _Data(eqx.Module):
     target: Float[Array, "N 3 P"]  # centred per image
     weight: Float[Array, "N P"]
     offsets: Float[Array, "N 4"]  # the centring: mean diffuse, mean target rgb
+    start: Array  # (N, R) int: each image's rows for the starting grid
 
 
 class _Lights(eqx.Module):
@@ -219,9 +222,18 @@ def _gauss_newton(theta, data: _Data, image_weight):
 
 
 def _start(data: _Data, image_weight) -> Array:
-    """The vertex of the parabola through the best of the grid's losses."""
+    """The vertex of the parabola through the best of the grid's losses, on each
+    image's `start` rows (the grid is most of the fit's passes otherwise)."""
     grid = jnp.asarray(_LOG_GRID, data.target.dtype)
-    losses = jax.vmap(lambda t: jnp.sum(_residual(t[None], data, image_weight) ** 2)
+    rows = data.start
+    few = _Data(
+        jnp.take_along_axis(data.log_cosine, rows[:, None], axis=2),
+        None if data.log_falloff is None
+        else jnp.take_along_axis(data.log_falloff, rows[:, None], axis=2),
+        jnp.take_along_axis(data.diffuse, rows, axis=1),
+        jnp.take_along_axis(data.target, rows[:, None], axis=2),
+        jnp.take_along_axis(data.weight, rows, axis=1), data.offsets, rows)
+    losses = jax.vmap(lambda t: jnp.sum(_residual(t[None], few, image_weight) ** 2)
                       )(grid)
     best = jnp.clip(jnp.argmin(losses), 1, grid.size - 2)
     left, middle, right = losses[best - 1], losses[best], losses[best + 1]
@@ -436,10 +448,27 @@ def _data(images, scenes, model, response, exclude, dtype) -> _Data:
     target = np.where(weight[:, None], target - y_mean[..., None], 0)
     diffuse = np.where(weight, diffuse - d_mean[:, None], 0)
     offsets = np.concatenate([d_mean[:, None], y_mean], axis=1)
+    start = np.stack([_start_rows(c, w) for c, w in zip(log_cosine, weight)])
     data = _Data(jnp.asarray(log_cosine, dtype), log_falloff,
                  jnp.asarray(diffuse, dtype), jnp.asarray(target, dtype),
-                 jnp.asarray(weight, dtype), jnp.asarray(offsets, dtype))
+                 jnp.asarray(weight, dtype), jnp.asarray(offsets, dtype),
+                 jnp.asarray(start, np.int32))
     return data, geometries[0]
+
+
+def _start_rows(log_cosine: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """One image's rows for the starting grid, `_START_ROWS` of them (all where
+    there are fewer): the used rows nearest its highlight's peak (half of them),
+    then an even spread of the rest, so a narrow highlight is always seen."""
+    count = log_cosine.shape[1]
+    if count <= _START_ROWS:
+        return np.arange(count)
+    score = np.where(weight > 0, np.max(log_cosine, axis=0), -np.inf)
+    nearest = np.argsort(-score, kind="stable")
+    near = nearest[: _START_ROWS // 2]
+    rest = np.sort(nearest[_START_ROWS // 2:])
+    spread = rest[np.linspace(0, rest.size - 1, _START_ROWS - near.size).astype(int)]
+    return np.sort(np.concatenate([near, spread]))
 
 
 def _free_lights(scenes, geometry, dtype) -> _Lights:
@@ -461,7 +490,8 @@ def _free_lights(scenes, geometry, dtype) -> _Lights:
 
 def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
               response=None, exclude=None, solver=None,
-              max_steps: int = 256, free_light: bool = False) -> JointResult:
+              max_steps: int = 256, free_light: bool = False,
+              own_fits: bool = True) -> JointResult:
     """Fit one material to `N` linear images of one sphere, each under its own light.
 
     **Arguments:**
@@ -477,14 +507,18 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
       `fitshade.fit` censors them: left out, then those the joint material
       predicts below the clip level refitted at their value (a few refits of the
       same compiled program).
-    - `solver`: an optimistix least-squares solver for `log alpha`; default
-      `default_solver()`.
+    - `solver`: an optimistix least-squares solver for `log alpha` (and the
+      lights' angles); default Levenberg-Marquardt (`--solver lm`'s).
     - `max_steps`: the solver's step limit.
     - `free_light`: refine each image's (directional) light within the joint fit,
       two angles per image; `JointResult.light` holds the refined directions,
       `light_moved` how far each moved, and each image's own fit uses its refined
       light. `alpha_stderr`'s classical part includes the lights' uncertainty;
       the jackknife refits `alpha` with the refined lights held.
+    - `own_fits`: fit each image alone too (default). False skips those fits
+      (the joint fit alone, several times faster for small images): `per_image`
+      is None, `consistency`, `z` and `misfit` NaN, and `adequate` False (not
+      assessed).
 
     `alpha`, the specular and the diffuse colour are shared; each image has its own
     ambient. Each image is also fitted alone (`fitshade.fit`, `layout="sphere"`, so
@@ -515,7 +549,9 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
         raise TypeError("response must be a PixelResponse, 'auto' or None")
     exclude = _stack_exclude(exclude, len(images), images.shape[1:3])
     dtype = images.dtype if images.dtype == np.float64 else np.float32
-    solver = default() if solver is None else solver
+    # Levenberg-Marquardt: on the one or few parameters of the joint fit, as safe
+    # as the trust region of `default_solver()` and several times cheaper a step.
+    solver = solver_named("lm") if solver is None else solver
     given = np.stack([_direction(s) for s in scenes])
 
     def solve(mask):
@@ -568,10 +604,12 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
                   for scene, light in zip(scenes, refined)]
     cosines = np.clip(np.sum(refined * given, axis=1), -1, 1)
     out["light_moved"] = np.degrees(np.arccos(cosines)) if free_light else 0 * cosines
-    own = [fit(image, scene, model, response=response, layout="sphere",
-               exclude=None if not mask.any() else mask, max_steps=max_steps)
-           for image, scene, mask in zip(images, scenes, exclude)]
-    per_image = jax.tree_util.tree_map(lambda *x: np.stack(x), *own)
+    per_image = None
+    if own_fits:
+        own = [fit(image, scene, model, response=response, layout="sphere",
+                   exclude=None if not mask.any() else mask, max_steps=max_steps)
+               for image, scene, mask in zip(images, scenes, exclude)]
+        per_image = jax.tree_util.tree_map(lambda *x: np.stack(x), *own)
     level = float(np.max(np.abs(np.where(np.isfinite(images), images, 0))))
     return _assessed(out, per_image, level)
 
@@ -598,16 +636,22 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
     alpha = float(np.exp(out["theta"]))
     log_stderr = float(max(out["classical"], out["robust"]))
     ks, kd = out["colours"][:, 1], out["colours"][:, 0]
-    own_alpha = np.asarray(per_image.material.alpha, float)
-    own_relative = np.asarray(per_image.stderr.alpha, float) / own_alpha
-    used = np.asarray(per_image.identifiable, bool) & np.isfinite(own_relative)
-    z = np.where(used, (np.log(own_alpha) - math.log(alpha)) / own_relative, np.nan)
-    consistency = (float(np.nansum(z**2) / (used.sum() - 1)) if used.sum() >= 2
-                   else math.nan)
+    if per_image is None:  # no own fits: nothing to compare, no noise measured
+        z = np.full(len(out["image_rms"]), np.nan)
+        consistency = misfit = math.nan
+    else:
+        own_alpha = np.asarray(per_image.material.alpha, float)
+        own_relative = np.asarray(per_image.stderr.alpha, float) / own_alpha
+        used = np.asarray(per_image.identifiable, bool) & np.isfinite(own_relative)
+        z = np.where(used, (np.log(own_alpha) - math.log(alpha)) / own_relative,
+                     np.nan)
+        consistency = (float(np.nansum(z**2) / (used.sum() - 1)) if used.sum() >= 2
+                       else math.nan)
+        # The noise each image's own fit measured (with its floor, as its
+        # misfit's).
+        floor = np.asarray(per_image.rms, float) / np.asarray(per_image.misfit, float)
+        misfit = float(np.sqrt(np.mean((out["image_rms"] / floor) ** 2)))
     consistent = not consistency > _CONSISTENT  # NaN: nothing to compare
-    # The noise each image's own fit measured (with its floor, as its misfit's).
-    floor = np.asarray(per_image.rms, float) / np.asarray(per_image.misfit, float)
-    misfit = float(np.sqrt(np.mean((out["image_rms"] / floor) ** 2)))
     peak = float(np.max(ks)) * float(out["seen"])
     seen = (out["seen"] >= _SEEN_LOBE and peak > 5 * float(out["sigma"])
             and peak > 1e-3 * level)

@@ -247,6 +247,7 @@ def joint_record(prepared, result, args, seconds: float) -> dict:
     refined = np.asarray(result.light, np.float64)
     moved = np.asarray(result.light_moved, np.float64)
     free_light = getattr(args, "free", None) == "light"
+    clipped = np.asarray(result.clipped, int).reshape(-1)
     for k, image in enumerate(prepared):
         light = refined[k] if free_light else np.asarray(image.light, np.float64)
         per_image.append({
@@ -255,6 +256,7 @@ def joint_record(prepared, result, args, seconds: float) -> dict:
             "converged": bool(own_converged[k]),
             "light": [json_float(v) for v in light / np.linalg.norm(light)],
             "light_moved": json_float(moved[k], 4),
+            "clipped": int(clipped[k]),
             "rms": json_float(rms[k]), "z": json_float(z[k], 4)})
     return {
         "images": len(prepared),
@@ -270,6 +272,7 @@ def joint_record(prepared, result, args, seconds: float) -> dict:
         "consistency": json_float(result.consistency, 4),
         "rms": json_float(result.rms),
         "misfit": json_float(result.misfit, 4),
+        "clipped": int(clipped.sum()),
         "sphere": [json_float(v) for v in prepared[0].sphere],
         "solver": args.solver,
         "steps": int(result.steps),
