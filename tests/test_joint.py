@@ -149,3 +149,16 @@ def test_chrome_ball_has_no_finite_alpha(capsys):
                              f"{UW_BALLS}/chrome.mask.png", "--joint", "--json")
     record = json.loads(out)
     assert status == 3 and not record["converged"]
+
+
+def test_model_auto_chooses_the_rendered_model():
+    """`select_joint` on a Phong set: Phong by a wide BIC margin, and its result
+    is the Phong joint fit's."""
+    selection = fs.select_joint(_images([ALPHA] * COUNT), _scenes(), own_fits=False)
+    assert selection.model == "phong" and selection.distinguishable
+    assert selection.margin > 10
+    assert set(selection.scores) == {"phong", "blinn"}
+    assert abs(float(selection.best.alpha) - ALPHA) < 3 * float(
+        selection.best.alpha_stderr)
+    # Blinn's exponent for a Phong lobe is about four times Phong's.
+    assert float(selection.results["blinn"].alpha) > 2.5 * ALPHA
