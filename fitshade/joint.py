@@ -28,7 +28,7 @@ from jaxtyping import Bool, Float
 
 from . import _checks
 from ._custom_types import Array, Scalar, Vector
-from ._fit import censoring, pixels
+from ._fit import censoring, pixels, resolution
 from ._vectors import mean_samples
 from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
@@ -68,6 +68,10 @@ class JointResult(eqx.Module):
     - `alpha_stderr`: the larger of the classical standard error and the
       delete-one-image jackknife's (errors clustered over images);
       `specular_stderr`, `diffuse_stderr`: the jackknife's.
+    - `alpha_lower_bound`: where a highlight is seen but `alpha` is not
+      identifiable, the smallest `alpha` the images do not rule out (the joint
+      loss, colours projected again and lights held, rises by 3 standard errors
+      going down from `alpha`, as `FitResult.alpha_lower_bound`); NaN otherwise.
     - `consistency`: χ²/dof of the identifiable per-image fits' `log alpha`
       (each with its own relative error) about the joint one; NaN with fewer than
       two. `z`: each image's `(log alpha_i − log alpha) / (stderr_i / alpha_i)`,
@@ -93,6 +97,7 @@ class JointResult(eqx.Module):
     diffuse: Vector
     ambient: Float[Array, "N 3"]
     alpha_stderr: Scalar
+    alpha_lower_bound: Scalar
     specular_stderr: Vector
     diffuse_stderr: Vector
     consistency: Scalar
@@ -394,6 +399,11 @@ def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
     spec = jax.vmap(_spec, (None, 0, 0 if data.log_falloff is not None else None))(
         theta[0], data.log_cosine, data.log_falloff)
     seen = jnp.max(jnp.where(data.weight > 0, spec, 0))
+    # The loss going down in alpha from the solution, the colours projected again
+    # and the lights held: where alpha is not identifiable, it bounds alpha.
+    rises = resolution.scan_rises(
+        lambda log_alpha: jnp.sum(_residual(theta.at[0].set(log_alpha), data,
+                                            everyone) ** 2) - squares, theta[0])
     return dict(
         theta=theta[0], colours=fitted.colours,
         ambient=fitted.ambient + data.offsets[:, 1:]
@@ -404,6 +414,7 @@ def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
         image_rms=jnp.sqrt(image_squares / (3 * image_count)),
         rms=jnp.sqrt(squares / jnp.maximum(3 * used, 1)),
         sigma=jnp.sqrt(variance), seen=seen, offsets=offsets, pixels=used,
+        rises=rises,
         steps=solution.stats["num_steps"], result=solution.result)
 
 
@@ -662,6 +673,15 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
     solved = bool(out["result"] == optx.RESULTS.successful) and finite
     stationary = abs(float(out["step"])) < _STATIONARY
     precise = log_stderr <= _PRECISE
+    # Where a highlight is seen but alpha is not identifiable, the smallest alpha
+    # the images do not rule out (as a single fit's), with the variance widened as
+    # far as the images' disagreement widens alpha's error.
+    alpha_bound = math.nan
+    if seen and not identifiable and np.isfinite(out["theta"]):
+        widened = float(out["sigma"]) ** 2 * max(
+            1.0, (float(out["robust"]) / max(float(out["classical"]), 1e-30)) ** 2)
+        alpha_bound = float(resolution.bound_of_scan(
+            jnp.asarray(out["theta"]), jnp.asarray(out["rises"]), widened))
     reason = ("not_identifiable" if not identifiable else
               "solver_failed" if not solved else
               "not_stationary" if not stationary else
@@ -671,6 +691,7 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
         alpha=jnp.asarray(alpha), specular=jnp.asarray(ks), diffuse=jnp.asarray(kd),
         ambient=jnp.asarray(out["ambient"]),
         alpha_stderr=jnp.asarray(alpha * log_stderr),
+        alpha_lower_bound=jnp.asarray(alpha_bound),
         specular_stderr=jnp.asarray(out["colour_stderr"][:, 1]),
         diffuse_stderr=jnp.asarray(out["colour_stderr"][:, 0]),
         consistency=jnp.asarray(consistency), z=jnp.asarray(z), per_image=per_image,

@@ -490,8 +490,11 @@ def test_an_unusable_cache_folder_is_one_line(tmp_path, capsys, monkeypatch):
     (tmp_path / "fitshade").mkdir()
     (tmp_path / "fitshade" / "jax").write_text("a file in the way")
     # The folder cannot be made: the cache is off and JAX's settings untouched.
-    jax = jax_setup.configure_jax(no_cache=False)
-    assert jax.config.jax_compilation_cache_dir is None
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    assert jax_setup.configure_jax(no_cache=False).config.jax_compilation_cache_dir \
+        == before
     _, err = capsys.readouterr()
     one_line(err, "cache", "without it")
 

@@ -9,6 +9,7 @@ fits (`layout="sphere"`) share one program.
 import glob
 import json
 import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -76,6 +77,7 @@ def test_one_material_under_many_lights(one_material):
     assert bool(result.converged) and bool(result.identifiable)
     assert bool(result.adequate)
     assert result.reason == "converged"
+    assert np.isnan(float(result.alpha_lower_bound))  # identified: no bound
     np.testing.assert_allclose(np.asarray(result.specular), 0.5, rtol=0.02)
     np.testing.assert_allclose(np.asarray(result.diffuse), (0.5, 0.3, 0.2),
                                rtol=0.02)
@@ -117,6 +119,7 @@ def test_joint_command_line_round_trip(capsys, tmp_path, one_material):
                  "rms", "seconds"):
         assert name in record
     assert record["converged"] and record["reason"] == "converged"
+    assert record["alpha_lower_bound"] is None
     assert abs(record["alpha"] - ALPHA) < 3 * record["alpha_stderr"]
     assert [p["image"] for p in record["per_image"]] == [str(p) for p in paths]
     for entry, light in zip(record["per_image"], LIGHTS):
@@ -149,6 +152,30 @@ def test_chrome_ball_has_no_finite_alpha(capsys):
                              f"{UW_BALLS}/chrome.mask.png", "--joint", "--json")
     record = json.loads(out)
     assert status == 3 and not record["converged"]
+    assert record["alpha_lower_bound"] is not None
+
+
+@pytest.mark.skipif(not os.path.exists(f"{UW_BALLS}/chrome.mask.png"),
+                    reason="the UW chrome ball photographs are not here")
+@pytest.mark.skipif(os.environ.get("FITSHADE_REAL_TESTS") != "1",
+                    reason="minutes on the CPU: set FITSHADE_REAL_TESTS=1")
+def test_two_halves_of_the_lights_agree(capsys, tmp_path):
+    """The chrome ball under the odd and under the even lights: the same verdict,
+    and the same lower bound on alpha within 25 %."""
+    paths = sorted(glob.glob(f"{UW_BALLS}/chrome.[0-9]*.png"))
+    lights = (pathlib.Path(UW_BALLS) / "lights.txt").read_text().splitlines()
+    records = []
+    for half in (0, 1):
+        light_file = tmp_path / f"lights-{half}.txt"
+        light_file.write_text("".join(f"{line}\n" for line in lights[half::2]))
+        status, out, _ = run_cli(capsys, "fit", *paths[half::2], "--lights",
+                                 light_file, "--mask", f"{UW_BALLS}/chrome.mask.png",
+                                 "--joint", "--json")
+        records.append(json.loads(out))
+    first, second = records
+    assert first["reason"] == second["reason"] and not first["converged"]
+    low, high = sorted([first["alpha_lower_bound"], second["alpha_lower_bound"]])
+    assert high / low < 1.25
 
 
 def test_model_auto_chooses_the_rendered_model():

@@ -135,14 +135,24 @@ def lower_bound(problem: Problem, theta: Array, squares: Array, variance: Array
     down from the solution, interpolated in log alpha between the scan's points.
     `variance` is the residual's per value, widened as far as a misfit correlated
     over the sphere widens alpha's error. The scan's end where it never rises."""
+
+    def rise(log_alpha):
+        return evaluate(problem, theta.at[0].set(log_alpha)).squares - squares
+
+    return bound_of_scan(theta[0], scan_rises(rise, theta[0]), variance)
+
+
+def scan_rises(rise, log_alpha: Array) -> Array:
+    """`rise(log a)` (the loss's rise there) at the scan's points below
+    `log_alpha`, one after another."""
+    ks = jnp.arange(1, _SCAN_STEPS + 1, dtype=log_alpha.dtype)
+    return jax.lax.map(rise, log_alpha - ks * _SCAN_STEP)
+
+
+def bound_of_scan(log_alpha: Array, rises: Array, variance: Array) -> Array:
+    """`lower_bound` from the rises of the loss that `scan_rises` gives below
+    `log_alpha`: where they first pass `BOUND_SIGMAS²·variance`, interpolated."""
     limit = BOUND_SIGMAS**2 * variance
-
-    def rise(k):
-        at = theta.at[0].add(-k * _SCAN_STEP)
-        return evaluate(problem, at).squares - squares
-
-    ks = jnp.arange(1, _SCAN_STEPS + 1, dtype=theta.dtype)
-    rises = jax.lax.map(rise, ks)
     over = rises > limit
     first = jnp.argmax(over)  # the first point ruled out
     ruled_out = jnp.any(over)
@@ -151,4 +161,4 @@ def lower_bound(problem: Problem, theta: Array, squares: Array, variance: Array
     # The crossing between the last point allowed (`first` steps down is ruled out).
     share = jnp.clip((limit - before) / jnp.maximum(after - before, 1e-30), 0, 1)
     steps = jnp.where(ruled_out, first + share, _SCAN_STEPS)
-    return jnp.exp(theta[0] - steps * _SCAN_STEP)
+    return jnp.exp(log_alpha - steps * _SCAN_STEP)

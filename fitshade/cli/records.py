@@ -294,6 +294,7 @@ def joint_record(prepared, result, args, seconds: float) -> dict:
         "model": args.model,
         "alpha": json_float(result.alpha),
         "alpha_stderr": json_float(result.alpha_stderr),
+        "alpha_lower_bound": json_float(result.alpha_lower_bound),
         "specular": [json_float(v) for v in np.asarray(result.specular)],
         "diffuse": [json_float(v) for v in np.asarray(result.diffuse)],
         "converged": bool(result.converged),
@@ -330,13 +331,20 @@ def joint_summary(record) -> str:
     scored.sort(key=lambda p: -abs(p["z"]))
     disagree = ", ".join(f"{escaped(p['image'])} alpha {num(p['alpha'], '.4g')} "
                          f"(z {p['z']:+.1f})" for p in scored[:3])
+    bound = record.get("alpha_lower_bound")
+    if bound is not None:
+        # A highlight is seen, but the images leave alpha uncertain above a bound.
+        status = "alpha NOT IDENTIFIABLE (the images do not determine it)"
+        bound = f", alpha >= {num(bound, '.4g')}"
+    else:
+        bound = ""
     moved = sorted((p for p in record["per_image"] if p.get("light_moved")),
                    key=lambda p: -p["light_moved"])
     lights = ", ".join(f"{escaped(p['image'])} {p['light_moved']:.2f} deg"
                        for p in moved[:3])
     return (
         f"{record['images']} images jointly: {record['model']} alpha "
-        f"{num(record['alpha'], '.4g')}{spread}, {status} "
+        f"{num(record['alpha'], '.4g')}{spread}, {status}{bound} "
         f"({record['seconds']:.2f} s)\n"
         f"  specular {fmt(record['specular'])}  diffuse {fmt(record['diffuse'])}  "
         f"rms {num(record['rms'], '.3g')}  consistency "
