@@ -10,7 +10,13 @@ roughness against the converters' guesses.
    it found.
 2. For Phong exponents (an MTL file's `Ns`) from 1 to 5000, the glTF perceptual
    roughness that `fitshade convert --to gltf` fits (light behind the viewer)
-   against assimp's `1 − √(Ns/1000)` and apertusvr's `exp(−Ns/100) − 0.1`.
+   against the converters' guesses (`CONVERTERS`), and for Blinn exponents the
+   fitted Beckmann roughness against Walter et al.'s `m = √(2/(α + 2))`. Each
+   cell gives the roughness, how far a guess is from the fitted one, and the rms
+   (for a Phong or Blinn peak of 1, over the visible sphere of the image the fit
+   uses) of the microfacet lobe at that roughness with its brightness fitted by
+   least squares (`lobe_rms`): the fitted roughness's rms is the least any
+   roughness can have.
 """
 
 import statistics
@@ -60,16 +66,73 @@ def timing():
               f"{bool(result.adequate)}")
 
 
+# The converters' glTF perceptual roughness for an MTL exponent Ns: (column, rule).
+CONVERTERS = {
+    "assimp": ("assimp, Blender¹ 1 − √(Ns/1000)",
+               lambda ns: 1 - np.sqrt(min(ns, 1000) / 1000)),
+    "blender28": ("Blender 2.8x² 1 − √Ns/30",
+                  lambda ns: 1 - np.sqrt(min(ns, 900)) / 30),
+    "apertusvr": ("apertusvr exp(−Ns/100) − 0.1", lambda ns: np.exp(-ns / 100) - 0.1),
+    "threejs": ("three.js³ 1", lambda ns: 1.0),
+}
+NS = (1, 3, 10, 30, 100, 300, 1000, 5000)
+
+
+def lobe_rms(source, exponent, target, roughness, scene):
+    """The rms (for a source peak of 1, over the visible sphere) of `target`'s lobe
+    at `roughness`, its brightness fitted by least squares, against `source`'s lobe
+    at `exponent`: what a renderer shows at a converter's roughness once the
+    material's colour is matched. A roughness ≤ 0 (a mirror: no highlight on any
+    pixel) is the rms of the source lobe itself."""
+    inside = np.asarray(scene.pixel_surface().inside)
+    a = np.asarray(fs.render(scene, fs.Material(exponent, specular=1.0), source),
+                   np.float64)[..., 0][inside]
+    a = a / a.max()
+    if roughness <= 0:
+        return float(np.sqrt(np.mean(a * a)))
+    b = np.asarray(fs.render(scene, fs.Material.from_roughness(roughness,
+                                                               specular=1.0),
+                             target), np.float64)[..., 0][inside]
+    scale = float(b @ a / (b @ b)) if b @ b > 0 else 0.0
+    return float(np.sqrt(np.mean((a - scale * b) ** 2)))
+
+
+def _cell(guess, fitted, rms, digits=3):
+    """A guess, how far it is from the fitted value, and its lobe's rms."""
+    return f"{guess:.{digits}f} ({guess - fitted:+.{digits}f}, {rms:.3f})"
+
+
 def table():
-    print("| Phong Ns | fitted glTF roughness | assimp 1 − √(Ns/1000) | "
-          "apertusvr exp(−Ns/100) − 0.1 |")
-    print("|---:|---:|---:|---:|")
-    for ns in (1, 3, 10, 30, 100, 300, 1000, 5000):
+    """Phong exponents as glTF roughness (fitted, and each converter's guess with
+    how far it is off in roughness and in rms), then Blinn exponents as Beckmann
+    roughness against Walter et al.'s law."""
+    ggx = fs.GGX()
+    print("| Phong Ns | fitted glTF r (rms) | "
+          + " | ".join(label for label, _ in CONVERTERS.values()) + " |")
+    print("|---:|---:|" + "---:|" * len(CONVERTERS))
+    for ns in NS:
         r, _, _, converged = convert.match(float(ns), "phong", "gltf", 0.0)
-        assimp = 1 - np.sqrt(min(ns, 1000) / 1000)
-        apertus = np.exp(-ns / 100) - 0.1
+        scene = convert.zoomed_scene(0.0, float(ns))
         mark = "" if converged else " (not converged)"
-        print(f"| {ns} | {r:.3f}{mark} | {assimp:.3f} | {apertus:.3f} |")
+        cells = [f"{r:.3f} ({lobe_rms(fs.Phong(), ns, ggx, r * r, scene):.3f}){mark}"]
+        for _, rule in CONVERTERS.values():
+            guess = float(rule(ns))
+            m = guess * guess if guess > 0 else 0.0
+            cells.append(_cell(guess, r, lobe_rms(fs.Phong(), ns, ggx, m, scene)))
+        print(f"| {ns} | " + " | ".join(cells) + " |")
+    print()
+    beckmann = fs.Beckmann()
+    print("| Blinn α | fitted Beckmann m (rms) | Walter √(2/(α + 2)) |")
+    print("|---:|---:|---:|")
+    for alpha in NS:
+        m, _, _, converged = convert.match(float(alpha), "blinn", "beckmann", 0.0)
+        scene = convert.zoomed_scene(0.0, float(alpha))
+        mark = "" if converged else " (not converged)"
+        walter = float(np.sqrt(2 / (alpha + 2)))
+        fitted_rms = lobe_rms(fs.Blinn(), alpha, beckmann, m, scene)
+        walter_rms = lobe_rms(fs.Blinn(), alpha, beckmann, walter, scene)
+        print(f"| {alpha} | {m:.4f} ({fitted_rms:.3f}){mark} | "
+              f"{_cell(walter, m, walter_rms, digits=4)} |")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from helpers import png_round_trip
 import data_synth
 import fitshade.bench as bench
 from fitshade.bench import cases, charts, peer, report, stability, sweep
-from fitshade.bench.methods import DEFAULT
+from fitshade.bench.methods import DEFAULT, method_named
 from fitshade.bench.timing import Repeats
 
 _ONCE = Repeats(least=1, most=1, budget_s=0.0)
@@ -249,3 +249,47 @@ def test_photos_panel_under_quick_writes_its_files(tmp_path, monkeypatch):
     assert int(read[2]["clipped"]) > 0
     text = (out / "photos.md").read_text()
     assert "Photo-like images" in text and "| highlight clipped (share) | 0.3 |" in text
+
+
+def test_full_bench_fits_and_maps_a_rough_plastic_and_quick_does_not():
+    quick, full = bench.plan(True), bench.plan(False)
+    here, _ = bench.configs(full)
+    ggx = [c for c in here if c.model == "ggx"]
+    assert {c.method for c in ggx} == set(full.microfacet_methods)
+    assert DEFAULT in full.microfacet_methods and all(c.size == 256 for c in ggx)
+    # The SciPy peer fits Phong and Blinn only.
+    assert not any(method_named(c.method).is_peer for c in ggx)
+    assert [g.model for g in full.stability_grids].count("ggx") == 1
+    assert not any(c.model == "ggx" for c in bench.configs(quick)[0])
+    assert {g.model for g in quick.stability_grids} == {"phong"}
+    names = [bench.stability_chart(g) for g in full.stability_grids]
+    assert names == ["stability.png", "stability_noisy.png", "stability_ggx.png"]
+
+
+@pytest.fixture(scope="module")
+def rough_plastic_rows():
+    # data_synth's GGX rough plastic (m = 0.2), fitted by the default method: the
+    # sweep's rows, then the stability map's from another start and its own.
+    config = sweep.Config(DEFAULT, "ggx", "float32", 64, noises=(0.0,),
+                          alphas=(25.0,))
+    grid = stability.Grid(size=64, model="ggx", true_alphas=(25.0,),
+                          init_alphas=(100.0,), angles=(30.0,))
+    return sweep.run_config(config, _ONCE), stability.map_method(DEFAULT, grid), grid
+
+
+def test_rough_plastic_is_recovered_in_the_sweep_and_the_map(rough_plastic_rows,
+                                                            tmp_path):
+    rows, stability_rows, grid = rough_plastic_rows
+    assert len(rows) == 1 and not rows[0]["error"]
+    # The exponent 1/m² within 0.2 %, the specular colour to 1e-3: the model
+    # fitted is the one data_synth drew.
+    assert rows[0]["converged"] and rows[0]["alpha_err"] < 2e-3
+    assert rows[0]["specular_err"] < 1e-3
+    assert [r["outcome"] for r in stability_rows] == ["correct", "correct"]
+    title = f"test — {report.machine()} — {report.today()}"
+    charts.stability_map(stability_rows, grid, title, tmp_path / "s.png")
+    assert (tmp_path / "s.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    phong = [dict(r, model="phong") for r in stability_rows]
+    lines = report.stability_tables(phong + stability_rows)
+    assert sum(line.startswith("Stability map (phong") for line in lines) == 1
+    assert sum(line.startswith("Stability map (ggx") for line in lines) == 1

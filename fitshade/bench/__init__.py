@@ -2,7 +2,8 @@
 
 Writes to `--out DIR`: `sweep.csv`, `stability.csv`, `headline.csv`, `foreign.csv`,
 `photos.csv`, the charts `speed_accuracy.png`, `time_vs_size.png`, `compile.png`,
-`stability.png`, `stability_noisy.png`, `foreign.png` (fits to images fitshade did
+`stability.png`, `stability_noisy.png`, `stability_ggx.png` (the full bench's map
+of a GGX rough plastic), `foreign.png` (fits to images fitshade did
 not shade, see `foreign`), `photos.png` (α and the verdict against a lens's blur,
 clipping and noise, see `photos`), and `summary.md` (Markdown tables for the
 README). Progress goes to stderr.
@@ -27,6 +28,7 @@ from .methods import DEFAULT, METHODS
 __all__ = ["Plan", "add_arguments", "main", "plan", "run"]
 
 SIZES = (32, 64, 128, 256, 512)
+MICROFACET_M = (0.5, 0.25, 0.1, 0.05)  # the GGX stability map's roughnesses
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +45,9 @@ class Plan:
     size_methods: tuple[str, ...]
     size_x64_methods: tuple[str, ...]
     stability_methods: tuple[str, ...]
-    stability_grids: tuple  # one map per grid (noiseless, noisy)
+    stability_grids: tuple  # one map per grid (noiseless, noisy; a model each)
+    microfacet_methods: tuple[str, ...]  # optimistix methods also fitting "ggx"
+    microfacet_alphas: tuple[float, ...]  # ... at these exponents 1/m²
     batch: int
     headline_rounds: int
     repeats: object
@@ -73,6 +77,8 @@ def plan(quick: bool, methods: tuple[str, ...] | None = None) -> Plan:
                      init_alphas=tuple(np.geomspace(1, 5000, 4).round(1)),
                      angles=(0.0, 85.0), noise=noise)
                 for noise in (0.0, 0.01)),
+            microfacet_methods=(),
+            microfacet_alphas=(),
             batch=128,
             headline_rounds=5,
             repeats=Repeats(least=3, most=3, budget_s=0.0),
@@ -95,7 +101,14 @@ def plan(quick: bool, methods: tuple[str, ...] | None = None) -> Plan:
                      true_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
                      init_alphas=tuple(np.geomspace(1, 5000, 5).round(1)),
                      angles=(0.0, 45.0, 85.0), noise=noise)
-                for noise in (0.0, 0.01)),
+                for noise in (0.0, 0.01)) + (
+                # The rough plastic (GGX): m from 0.5 to 0.05, noiseless.
+                Grid(size=256, model="ggx",
+                     true_alphas=tuple(round(m ** -2, 2) for m in MICROFACET_M),
+                     init_alphas=tuple(round(m ** -2, 2) for m in MICROFACET_M),
+                     angles=(0.0, 45.0), noise=0.0),),
+            microfacet_methods=optx_names,
+            microfacet_alphas=tuple(round(m ** -2, 2) for m in (0.4, 0.2, 0.1)),
             batch=512,
             headline_rounds=7,
             repeats=Repeats(least=3, most=7, budget_s=0.5),
@@ -106,6 +119,7 @@ def plan(quick: bool, methods: tuple[str, ...] | None = None) -> Plan:
 
         result = dataclasses.replace(
             result, ref_methods=keep(result.ref_methods),
+            microfacet_methods=keep(result.microfacet_methods),
             x64_methods=keep(result.x64_methods),
             size_methods=keep(result.size_methods),
             size_x64_methods=keep(result.size_x64_methods),
@@ -128,6 +142,10 @@ def configs(p: Plan):
         for name in p.x64_methods if model in p.x64_models else ():
             x64.append(Config(name, model, "float64", p.ref_size,
                               alphas=p.ref_alphas))
+    # The microfacet fit (optimistix only: the SciPy peer fits Phong and Blinn).
+    for name in p.microfacet_methods:
+        here.append(Config(name, "ggx", "float32", p.ref_size,
+                           alphas=p.microfacet_alphas))
     for size in p.sizes:
         for name in p.size_methods:
             dtype = "float64" if method_named(name).is_peer else "float32"
@@ -135,6 +153,14 @@ def configs(p: Plan):
         for name in p.size_x64_methods:
             x64.append(Config(name, "phong", "float64", size))
     return here, x64
+
+
+def stability_chart(grid) -> str:
+    """The file name of a grid's stability map: `stability.png`,
+    `stability_noisy.png`, and for another model than Phong `stability_MODEL.png`
+    (`stability_MODEL_noisy.png`)."""
+    model = "" if grid.model == "phong" else f"_{grid.model}"
+    return f"stability{model}{'_noisy' if grid.noise else ''}.png"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -200,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
 def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
          blas_threads: int | None = 1) -> None:
     from . import charts, foreign, photos, report, stability, sweep, worker
+    from .methods import method_named
     from .timing import Progress
 
     here, x64 = configs(p)
@@ -211,7 +238,9 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
              worker.task("batch", size=64, batch=p.batch), *sweep_tasks[1:]]
     if stability_map:
         tasks += [worker.task("stability", method=name, grid=grid)
-                  for grid in p.stability_grids for name in p.stability_methods]
+                  for grid in p.stability_grids for name in p.stability_methods
+                  if grid.model in ("phong", "blinn")
+                  or not method_named(name).is_peer]
     tasks64 = [worker.task("sweep", config=c, repeats=p.repeats) for c in x64]
     progress = Progress(total=len(tasks) + len(tasks64))
     machine_text, date = report.machine(), report.today()
@@ -257,10 +286,10 @@ def _run(p: Plan, out: str, quick: bool, stability_map: bool = True,
         report.write_csv(stability_rows, stability.COLUMNS,
                          os.path.join(out, "stability.csv"))
         for grid in p.stability_grids:
-            name = "stability.png" if grid.noise == 0 else "stability_noisy.png"
             charts.stability_map([r for r in stability_rows
-                                  if r["noise"] == grid.noise],
-                                 grid, title, os.path.join(out, name))
+                                  if (r["noise"], r["model"]) == (grid.noise,
+                                                                  grid.model)],
+                                 grid, title, os.path.join(out, stability_chart(grid)))
     report.write_csv(foreign_rows, foreign.COLUMNS, os.path.join(out, "foreign.csv"))
     foreign.chart(foreign_rows, title, os.path.join(out, "foreign.png"))
     report.write_csv(photo_rows, photos.COLUMNS, os.path.join(out, "photos.csv"))

@@ -9,6 +9,12 @@ accuracy is measured against a truth that shares no code with fitshade.
   2×2, as a renderer anti-aliases), Gaussian noise σ in linear units, the sRGB curve,
   8-bit codes, decoded back to linear; pixels at the top code in any channel are
   excluded from the fit.
+
+A `"ggx"` case is a rough plastic as Mitsuba 3's `roughplastic` draws it
+(`data_synth.foreign.render_foreign`): the GGX lobe of roughness `m = α^(−1/2)`
+(`α` the engine's exponent `1/m²`, so that α errors and outcomes read as for Phong
+and Blinn: a 5 % α error is 2.5 % in `m`), the exact dielectric Fresnel of index
+1.49 and a Fresnel-weighted diffuse term.
 """
 
 import dataclasses
@@ -26,7 +32,7 @@ SPHERE_FRACTION = 0.45  # the sphere's radius as a fraction of the image size
 class Case:
     """One target image: a centred sphere lit `angle` degrees from the viewer."""
 
-    model: str  # "phong" or "blinn"
+    model: str  # "phong", "blinn" or "ggx" (see the module's docstring)
     size: int  # width = height, pixels
     alpha: float
     angle: float = 30.0
@@ -52,18 +58,21 @@ def target(case: Case) -> tuple[np.ndarray, np.ndarray]:
     """`(linear float64 image (H, W, 3), excluded pixels (H, W))` for a case."""
     import data_synth
 
-    image = data_synth.render_sphere(
-        case.size,
-        case.size,
-        sphere=case.sphere,
-        model=case.model,
-        alpha=case.alpha,
-        specular=case.specular,
-        diffuse=case.diffuse,
-        ambient=case.ambient,
-        light=case.light,
-        supersample=case.supersample,
-    )
+    if case.model in MICROFACET:
+        image = _rough_plastic(case)
+    else:
+        image = data_synth.render_sphere(
+            case.size,
+            case.size,
+            sphere=case.sphere,
+            model=case.model,
+            alpha=case.alpha,
+            specular=case.specular,
+            diffuse=case.diffuse,
+            ambient=case.ambient,
+            light=case.light,
+            supersample=case.supersample,
+        )
     if case.noise == 0:
         return image, np.zeros(image.shape[:2], bool)
     noisy = data_synth.add_noise(image, case.noise, case.seed)
@@ -71,6 +80,21 @@ def target(case: Case) -> tuple[np.ndarray, np.ndarray]:
     codes = data_synth.quantise(data_synth.srgb_encode(noisy), case.bits)
     exclude = np.any(codes == top, axis=-1)
     return data_synth.srgb_decode(codes / top), exclude
+
+
+MICROFACET = ("ggx",)
+ROUGH_PLASTIC_IOR = 1.49  # Mitsuba's `roughplastic` default, fs.GGX()'s
+
+
+def _rough_plastic(case: Case) -> np.ndarray:
+    from data_synth.foreign import render_foreign
+
+    return render_foreign(
+        case.size, case.size, sphere=case.sphere, diffuse=case.diffuse,
+        specular=case.specular, diffuse_model="fresnel-lambert",
+        specular_model="trowbridge-reitz", specular_roughness=case.alpha ** -0.5,
+        ior=ROUGH_PLASTIC_IOR, fresnel="exact", ambient=case.ambient,
+        light=case.light, supersample=case.supersample)
 
 
 def scene(case: Case):
@@ -85,7 +109,7 @@ def scene(case: Case):
 def model(name: str):
     import fitshade as fs
 
-    return {"phong": fs.Phong, "blinn": fs.Blinn}[name]()
+    return {"phong": fs.Phong, "blinn": fs.Blinn, "ggx": fs.GGX}[name]()
 
 
 def alpha_error(alpha_fit, alpha_true) -> float:

@@ -227,7 +227,7 @@ def compile_cost(rows, size, method_names, title, path):
     fig, (bars, lines) = plt.subplots(1, 2, figsize=(12, 4.8))
     at_size = aggregate([r for r in rows if r["size"] == size],
                         ("method", "model", "dtype"))
-    labels = [(m, model) for m in method_names for model in ("phong", "blinn")
+    labels = [(m, model) for m in method_names for model in ("phong", "blinn", "ggx")
               if any(p["method"] == m and p["model"] == model for p in at_size)]
     y = np.arange(len(labels))
     for k, dtype in enumerate(("float32", "float64")):

@@ -100,7 +100,7 @@ def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), photo_rows
     projection = _projection(sweep_rows, ref_size)
     if projection:
         lines.append(projection)
-    lines += ["", *_stability_table(stability_rows)]
+    lines += ["", *stability_tables(stability_rows)]
     if foreign_rows:
         lines += ["", *foreign.markdown_table(foreign_rows)]
     if photo_rows:
@@ -110,7 +110,10 @@ def summary(head, batch, sweep_rows, stability_rows, foreign_rows=(), photo_rows
     lines += [
         "",
         "Charts: `speed_accuracy.png`, `time_vs_size.png`, `compile.png`, "
-        "`stability.png`, `stability_noisy.png`, `foreign.png`, `photos.png`; data: "
+        "`stability.png`, `stability_noisy.png`, "
+        + ("`stability_ggx.png`, " if any(r["model"] == "ggx" for r in stability_rows)
+           else "")
+        + "`foreign.png`, `photos.png`; data: "
         "`sweep.csv`, `stability.csv`, `headline.csv`, `foreign.csv`, `photos.csv`.",
         "",
         methods_table(names),
@@ -143,9 +146,16 @@ def _projection(rows, size):
             f"{a['alpha_err']:.1e} against {b['alpha_err']:.1e} |")
 
 
-def _stability_table(rows):
-    if not rows:
-        return []
+def stability_tables(rows) -> list[str]:
+    """The stability map's Markdown lines: one table per model's map."""
+    lines = []
+    for model in dict.fromkeys(r["model"] for r in rows):
+        lines += ([""] if lines else []) + _model_stability_table(
+            [r for r in rows if r["model"] == model])
+    return lines
+
+
+def _model_stability_table(rows):
     first = rows[0]
     noises = sorted({r["noise"] for r in rows})
     heads = " | ".join(f"correct / reported failure / false success, {_noise(n)}"
