@@ -74,6 +74,9 @@ CONVERTERS = {
                   lambda ns: 1 - np.sqrt(min(ns, 900)) / 30),
     "apertusvr": ("apertusvr exp(−Ns/100) − 0.1", lambda ns: np.exp(-ns / 100) - 0.1),
     "threejs": ("three.js³ 1", lambda ns: 1.0),
+    # Not a converter's: the folklore Blinn exponent 4·Ns, then Walter et al.'s
+    # Beckmann m = √(2/(α + 2)) taken as GGX's α.
+    "walter": ("Walter on 4·Ns (2/(4Ns + 2))^¼", lambda ns: (2 / (4 * ns + 2)) ** 0.25),
 }
 NS = (1, 3, 10, 30, 100, 300, 1000, 5000)
 
@@ -99,7 +102,7 @@ def lobe_rms(source, exponent, target, roughness, scene):
 
 def _cell(guess, fitted, rms, digits=3):
     """A guess, how far it is from the fitted value, and its lobe's rms."""
-    return f"{guess:.{digits}f} ({guess - fitted:+.{digits}f}, {rms:.3f})"
+    return f"{guess:.{digits}f} ({guess - fitted:+.{digits}f}, {rms:#.2g})"
 
 
 def table():
@@ -114,7 +117,7 @@ def table():
         r, _, _, converged = convert.match(float(ns), "phong", "gltf", 0.0)
         scene = convert.zoomed_scene(0.0, float(ns))
         mark = "" if converged else " (not converged)"
-        cells = [f"{r:.3f} ({lobe_rms(fs.Phong(), ns, ggx, r * r, scene):.3f}){mark}"]
+        cells = [f"{r:.3f} ({lobe_rms(fs.Phong(), ns, ggx, r * r, scene):#.2g}){mark}"]
         for _, rule in CONVERTERS.values():
             guess = float(rule(ns))
             m = guess * guess if guess > 0 else 0.0
@@ -131,7 +134,7 @@ def table():
         walter = float(np.sqrt(2 / (alpha + 2)))
         fitted_rms = lobe_rms(fs.Blinn(), alpha, beckmann, m, scene)
         walter_rms = lobe_rms(fs.Blinn(), alpha, beckmann, walter, scene)
-        print(f"| {alpha} | {m:.4f} ({fitted_rms:.3f}){mark} | "
+        print(f"| {alpha} | {m:.4f} ({fitted_rms:#.2g}){mark} | "
               f"{_cell(walter, m, walter_rms, digits=4)} |")
 
 

@@ -21,38 +21,57 @@ settings.register_profile("ci", derandomize=True, deadline=None, max_examples=20
 settings.register_profile("explore", deadline=None, max_examples=200)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
-_NOTEBOOK_RUN = pytest.StashKey()
+_NOTEBOOK_RUNS = pytest.StashKey()  # {notebook: (NotebookRun, its folder)}
 
 
 def pytest_collection_finish(session):
-    # The notebook runs in a kernel of its own for about a minute, compiling on one
+    # A notebook runs in a kernel of its own for about a minute, compiling on one
     # core: started as soon as its tests are known to run, it runs beside the other
     # tests instead of after them.
-    # Under pytest-xdist every worker collects every test, and which one runs the
+    # Under pytest-xdist every worker collects every test, and which one runs a
     # notebook's is decided later: a worker starts it when its tests first ask.
     if hasattr(session.config, "workerinput"):
         return
-    if any(item.path.name == "test_notebook.py" for item in session.items):
-        _start_notebook(session.config)
+    from helpers import NOTEBOOK_TESTS
+
+    names = {item.path.name for item in session.items}
+    for test_file, notebook in NOTEBOOK_TESTS.items():
+        if test_file in names:
+            _start_notebook(session.config, notebook)
 
 
-def _start_notebook(config):
-    from helpers import NOTEBOOK, NotebookRun
+def _start_notebook(config, notebook):
+    from helpers import NotebookRun
 
+    runs = config.stash.setdefault(_NOTEBOOK_RUNS, {})
     folder = tempfile.TemporaryDirectory(prefix="fitshade-notebook-")
-    config.stash[_NOTEBOOK_RUN] = NotebookRun(NOTEBOOK, folder.name), folder
-    return config.stash[_NOTEBOOK_RUN][0]
+    runs[notebook] = NotebookRun(notebook, folder.name), folder
+    return runs[notebook][0]
 
 
 def pytest_unconfigure(config):
-    run = config.stash.get(_NOTEBOOK_RUN, None)
-    if run is not None:
-        run[0].stop()
-        run[1].cleanup()
+    for run, folder in config.stash.get(_NOTEBOOK_RUNS, {}).values():
+        run.stop()
+        folder.cleanup()
+
+
+def _notebook_run(config, notebook):
+    run = config.stash.get(_NOTEBOOK_RUNS, {}).get(notebook)
+    return _start_notebook(config, notebook) if run is None else run[0]
 
 
 @pytest.fixture(scope="session")
 def notebook_run(request):
-    """The notebook's execution (`helpers.NotebookRun`), started at collection."""
-    run = request.config.stash.get(_NOTEBOOK_RUN, None)
-    return _start_notebook(request.config) if run is None else run[0]
+    """`alpha_equivalence.ipynb`'s execution (`helpers.NotebookRun`), started at
+    collection."""
+    from helpers import NOTEBOOK
+
+    return _notebook_run(request.config, NOTEBOOK)
+
+
+@pytest.fixture(scope="session")
+def microfacet_notebook_run(request):
+    """`microfacet_equivalence.ipynb`'s execution, started at collection."""
+    from helpers import MICROFACET_NOTEBOOK
+
+    return _notebook_run(request.config, MICROFACET_NOTEBOOK)

@@ -111,6 +111,10 @@ def png_round_trip(folder, linear, *, bits=8, colorspace="srgb") -> LoadedImage:
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared"
 NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / (
     "alpha_equivalence.ipynb")
+MICROFACET_NOTEBOOK = NOTEBOOK.with_name("microfacet_equivalence.ipynb")
+# Each notebook and the test file that checks its execution.
+NOTEBOOK_TESTS = {"test_notebook.py": NOTEBOOK,
+                  "test_microfacet_notebook.py": MICROFACET_NOTEBOOK}
 
 # Executes a notebook with nbclient (kernel "python3", which ipykernel provides for
 # this interpreter) and writes the executed copy, even when a cell fails.
