@@ -252,3 +252,37 @@ def test_mitsuba_renders_fitted_with_their_lobe(file, name, light, m, rel):
     assert bool(result.converged)
     assert float(result.material.roughness) == pytest.approx(m, rel=rel)
 
+
+
+def test_mitsuba_rough_conductor_fitted_without_fresnel():
+    # Mitsuba 3's GGX `roughconductor` (its default material, a perfect reflector:
+    # F = 1), m = 0.1, orthographic, light given: `fresnel="none"` is that lobe.
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    size, m = 96, 0.1
+    light = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
+    scene = mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "direct"},
+        "sensor": {
+            "type": "orthographic",
+            "to_world": mi.ScalarTransform4f().look_at(
+                origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+            @ mi.ScalarTransform4f().scale([1.1, 1.1, 1]),
+            "film": {"type": "hdrfilm", "width": size, "height": size,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": 16}},
+        "ball": {"type": "sphere", "radius": 1.0, "bsdf": {
+            "type": "roughconductor", "distribution": "ggx", "alpha": m}},
+        "sun": {"type": "directional", "direction": (-light).tolist(),
+                "irradiance": {"type": "rgb", "value": [math.pi] * 3}},
+    })
+    image = np.asarray(mi.render(scene), np.float32)[..., :3]
+    half = size / 2
+    result = fs.fit(image, _scene(size, (half, half, half / 1.1), tuple(light)),
+                    fs.GGX(fresnel="none"))
+    assert bool(result.converged)
+    assert float(result.material.roughness) == pytest.approx(m, rel=0.02)
+    # A perfect reflector: ks 1, no diffuse term.
+    assert np.allclose(np.asarray(result.material.specular), 1.0, rtol=0.05)
+    assert np.all(np.asarray(result.material.diffuse) < 0.01)
