@@ -652,6 +652,23 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling,
               colour_map)
     checked = robust and _geometry_checked(scene)
+    if checked and not every_row_lit:
+        # A fit of its own: most converge or fail without the geometry check, so
+        # they run (and compile) the smaller program alone, and one that may ask
+        # it (identifiable, not converged) runs again with it, as `fit_batch`
+        # does. (With every row lit, as `select` fits its candidates, some of
+        # which ask it, one program with the check serves them all.)
+        result = _solve_program(arrays, model, free, separable, solver, max_steps,
+                                robust, False)
+        if not bool(result.identifiable) or bool(result.converged):
+            return result
+    return _solve_program(arrays, model, free, separable, solver, max_steps, robust,
+                          checked)
+
+
+def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
+                   checked) -> FitResult:
+    """The compiled fit of `arrays` (`_fit`'s), kept on disk where enabled."""
     if kept_traces.enabled():
         return kept_traces.solve(_solve, _result_template(), arrays,
                                (model, free, separable, solver, max_steps, robust,
