@@ -201,3 +201,17 @@ def same_fit(alpha, other, stderr) -> bool:
 
     alpha, other, stderr = (np.asarray(x, dtype=float) for x in (alpha, other, stderr))
     return bool(np.all(np.abs(alpha - other) <= 0.1 * stderr + 2e-4 * np.abs(other)))
+
+
+def lights_round_the_view(count: int, seed: int = 3) -> list[tuple]:
+    """`count` unit light directions between 5 and 50 degrees off the view, all
+    round it (a photometric-stereo set's), drawn with `seed`."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    lights = []
+    for _ in range(count):
+        tilt, turn = np.radians(rng.uniform(5, 50)), rng.uniform(0, 2 * np.pi)
+        lights.append((np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn),
+                       np.cos(tilt)))
+    return lights

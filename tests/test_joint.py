@@ -13,7 +13,7 @@ import pathlib
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import SHARED, lights_round_the_view, run_cli
 
 import data_synth as ds
 import fitshade as fs
@@ -23,21 +23,10 @@ SPHERE = (36.0, 36.0, 30.0)
 ALPHA = 120.0
 NOISE = 0.005
 COUNT = 10
-UW_BALLS = "/work/shared/real/uw_balls"
+UW_BALLS = str(SHARED / "real" / "uw_balls")
 
 
-def _lights() -> list[tuple]:
-    """Lights between 5 and 50 degrees off the view, all round it."""
-    rng = np.random.default_rng(3)
-    lights = []
-    for _ in range(COUNT):
-        tilt, turn = np.radians(rng.uniform(5, 50)), rng.uniform(0, 2 * np.pi)
-        lights.append((np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn),
-                       np.cos(tilt)))
-    return lights
-
-
-LIGHTS = _lights()
+LIGHTS = lights_round_the_view(COUNT)
 
 
 def _images(alphas) -> np.ndarray:

@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import lights_round_the_view, run_cli
 
 import data_synth as ds
 import fitshade as fs
@@ -24,17 +24,7 @@ COUNT = 12
 OFF = {2: 1.0, 5: 1.5, 9: 2.0}  # image: degrees its given light is off
 
 
-def _truth() -> np.ndarray:
-    rng = np.random.default_rng(3)
-    lights = []
-    for _ in range(COUNT):
-        tilt, turn = np.radians(rng.uniform(5, 50)), rng.uniform(0, 2 * np.pi)
-        lights.append((np.sin(tilt) * np.cos(turn), np.sin(tilt) * np.sin(turn),
-                       np.cos(tilt)))
-    return np.array(lights)
-
-
-TRUTH = _truth()
+TRUTH = np.array(lights_round_the_view(COUNT))
 GIVEN = np.array([photo.perturb_light(light, OFF[k], k) if k in OFF else light
                   for k, light in enumerate(TRUTH)])
 

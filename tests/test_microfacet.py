@@ -89,29 +89,36 @@ def test_finite_values_and_gradients_everywhere(name):
         assert np.all(np.isfinite(d_normal))
 
 
+def _mitsuba_sphere(mi, size, light, samples, bsdf):
+    """Mitsuba 3's scene of a unit sphere of `bsdf` filling 1/1.1 of a `size`²
+    orthographic view, lit by a directional light of irradiance π from `light`
+    (unit, towards the light), `samples` random samples per pixel."""
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "direct"},
+        "sensor": {
+            "type": "orthographic",
+            "to_world": mi.ScalarTransform4f().look_at(
+                origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
+            @ mi.ScalarTransform4f().scale([1.1, 1.1, 1]),
+            "film": {"type": "hdrfilm", "width": size, "height": size,
+                     "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+            "sampler": {"type": "independent", "sample_count": samples}},
+        "ball": {"type": "sphere", "radius": 1.0, "bsdf": bsdf},
+        "sun": {"type": "directional", "direction": (-light).tolist(),
+                "irradiance": {"type": "rgb", "value": [math.pi] * 3}},
+    })
+
+
 def test_data_synth_matches_mitsuba():
     mi = pytest.importorskip("mitsuba")
     mi.set_variant("scalar_rgb")
     size, light = 48, np.array([0.5, 0.3, 1.0]) / np.linalg.norm([0.5, 0.3, 1.0])
     for name, m in (("ggx", 0.2), ("beckmann", 0.12)):
-        scene = mi.load_dict({
-            "type": "scene",
-            "integrator": {"type": "direct"},
-            "sensor": {
-                "type": "orthographic",
-                "to_world": mi.ScalarTransform4f().look_at(
-                    origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
-                @ mi.ScalarTransform4f().scale([1.1, 1.1, 1]),
-                "film": {"type": "hdrfilm", "width": size, "height": size,
-                         "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                "sampler": {"type": "independent", "sample_count": 64}},
-            "ball": {"type": "sphere", "radius": 1.0, "bsdf": {
-                "type": "roughplastic", "distribution": name, "alpha": m,
-                "int_ior": 1.49, "ext_ior": 1.0,
-                "diffuse_reflectance": {"type": "rgb", "value": [0, 0, 0]}}},
-            "sun": {"type": "directional", "direction": (-light).tolist(),
-                    "irradiance": {"type": "rgb", "value": [math.pi] * 3}},
-        })
+        scene = _mitsuba_sphere(mi, size, light, 64, {
+            "type": "roughplastic", "distribution": name, "alpha": m,
+            "int_ior": 1.49, "ext_ior": 1.0,
+            "diffuse_reflectance": {"type": "rgb", "value": [0, 0, 0]}})
         theirs = np.asarray(mi.render(scene), np.float64)[..., :3]
         ours = _reference(name, m, size=size, sphere=(24, 24, 24 / 1.1),
                           light=tuple(light), fresnel="dielectric", diffuse=0.0,
@@ -261,22 +268,8 @@ def test_mitsuba_rough_conductor_fitted_without_fresnel():
     mi.set_variant("scalar_rgb")
     size, m = 96, 0.1
     light = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
-    scene = mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "direct"},
-        "sensor": {
-            "type": "orthographic",
-            "to_world": mi.ScalarTransform4f().look_at(
-                origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0])
-            @ mi.ScalarTransform4f().scale([1.1, 1.1, 1]),
-            "film": {"type": "hdrfilm", "width": size, "height": size,
-                     "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-            "sampler": {"type": "independent", "sample_count": 16}},
-        "ball": {"type": "sphere", "radius": 1.0, "bsdf": {
-            "type": "roughconductor", "distribution": "ggx", "alpha": m}},
-        "sun": {"type": "directional", "direction": (-light).tolist(),
-                "irradiance": {"type": "rgb", "value": [math.pi] * 3}},
-    })
+    scene = _mitsuba_sphere(mi, size, light, 16, {
+        "type": "roughconductor", "distribution": "ggx", "alpha": m})
     image = np.asarray(mi.render(scene), np.float32)[..., :3]
     half = size / 2
     result = fs.fit(image, _scene(size, (half, half, half / 1.1), tuple(light)),
