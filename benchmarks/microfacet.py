@@ -34,7 +34,7 @@ SIZE, SPHERE, LIGHT, M = 256, (128.0, 128.0, 115.0), (0.4, 0.3, 1.0), 0.2
 
 def timing():
     image = render_foreign(SIZE, SIZE, sphere=SPHERE, diffuse=(0.5, 0.3, 0.2),
-                           specular=1.0, diffuse_model="fresnel-lambert",
+                           specular=1.0, diffuse_model="rough-lambert",
                            specular_model="trowbridge-reitz", specular_roughness=M,
                            ior=1.49, fresnel="exact", light=LIGHT, supersample=2)
     image = image + np.random.default_rng(0).normal(0, 0.01, image.shape)

@@ -12,13 +12,15 @@ Radiance has the scale of `render_sphere`: a Lambertian surface of reflectance
 `π · f · (N·L)`.
 """
 
+import functools
+
 import numpy as np
 
 from ._types import Colour, Image, Vector3
 from .pixel_filter import pixel_mean
 from .reference import _check_image, _colour, _surface, _unit
 
-_DIFFUSE_MODELS = ("lambert", "oren-nayar", "fresnel-lambert")
+_DIFFUSE_MODELS = ("lambert", "oren-nayar", "fresnel-lambert", "rough-lambert")
 _SPECULAR_MODELS = ("none", "phong", "blinn", "beckmann", "trowbridge-reitz")
 _FRESNELS = ("schlick", "exact")
 
@@ -83,7 +85,10 @@ def render_foreign(
       `background`, `supersample` (K, or `"box"`): as in `render_sphere`.
     - `diffuse`, `specular`: kd and ks, a number (grey) or (r, g, b). `specular=0`
       (the default) or `specular_model="none"` gives a sphere with no highlight.
-    - `diffuse_model`: `"lambert"`, `"oren-nayar"` or `"fresnel-lambert"`.
+    - `diffuse_model`: `"lambert"`, `"oren-nayar"`, `"fresnel-lambert"` or
+      `"rough-lambert"` (`T(n_l) T(n_v) n_l`, the rough surface's transmittance
+      `rough_transmittance` at `specular_roughness`, as Mitsuba 3's
+      `roughplastic`).
     - `specular_model`: `"none"`, `"phong"`, `"blinn"`, `"beckmann"` or
       `"trowbridge-reitz"`.
     - `diffuse_roughness`: Oren-Nayar's σ in radians, ≥ 0 (about 0.3 is chalky).
@@ -204,6 +209,9 @@ def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness
         d = n_l
     elif diffuse_model == "oren-nayar":
         d = _oren_nayar(n_l, n_v, to_light @ view, diffuse_roughness)
+    elif diffuse_model == "rough-lambert":
+        t = rough_transmittance(specular_model, specular_roughness, ior, fresnel)
+        d = t(n_l) * t(n_v) * n_l
     else:
         d = (1 - reflectance(n_l, ior)) * (1 - reflectance(n_v, ior)) * n_l
     half = to_light + view
@@ -233,6 +241,53 @@ def _terms(normal, to_light, *, diffuse_model, specular_model, diffuse_roughness
         s = np.pi * distribution * reflectance(v_h, ior) * _smith_over_n_v(
             n_l, n_v, specular_roughness) / 4
     return np.where(lit, d, 0.0), np.where(lit, s, 0.0)
+
+
+_POLAR, _AZIMUTH = 1000, 72  # midpoints in x (θ_h = (π/2) x²) and in the azimuth
+_BELOW_ONE = 1 - 1e-12  # keeps the masking's tan θ off 0 (its rational form overflows)
+
+
+@functools.lru_cache(maxsize=16)
+def rough_transmittance(specular_model: str, roughness: float, ior: float,
+                        fresnel: str):
+    """`T(μ)` for `specular_model` `"trowbridge-reitz"` or `"beckmann"`: the share
+    of light at `cos θ = μ` that crosses a rough dielectric surface (refracted
+    through its facets, less what they reflect and what Smith's masking takes on
+    the way in and on the refracted way), `∫ (1 − F(ω·h)) G1(ω) G1(ω_t) D(h)
+    (ω·h)/μ dω_h`, as a function of μ (linear between 129 cosines). A midpoint
+    rule over `θ_h = (π/2) x²` and the azimuth, in float64."""
+    reflectance = schlick_fresnel if fresnel == "schlick" else dielectric_fresnel
+    if specular_model == "trowbridge-reitz":
+        distribution, masking = ggx_distribution, smith_ggx_masking
+    elif specular_model == "beckmann":
+        distribution, masking = beckmann_distribution, smith_beckmann_masking
+    else:
+        raise ValueError("the rough surface's transmittance needs a microfacet "
+                         f"specular_model, got {specular_model!r}")
+    x = (np.arange(_POLAR) + 0.5) / _POLAR
+    theta = np.pi / 2 * x * x
+    d_theta = np.pi * x / _POLAR
+    phi = (np.arange(_AZIMUTH) + 0.5) / _AZIMUTH * np.pi  # even in the azimuth
+    mus = np.linspace(1e-6, 1.0, 129)
+    values = []
+    for mu in mus:
+        sin_i = np.sqrt(1 - mu * mu)
+        th, ph = theta[:, None], phi[None, :]
+        i_h = sin_i * np.sin(th) * np.cos(ph) + mu * np.cos(th)
+        cos_t = np.sqrt(np.maximum(1 - (1 - i_h * i_h) / ior**2, 0.0))
+        t_z = -mu / ior + (i_h / ior - cos_t) * np.cos(th)
+        inside = (i_h > 0) & (t_z < 0)
+        integrand = np.where(
+            inside, (1 - reflectance(np.clip(i_h, 0, 1), ior))
+            * masking(min(mu, _BELOW_ONE), roughness)
+            * masking(np.minimum(-t_z, _BELOW_ONE), roughness)
+            * distribution(np.cos(th), roughness)
+            * i_h / mu, 0.0)
+        # dω_h = sin θ dθ dφ over the whole circle (twice the half).
+        values.append(np.sum(integrand * np.sin(th) * d_theta[:, None])
+                      * 2 * np.pi / _AZIMUTH)
+    values = np.array(values)
+    return lambda mu: np.interp(np.clip(mu, 0.0, 1.0), mus, values)
 
 
 def _oren_nayar(n_l, n_v, l_v, sigma):

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _checks, _level, kept_traces
+from . import _checks, _level, kept_traces, transmittance
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring
 from ._fit import pixels as _pixels
@@ -343,7 +343,8 @@ def _check_exclude(exclude, shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
                          f"{tuple(shape)} (one flag per pixel)")
     if mask.dtype != np.uint8:
-        mask = _excluded(mask != 0)
+        # On the host: a few operations on a device array would each be a dispatch.
+        mask = _excluded(np.asarray(mask) != 0)
     return _pixels.on_device(mask, np.uint8)
 
 
@@ -475,10 +476,14 @@ def fit(
     covariance = _sphere_covariance(sphere_uncertainty, scene)
     response = resolve(supersample, response, image, scene, batched=False)
     every_row_lit = _every_row_lit(layout)
-    result = _censored(image, scene, model, solver=solver, free=free, init=init,
-                       exclude=exclude, separable=separable, max_steps=max_steps,
-                       response=response, every_row_lit=every_row_lit,
-                       robust=_robust(uncertainty))
+
+    def run(model, init):
+        return _censored(image, scene, model, solver=solver, free=free, init=init,
+                         exclude=exclude, separable=separable, max_steps=max_steps,
+                         response=response, every_row_lit=every_row_lit,
+                         robust=_robust(uncertainty))
+
+    result, model = transmittance.consistent_fit(run, _restart, model, init)
     if covariance is None:
         return result
     return _with_sphere_part(result, covariance, image, scene, model, free,
@@ -669,6 +674,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
                    checked) -> FitResult:
     """The compiled fit of `arrays` (`_fit`'s), kept on disk where enabled."""
+    model = _pixels.program_model(model)
     if kept_traces.enabled():
         return kept_traces.solve(_solve, _result_template(), arrays,
                                (model, free, separable, solver, max_steps, robust,

@@ -19,12 +19,14 @@ that exponent (`Material.from_roughness` and `Material.roughness` convert).
 import equinox as eqx
 import jax.numpy as jnp
 
+from . import transmittance
 from ._custom_types import Array, Directions
 from ._lobes import AbstractSpecular, blinn_gap
 from ._vectors import dot, normalise, tiny
 
 NO_LOBE = -1e30  # as `fitshade._fit.pixels.NO_LOBE`: exp(alpha * this) is 0
 _FRESNELS = ("schlick", "dielectric", "none")
+_DIFFUSE = ("rough", "fresnel", "lambert")
 _SMALLEST_COSINE = 1e-6  # N·H below this shows no microfacet highlight
 
 
@@ -52,17 +54,24 @@ class AbstractMicrofacet(AbstractSpecular):
       the `"fresnel"` diffuse term then depends on it.
     - `ior`: the index of refraction `n > 1` (1.49, Mitsuba's `roughplastic`
       default, polypropylene: `F0 ≈ 0.0387`).
-    - `diffuse`: the diffuse term's factor: `"fresnel"` (default),
-      `(1 − F(N·L))(1 − F(N·V)) N·L`, light that the surface transmits in and out
-      again, as a plastic's (Mitsuba's `roughplastic` has that form, with the
-      rough surface's transmittance for `1 − F`), or `"lambert"`, `max(N·L, 0)`
-      (also what `"fresnel"` is with `fresnel="none"`). A conductor's fitted
-      `kd` is 0 either way.
+    - `diffuse`: the diffuse term's factor: `"rough"` (default),
+      `T_m(N·L) T_m(N·V) N·L`, light that the rough surface lets in and out
+      again, `T_m` its transmittance at the roughness `m`
+      (`fitshade.transmittance`; Mitsuba's `roughplastic`); `"fresnel"`,
+      `(1 − F(N·L))(1 − F(N·V)) N·L`, the smooth surface's (the limit `m → 0`);
+      or `"lambert"`,
+      `max(N·L, 0)` (also what the others are with `fresnel="none"`). A
+      conductor's fitted `kd` is 0 either way.
+    - `diffuse_roughness`: the `m` of `"rough"`'s transmittance; None (default)
+      for the material's own: a render takes its roughness, and a fit finds the
+      roughness at which the fitted one is the same (a few refits, each from the
+      last; `FitResult.material.roughness`).
     """
 
     fresnel: str = eqx.field(static=True, default="dielectric")
     ior: float = eqx.field(static=True, default=1.49)
-    diffuse: str = eqx.field(static=True, default="fresnel")
+    diffuse: str = eqx.field(static=True, default="rough")
+    diffuse_roughness: float | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.fresnel not in _FRESNELS:
@@ -70,19 +79,36 @@ class AbstractMicrofacet(AbstractSpecular):
                              f"{self.fresnel!r}")
         if not (isinstance(self.ior, int | float) and 1 < self.ior < 10):
             raise ValueError(f"ior must be a number from 1 to 10, got {self.ior!r}")
-        if self.diffuse not in ("lambert", "fresnel"):
-            raise ValueError(f"diffuse must be 'lambert' or 'fresnel', got "
+        if self.diffuse not in _DIFFUSE:
+            raise ValueError(f"diffuse must be one of {', '.join(_DIFFUSE)}, got "
                              f"{self.diffuse!r}")
+        m = self.diffuse_roughness
+        if m is not None and not (isinstance(m, int | float) and 0 < m <= 1):
+            raise ValueError(f"diffuse_roughness must be a number in (0, 1], got "
+                             f"{m!r}")
 
     def diffuse_factor(self, normal: Directions, light: Directions,
-                       view: Directions) -> Array:
+                       view: Directions, table: Array | None = None) -> Array:
         """The diffuse term's factor (without `kd`) for unit vectors: `max(N·L, 0)`,
-        or for `diffuse="fresnel"` that times `(1 − F(N·L))(1 − F(N·V))`."""
+        times `(1 − F(N·L))(1 − F(N·V))` for `diffuse="fresnel"`, or the rough
+        surface's `T_m(N·L) T_m(N·V)` for `"rough"`, from the transmittance
+        `table` (`fitshade.transmittance.table`; None: the one at
+        `diffuse_roughness`, or where that is None the smooth surface's)."""
         n_l = jnp.maximum(dot(normal, light), 0)
         if self.diffuse == "lambert" or self.fresnel == "none":
             return n_l
         n_v = jnp.maximum(dot(normal, view), 0)
-        return (1 - self.reflectance(n_l)) * (1 - self.reflectance(n_v)) * n_l
+        if self.diffuse == "fresnel":
+            return (1 - self.reflectance(n_l)) * (1 - self.reflectance(n_v)) * n_l
+        if table is None:
+            table = transmittance.host_table(self)
+        return (transmittance.transmitted(n_l, table)
+                * transmittance.transmitted(n_v, table) * n_l)
+
+    def needs_transmittance(self) -> bool:
+        """Whether the diffuse term is the rough surface's transmittance (which
+        depends on the roughness)."""
+        return self.diffuse == "rough" and self.fresnel != "none"
 
     def gap(self, normal, light, view):
         """`1 − N·H`, as Blinn's (the half vector is the lobe's axis)."""

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _checks
+from . import _checks, transmittance
 from ._custom_types import Array, Image, Scalar, Vector
 from ._vectors import normalise
 from .models import AbstractSpecular, is_microfacet
@@ -71,8 +71,12 @@ def shade(
     """
     spec = model.specular(surface.normal, surface.light, surface.view, material.alpha)
     if is_microfacet(model):
+        table = None
+        if model.needs_transmittance() and model.diffuse_roughness is None:
+            # The rough surface's transmittance at the material's own roughness.
+            table = transmittance.table(model, jnp.asarray(material.alpha) ** -0.5)
         diffuse = model.diffuse_factor(surface.normal, normalise(surface.light),
-                                       normalise(surface.view))
+                                       normalise(surface.view), table)
     else:
         diffuse = jnp.maximum(surface.cos_light(), 0)
     direct = (

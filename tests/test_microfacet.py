@@ -9,10 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import SHARED, run_cli
 
 import fitshade as fs
-from data_synth.foreign import render_foreign
+from data_synth.foreign import render_foreign, rough_transmittance
+from fitshade import transmittance
 from fitshade.images import read_image
 
 SIZE = 64
@@ -20,6 +21,8 @@ SPHERE = (32.0, 31.5, 27.0)
 LIGHT = (0.35, 0.2, 1.0)
 _DATA_SYNTH = {"ggx": "trowbridge-reitz", "beckmann": "beckmann"}
 _FRESNEL = {"schlick": "schlick", "dielectric": "exact"}
+_DIFFUSE_TERMS = {"lambert": "lambert", "fresnel": "fresnel-lambert",
+                  "rough": "rough-lambert"}
 
 
 def _model(name, **options):
@@ -32,7 +35,7 @@ def _reference(name, m, *, size=SIZE, sphere=SPHERE, light=LIGHT, fresnel="schli
     """data_synth's render of the microfacet lobe (Smith masking for both)."""
     return render_foreign(
         size, size, sphere=sphere, diffuse=diffuse, specular=specular,
-        diffuse_model="fresnel-lambert" if diffuse_term == "fresnel" else "lambert",
+        diffuse_model=_DIFFUSE_TERMS[diffuse_term],
         specular_model=_DATA_SYNTH[name], specular_roughness=m, ior=ior,
         fresnel=_FRESNEL[fresnel], masking="smith", light=light,
         supersample=supersample)
@@ -166,10 +169,11 @@ def test_render_and_fit_command(tmp_path, capsys):
                              "--light", "0.3,0.2,1")
     assert status == 0 and "ggx roughness 0.2" in out
     image = read_image(str(path)).linear
-    # The command's defaults: the dielectric's Fresnel, a Fresnel-weighted diffuse.
+    # The command's defaults: the dielectric's Fresnel, the diffuse term weighted by
+    # the rough surface's transmittance.
     truth = _reference("ggx", 0.2, size=96, sphere=(48, 48, 0.45 * 96),
                        light=(0.3, 0.2, 1.0), diffuse=0.3, supersample=4,
-                       fresnel="dielectric", diffuse_term="fresnel")
+                       fresnel="dielectric", diffuse_term="rough")
     inside = truth[..., 1] > 0.05
     assert np.allclose(image[inside], truth[inside], rtol=0.01, atol=2e-3)
     status, out, _ = run_cli(capsys, "fit", path, "--model", "ggx", "--json",
@@ -241,7 +245,7 @@ def test_convert_mtl(tmp_path, capsys):
     assert source.read_bytes().decode() == text
 
 
-_FOREIGN = "/work/shared/foreign"
+_FOREIGN = SHARED / "foreign"
 
 
 @pytest.mark.parametrize("file, name, light, m, rel", [
@@ -256,7 +260,7 @@ def test_mitsuba_renders_fitted_with_their_lobe(file, name, light, m, rel):
         pytest.skip(f"{file} is not here")
     scene = _scene(256, (128, 128, 116.3636), light)
     result = fs.fit(image, scene, _model(name))  # the defaults are roughplastic's
-    assert bool(result.converged)
+    assert bool(result.converged) and bool(result.adequate)
     assert float(result.material.roughness) == pytest.approx(m, rel=rel)
 
 
@@ -279,3 +283,54 @@ def test_mitsuba_rough_conductor_fitted_without_fresnel():
     # A perfect reflector: ks 1, no diffuse term.
     assert np.allclose(np.asarray(result.material.specular), 1.0, rtol=0.05)
     assert np.all(np.asarray(result.material.diffuse) < 0.01)
+
+
+@pytest.mark.parametrize("name", ["ggx", "beckmann"])
+@pytest.mark.parametrize("m", [0.05, 0.2, 0.5])
+def test_transmittance_matches_data_synth(name, m):
+    # The rough surface's transmittance against data_synth's float64 midpoint rule.
+    reference = rough_transmittance(_DATA_SYNTH[name], m, 1.49, "exact")
+    model = transmittance.with_roughness(_model(name, fresnel="dielectric"), m)
+    cosines = np.linspace(0.0, 1.0, 41)
+    values = transmittance.transmitted(cosines,
+                                          transmittance.host_table(model))
+    assert np.allclose(values, reference(cosines), atol=3e-3)
+    # Rougher lets less in at grazing than the smooth surface's 1 − F.
+    smooth = 1 - np.asarray(model.reflectance(cosines))
+    assert np.all(np.asarray(values)[1:8] > smooth[1:8])
+
+
+@pytest.mark.parametrize("name, m", [("ggx", 0.12), ("beckmann", 0.3)])
+def test_fit_finds_the_roughness_its_diffuse_term_is_at(name, m):
+    # The rough diffuse term depends on m: the fit refits it at its own m.
+    image = _reference(name, m, fresnel="dielectric", diffuse_term="rough",
+                       diffuse=(0.5, 0.3, 0.2)).astype(np.float32)
+    result = fs.fit(image, _scene(), _model(name, fresnel="dielectric"),
+                    supersample=2)
+    assert float(result.material.roughness) == pytest.approx(m, rel=0.005)
+    assert bool(result.converged) and bool(result.adequate)
+    smooth = fs.fit(image, _scene(), _model(name, fresnel="dielectric",
+                                            diffuse="fresnel"), supersample=2)
+    assert float(smooth.misfit) > float(result.misfit)
+
+
+def test_mitsuba_rough_plastic_is_explained_by_the_rough_diffuse_term():
+    # Mitsuba 3's roughplastic: the diffuse term is weighted by the rough surface's
+    # transmittance, which the default diffuse term models; the smooth one's 1 − F
+    # leaves its misfit at the silhouette.
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    size, m = 96, 0.25
+    light = np.array([0.4, 0.3, 1.0]) / np.linalg.norm([0.4, 0.3, 1.0])
+    scene = _mitsuba_sphere(mi, size, light, 16, {
+        "type": "roughplastic", "distribution": "ggx", "alpha": m, "int_ior": 1.49,
+        "ext_ior": 1.0, "diffuse_reflectance": {"type": "rgb",
+                                                "value": [0.6, 0.35, 0.2]}})
+    image = np.asarray(mi.render(scene), np.float32)[..., :3]
+    half = size / 2
+    fitted = _scene(size, (half, half, half / 1.1), tuple(light))
+    result = fs.fit(image, fitted, fs.GGX())
+    assert bool(result.converged) and bool(result.adequate)
+    assert float(result.material.roughness) == pytest.approx(m, rel=0.02)
+    smooth = fs.fit(image, fitted, fs.GGX(diffuse="fresnel"))
+    assert float(smooth.misfit) > float(result.misfit)

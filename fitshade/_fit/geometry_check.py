@@ -169,7 +169,8 @@ def _bases(problem: Problem, psi: Array) -> tuple[Array, Array]:
     view = jnp.array([0.0, 0.0, 1.0], dtype)
     cos_light = dot(normal, to_light)
     if is_microfacet(problem.model):
-        lobe = lobe_of(jnp.exp(log_alpha), lobe_for(normal, to_light, problem.model))
+        lobe = lobe_of(jnp.exp(log_alpha), lobe_for(normal, to_light, problem.model,
+                                                    table=problem.transmittance))
         return mean_samples(jnp.maximum(cos_light, 0)), mean_samples(lobe)
     gap = problem.model.gap(normal, to_light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(dtype))

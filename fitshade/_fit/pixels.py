@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from .. import disc, kept_traces, pinhole
+from .. import disc, kept_traces, pinhole, transmittance
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
 from ..microfacet import GGX, Beckmann
@@ -114,6 +114,9 @@ class Geometry(eqx.Module):
     reference: Int[Array, " R"]  # ≤ _REFERENCE_PIXELS rows, reference colours
     tiles: Tiles  # where each tile's rows lie, for the robust error
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours (left, centre, right)
+    # A rough diffuse term's transmittance table (`fitshade.transmittance.table`)
+    # at the model's `diffuse_roughness`; None for the others.
+    transmittance: Float[Array, " A"] | None = None
 
     @property
     def lit(self) -> int:
@@ -196,17 +199,19 @@ def padded_size(count: int, least: int = _PAD) -> int:
 
 
 def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
-             view: Array | None = None, falloff: Array | None = None) -> Lobe:
+             view: Array | None = None, falloff: Array | None = None,
+             table: Array | None = None) -> Lobe:
     """The per-pixel lobe for unit `normal`s `(S, P, 3)`, a unit light (`(3,)` or
     per sub-sample), unit views per sub-sample (None: the orthographic
-    `(0, 0, 1)`) and the light's falloff factor per sub-sample `(S, P)` (None:
-    1)."""
+    `(0, 0, 1)`), the light's falloff factor per sub-sample `(S, P)` (None: 1)
+    and, for a rough diffuse term, its transmittance `table`
+    (`Geometry.transmittance`)."""
     if view is None:
         view = jnp.array([0.0, 0.0, 1.0], dtype=normal.dtype)
     cos_light = dot(normal, light)
     diffuse = jnp.maximum(cos_light, 0)
     if is_microfacet(model):
-        diffuse = model.diffuse_factor(normal, light, view)
+        diffuse = model.diffuse_factor(normal, light, view, table)
         log_cosine, log_weight, shape = model.features(normal, light, view)
         if falloff is not None:
             diffuse = falloff * diffuse
@@ -221,21 +226,23 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
 
 
 def _both_lobes(normal, other_normal, light, other_light, view, other_view, falloff,
-                other_falloff, model):
-    return (lobe_for(normal, light, model, view, falloff),
-            lobe_for(other_normal, other_light, model, other_view, other_falloff))
+                other_falloff, table, model):
+    return (lobe_for(normal, light, model, view, falloff, table),
+            lobe_for(other_normal, other_light, model, other_view, other_falloff,
+                     table))
 
 
 _jitted_lobes = eqx.filter_jit(_both_lobes)
 
 
 def _lobes(normal, other_normal, light, other_light, view, other_view, falloff,
-           other_falloff, model):
+           other_falloff, table, model):
     """Both samplings' lobes; through the kept programs where the command line
     keeps them (this runs once per scene in every process). XLA's default options
-    either way, so that both give the same numbers."""
+    either way, so that both give the same numbers. `model` is the program's
+    (`program_model`): a rough diffuse term's roughness is in `table`."""
     arrays = (normal, other_normal, light, other_light, view, other_view, falloff,
-              other_falloff)
+              other_falloff, table)
     if kept_traces.enabled():
         # The structure of `_both_lobes`' result.
         microfacet = is_microfacet(model)
@@ -268,7 +275,7 @@ def geometry(scene: Scene, model: AbstractSpecular, response: PixelResponse, dty
     and those of `response.other()`), in `dtype`; cached per scene."""
     check_supported(scene)
     sampling = _sampling_key(response), _sampling_key(response.other())
-    key = (value_key(scene), repr(model), sampling, np.dtype(dtype), free_light)
+    key = (value_key(scene), value_key(model), sampling, np.dtype(dtype), free_light)
     return _GEOMETRY.get(
         key, lambda: _build(scene, model, response, dtype, free_light))
 
@@ -306,6 +313,8 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
 
     # The lobes in pixel order, padded so that the compiled code is shared.
     size = padded_size(count)
+    table = (on_device(transmittance.host_table(model), dtype)
+             if is_microfacet(model) and model.needs_transmittance() else None)
 
     def per_sample(x):
         # A uniform stays one vector; per-sample vectors are padded as the normals.
@@ -317,7 +326,7 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
         None if samples.view is None else per_sample(samples.view),
         None if others.view is None else per_sample(others.view),
         _padded_factor(samples.falloff, size, dtype),
-        _padded_factor(others.falloff, size, dtype), model)
+        _padded_factor(others.falloff, size, dtype), table, program_model(model))
     lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
                         for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
@@ -383,7 +392,17 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
         reference=on_device(reference, np.int32),
         tiles=_tiles(cluster, valid, lit_size),
         triples=on_device(triples, np.int32),
+        transmittance=table,
     )
+
+
+def program_model(model: AbstractSpecular) -> AbstractSpecular:
+    """The model as compiled programs take it: a rough diffuse term's roughness
+    travels as the traced `Geometry.transmittance`, so that the refits at each new
+    roughness reuse one program."""
+    if is_microfacet(model) and model.diffuse_roughness is not None:
+        return transmittance.with_roughness(model, None)
+    return model
 
 
 def _clusters(flat: np.ndarray, scene: Scene, interior: np.ndarray) -> np.ndarray:

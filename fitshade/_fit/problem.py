@@ -38,6 +38,7 @@ class Problem(eqx.Module):
     colours: ColourMap  # how the nine colours follow from the free ones
     triples: Int[Array, "3 T"]  # rows of horizontal neighbours
     model: AbstractSpecular
+    transmittance: Array | None  # `Geometry.transmittance`, for a free light
     free: Any = eqx.field(static=True)  # a `fitshade.Free`: its `light` counts
     separable: bool = eqx.field(static=True)
 
@@ -72,7 +73,7 @@ def make_problem(pixels: Pixels, geometry: Geometry, light0, init_colours,
         const = _absolute_sums(sums, reference)
     return Problem(pixels, g.lobe, g.other_lobe, g.normal, g.other_normal, g.view,
                    g.other_view, const, dark, lit_rows, light0, tangents, init,
-                   colours, g.triples, model, free, separable)
+                   colours, g.triples, model, g.transmittance, free, separable)
 
 
 def reference_colours(pixels: Pixels, geometry: Geometry) -> Array:
@@ -203,7 +204,8 @@ def lobe_at(problem: Problem, offset: Array, other: bool = False) -> Lobe:
         return problem.other_lobe if other else problem.lobe
     normal = problem.other_normal if other else problem.normal
     view = problem.other_view if other else problem.view
-    return lobe_for(normal, light(problem, offset), problem.model, view)
+    return lobe_for(normal, light(problem, offset), problem.model, view,
+                    table=problem.transmittance)
 
 
 def colour_map(problem: Problem, dtype):

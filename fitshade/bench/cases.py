@@ -91,7 +91,7 @@ def _rough_plastic(case: Case) -> np.ndarray:
 
     return render_foreign(
         case.size, case.size, sphere=case.sphere, diffuse=case.diffuse,
-        specular=case.specular, diffuse_model="fresnel-lambert",
+        specular=case.specular, diffuse_model="rough-lambert",
         specular_model="trowbridge-reitz", specular_roughness=case.alpha ** -0.5,
         ior=ROUGH_PLASTIC_IOR, fresnel="exact", ambient=case.ambient,
         light=case.light, supersample=case.supersample)

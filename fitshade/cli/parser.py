@@ -569,10 +569,12 @@ def _microfacet_options(command) -> None:
                 "its colour the specular)")
     command.add("--ior", type=arguments.exponent, default=None, metavar="N",
                 help="ggx/beckmann: the index of refraction, > 1 (default: 1.49)")
-    command.add("--diffuse-term", choices=("fresnel", "lambert"), default=None,
-                help="ggx/beckmann: the diffuse term, fresnel (default: weighted "
-                "by the light the surface transmits in and out, as a plastic's) "
-                "or lambert")
+    command.add("--diffuse-term", choices=("rough", "fresnel", "lambert"),
+                default=None,
+                help="ggx/beckmann: the diffuse term, rough (default: weighted by "
+                "the light the rough surface lets in and out, at the fitted "
+                "roughness, as a plastic's and Mitsuba's roughplastic), fresnel "
+                "(the same through a smooth surface, 1 - F) or lambert")
 
 
 def check_scene_options(args) -> None:

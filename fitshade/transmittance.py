@@ -1,0 +1,165 @@
+"""The light a rough dielectric lets in: `T_m(cos θ)`, the share of light from a
+direction at `cos θ` to the normal that crosses a microfacet surface of roughness
+`m` (refracted through the facets, less what they reflect and what the surface
+masks on the way in).
+
+A rough plastic's diffuse term (Mitsuba 3's `roughplastic`) is the substrate's
+Lambertian light weighted by it on the way in and on the way out,
+`T_m(N·L) T_m(N·V) N·L`. As `m → 0` it is the smooth surface's `1 − F(cos θ)`;
+a rougher surface lets in less at grazing (its facets mask the refracted light),
+which shows at the silhouette.
+
+`T_m` is tabulated at `TABLE_SIZE` cosines from 0 to 1 and interpolated linearly
+between them (the resolution Mitsuba 3 tabulates it at). Each entry is a
+quadrature over the half vector `h`, the facet normal:
+
+    T_m(μ) = ∫ (1 − F(ω_i·h)) G1(ω_i) G1(ω_t) D(h) (ω_i·h) / μ dω_h,
+
+`ω_t` the direction refracted at `h`, with `D(h) cos θ_h dω_h` sampled uniformly
+through its own CDF in `θ_h` (the points crowd where the lobe is, however
+narrow): Gauss-Legendre in that CDF and in the azimuth.
+"""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+TABLE_SIZE = 64  # cosines 0, 1/63, ..., 1
+_SMALLEST_COSINE = 1e-6  # the first entry's cosine (T at 0 is a limit)
+_CDF_POINTS = 256  # GGX's long tail needs them (6e-4 of T; 96 leave 2e-3)
+_AZIMUTH_POINTS = 128  # over [0, π]; the integrand is even in the azimuth
+
+
+def cosines() -> np.ndarray:
+    """The table's cosines `(TABLE_SIZE,)`."""
+    mu = np.linspace(0.0, 1.0, TABLE_SIZE)
+    return np.maximum(mu, _SMALLEST_COSINE)
+
+
+def table(model, roughness):
+    """`T_m` at `cosines()` `(TABLE_SIZE,)` for a microfacet `model` (its lobe,
+    Fresnel and index) at `roughness` `m` (traced or not: the quadrature is JAX's,
+    and differentiable in `m`)."""
+    dtype = jnp.result_type(float)
+    roughness = jnp.asarray(roughness, dtype)
+    mu = jnp.asarray(cosines(), dtype)[:, None, None]  # (cosine, cdf, azimuth)
+    xi, xi_weight = _legendre(_CDF_POINTS, 0.0, 1.0)
+    phi, phi_weight = _legendre(_AZIMUTH_POINTS, 0.0, np.pi)
+    xi = jnp.asarray(xi, dtype)[None, :, None]
+    phi = jnp.asarray(phi, dtype)[None, None, :]
+    tan2_h = _half_tan2(model.name, roughness, xi)
+    cos_h = 1 / jnp.sqrt(1 + tan2_h)
+    sin_h = jnp.sqrt(tan2_h) * cos_h
+    sin_i = jnp.sqrt(1 - mu * mu)
+    i_h = sin_i * sin_h * jnp.cos(phi) + mu * cos_h  # ω_i·h
+    # The refracted direction ω_t = −ω_i/n + (ω_i·h/n − cos θ_t) h, its z part.
+    n = model.ior
+    cos_t = jnp.sqrt(jnp.maximum(1 - (1 - i_h * i_h) / (n * n), 0))
+    t_z = -mu / n + (i_h / n - cos_t) * cos_h
+    inside = (i_h > 0) & (t_z < 0)
+    alpha = roughness ** -2
+    masking = model.masking(alpha, _tan2(mu)) * model.masking(alpha, _tan2(-t_z))
+    integrand = jnp.where(inside, (1 - model.reflectance(i_h)) * masking * i_h
+                          / (mu * cos_h), 0.0)
+    # The azimuth over [0, π] is half of the circle: the mean over the whole is
+    # the integral over [0, π] divided by π.
+    weights = jnp.asarray(xi_weight[:, None] * phi_weight[None, :] / np.pi, dtype)
+    return jnp.sum(integrand * weights, axis=(1, 2))
+
+
+def host_table(model) -> np.ndarray:
+    """`table` at `model.diffuse_roughness`, on the host (cached; the smooth
+    surface's `1 − F` where that is None)."""
+    if model.diffuse_roughness is None:
+        with jax.ensure_compile_time_eval():  # a constant, also where a trace asks
+            return 1 - np.asarray(model.reflectance(jnp.asarray(cosines())))
+    return _table_at(type(model), model.fresnel, float(model.ior),
+                     float(np.float32(model.diffuse_roughness)))
+
+
+@functools.lru_cache(maxsize=64)
+def _table_at(kind: type, fresnel: str, ior: float, roughness: float) -> np.ndarray:
+    model = kind(fresnel=fresnel, ior=ior, diffuse="lambert")
+    with jax.ensure_compile_time_eval():  # a constant, also where a trace asks
+        values = np.asarray(_table_program(model, roughness))
+    values.flags.writeable = False
+    return values
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _table_program(model, roughness):
+    return table(model, roughness)
+
+
+def _half_tan2(name: str, roughness, xi):
+    """`tan²θ_h` where the CDF of `D(h) cos θ_h` is `xi`."""
+    m2 = roughness * roughness
+    if name == "ggx":
+        return m2 * xi / (1 - xi)
+    return -m2 * jnp.log1p(-xi)
+
+
+def _tan2(cosine):
+    c = jnp.clip(cosine, _SMALLEST_COSINE, 1.0)
+    return (1 - c * c) / (c * c)
+
+
+def _legendre(count: int, low: float, high: float):
+    x, w = np.polynomial.legendre.leggauss(count)
+    half = (high - low) / 2
+    return low + half * (x + 1), half * w
+
+
+def transmitted(cosine, values):
+    """`T(cosine)` from a `table`'s `values` (`(TABLE_SIZE,)`, traced or not),
+    linear between its cosines; `cosine` is clipped to [0, 1]."""
+    c = jnp.clip(cosine, 0.0, 1.0)
+    grid = jnp.linspace(0.0, 1.0, TABLE_SIZE, dtype=c.dtype)
+    return jnp.interp(c, grid, jnp.asarray(values, c.dtype))
+
+
+def with_roughness(model, roughness):
+    """`model` with its diffuse transmittance at `roughness` (None: the smooth
+    surface's)."""
+    return dataclasses.replace(
+        model, diffuse_roughness=None if roughness is None else float(roughness))
+
+
+def needs_table(model) -> bool:
+    """Whether `model`'s diffuse term is the rough surface's transmittance."""
+    return getattr(model, "diffuse", None) == "rough"
+
+
+# The refits of a rough diffuse term stop when the roughness moves by less than
+# this (relative), far below the 2 % a fit of a rough surface is asked for.
+CONSISTENT = 1e-4
+MAX_ROUNDS = 6
+
+
+def consistent_fit(run, restart, model, init):
+    """`(result, model)`: `run(model, init)` (a fit), where `model`'s diffuse term
+    is the rough surface's transmittance at the fitted roughness itself. That
+    term depends on the roughness only through a small correction, so it is held
+    at each fit's roughness and refitted from there (`restart(init, alpha)`, the
+    start), until the roughness stops moving; the first fit has the smooth
+    surface's (the limit m → 0). `model` comes back with the roughness its
+    diffuse term was last held at."""
+    if not (getattr(model, "needs_transmittance", lambda: False)()
+            and model.diffuse_roughness is None):
+        return run(model, init), model
+    result, previous, start = None, None, init
+    for _ in range(MAX_ROUNDS):
+        result = run(model, start)
+        alpha = float(result.material.alpha)
+        if not (np.isfinite(alpha) and alpha > 0):
+            break
+        roughness = min(alpha ** -0.5, 1.0)
+        if previous is not None and abs(roughness / previous - 1) < CONSISTENT:
+            break
+        previous = roughness
+        model = with_roughness(model, roughness)
+        start = restart(init, alpha)
+    return result, model
