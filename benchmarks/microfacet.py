@@ -4,7 +4,8 @@ roughness against the converters' guesses.
     python benchmarks/microfacet.py [--table-only]
 
 1. A 256×256 data_synth rough plastic (GGX, m = 0.2, the dielectric's Fresnel, a
-   Fresnel-weighted diffuse, σ = 0.01, light given) fitted with Blinn, GGX and
+   diffuse weighted by the rough surface's transmittance, σ = 0.01, light given)
+   fitted with Blinn, GGX and
    Beckmann: each compiles on its first fit, then the three take turns, 10 fits
    each for 5 rounds; printed: each model's median, its ratio to Blinn's, and what
    it found.

@@ -23,7 +23,7 @@ from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring
 from ._fit import pixels as _pixels
 from ._fit.assessment import assess
-from ._fit.cache import BoundedCache, value_key
+from ._fit.cache import BoundedCache, IdentityCache, value_key
 from ._fit.colour_map import colour_map_of
 from ._fit.geometry_check import sphere_sensitivity
 from ._fit.problem import colour_map as problem_colour_map
@@ -326,6 +326,9 @@ def clear_geometry_cache() -> None:
     _pixels.clear_geometry()
 
 
+_DEVICE_CODES = IdentityCache(4)
+
+
 @functools.lru_cache(maxsize=8)
 def _nothing_excluded(shape: tuple):
     """All-zero pixel codes of `shape` on the device, made once per shape."""
@@ -342,10 +345,17 @@ def _check_exclude(exclude, shape):
     if tuple(mask.shape) != tuple(shape):
         raise ValueError(f"exclude has shape {tuple(mask.shape)}, expected "
                          f"{tuple(shape)} (one flag per pixel)")
-    if mask.dtype != np.uint8:
-        # On the host: a few operations on a device array would each be a dispatch.
-        mask = _excluded(np.asarray(mask) != 0)
-    return _pixels.on_device(mask, np.uint8)
+    if mask.dtype == np.uint8:
+        return _pixels.on_device(mask, np.uint8)
+    if isinstance(mask, jax.Array):
+        # A device array cannot change: its codes are made once while it lives.
+        return _DEVICE_CODES.get(mask, _device_codes)
+    return _pixels.on_device(_excluded(mask != 0), np.uint8)
+
+
+def _device_codes(mask: jax.Array) -> jax.Array:
+    # On the host: a few operations on a device array would each be a dispatch.
+    return _pixels.on_device(_excluded(np.asarray(mask) != 0), np.uint8)
 
 
 def _excluded(masks) -> np.ndarray:
@@ -483,7 +493,7 @@ def fit(
                          response=response, every_row_lit=every_row_lit,
                          robust=_robust(uncertainty))
 
-    result, model = transmittance.consistent_fit(run, _restart, model, init)
+    result, model = transmittance.consistent_fit(run, model, init)
     if covariance is None:
         return result
     return _with_sphere_part(result, covariance, image, scene, model, free,

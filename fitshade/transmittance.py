@@ -134,19 +134,20 @@ def needs_table(model) -> bool:
 
 
 # The refits of a rough diffuse term stop when the roughness moves by less than
-# this (relative), far below the 2 % a fit of a rough surface is asked for.
-CONSISTENT = 1e-4
+# this (relative), far below the 2 % a fit of a rough surface is asked for: each
+# refit moves it by a few hundredths of the last one's change.
+CONSISTENT = 1e-3
 MAX_ROUNDS = 6
 
 
-def consistent_fit(run, restart, model, init):
+def consistent_fit(run, model, init):
     """`(result, model)`: `run(model, init)` (a fit), where `model`'s diffuse term
     is the rough surface's transmittance at the fitted roughness itself. That
     term depends on the roughness only through a small correction, so it is held
-    at each fit's roughness and refitted from there (`restart(init, alpha)`, the
-    start), until the roughness stops moving; the first fit has the smooth
-    surface's (the limit m → 0). `model` comes back with the roughness its
-    diffuse term was last held at."""
+    at each fit's roughness and refitted from there (the last fit's material is
+    the next start: its colours held fixed are `init`'s), until the roughness
+    stops moving; the first fit has the smooth surface's (the limit m → 0).
+    `model` comes back with the roughness its diffuse term was last held at."""
     if not (getattr(model, "needs_transmittance", lambda: False)()
             and model.diffuse_roughness is None):
         return run(model, init), model
@@ -161,5 +162,5 @@ def consistent_fit(run, restart, model, init):
             break
         previous = roughness
         model = with_roughness(model, roughness)
-        start = restart(init, alpha)
+        start = result.material
     return result, model

@@ -61,3 +61,26 @@ def value_key(tree):
             _KEYS.pop(next(iter(_KEYS)))
         _KEYS[id(tree)] = (ref, key)
     return key
+
+
+class IdentityCache:
+    """What `make(x)` gives for at most `size` live immutable objects `x` (device
+    arrays), by identity through weak references: an entry goes when its object
+    is collected, so a reused id never returns another object's entry."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._entries: collections.OrderedDict = collections.OrderedDict()
+
+    def get(self, x, make):
+        entry = self._entries.pop(id(x), None)
+        if entry is None or entry[0]() is not x:
+            try:
+                ref = weakref.ref(x, lambda _, i=id(x): self._entries.pop(i, None))
+            except TypeError:
+                return make(x)
+            entry = (ref, make(x))
+        self._entries[id(x)] = entry
+        while len(self._entries) > self.size:
+            self._entries.popitem(last=False)
+        return entry[1]
