@@ -128,14 +128,10 @@ def with_roughness(model, roughness):
         model, diffuse_roughness=None if roughness is None else float(roughness))
 
 
-def needs_table(model) -> bool:
-    """Whether `model`'s diffuse term is the rough surface's transmittance."""
-    return getattr(model, "diffuse", None) == "rough"
-
-
 # The refits of a rough diffuse term stop when the roughness moves by less than
-# this (relative), far below the 2 % a fit of a rough surface is asked for: each
-# refit moves it by a few hundredths of the last one's change.
+# this (relative), far below the 2 % a fit of a rough surface is asked for. (On a
+# rough plastic the first refit moves it by about 2 %, the second by less than this:
+# three fits.)
 CONSISTENT = 1e-3
 MAX_ROUNDS = 6
 
