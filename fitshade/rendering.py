@@ -74,7 +74,7 @@ def shade(
         table = None
         if model.needs_transmittance() and model.diffuse_roughness is None:
             # The rough surface's transmittance at the material's own roughness.
-            table = transmittance.table(model, jnp.asarray(material.alpha) ** -0.5)
+            table = transmittance.table(model, material.roughness)
         diffuse = model.diffuse_factor(surface.normal, normalise(surface.light),
                                        normalise(surface.view), table)
     else:

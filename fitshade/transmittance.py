@@ -150,10 +150,10 @@ def consistent_fit(run, model, init):
     result, previous, start = None, None, init
     for _ in range(MAX_ROUNDS):
         result = run(model, start)
-        alpha = float(result.material.alpha)
-        if not (np.isfinite(alpha) and alpha > 0):
+        roughness = float(result.material.roughness)
+        if not np.isfinite(roughness):
             break
-        roughness = min(alpha ** -0.5, 1.0)
+        roughness = min(roughness, 1.0)
         if previous is not None and abs(roughness / previous - 1) < CONSISTENT:
             break
         previous = roughness

@@ -113,6 +113,18 @@ def _mitsuba_sphere(mi, size, light, samples, bsdf):
     })
 
 
+def _mitsuba_case(size, light, samples, bsdf):
+    """Mitsuba 3's float32 render of `_mitsuba_sphere` (`light` normalised) and
+    fitshade's scene of it; skipped without mitsuba."""
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    light = np.array(light) / np.linalg.norm(light)
+    scene = _mitsuba_sphere(mi, size, light, samples, bsdf)
+    image = np.asarray(mi.render(scene), np.float32)[..., :3]
+    half = size / 2
+    return image, _scene(size, (half, half, half / 1.1), tuple(light))
+
+
 def test_data_synth_matches_mitsuba():
     mi = pytest.importorskip("mitsuba")
     mi.set_variant("scalar_rgb")
@@ -268,16 +280,10 @@ def test_mitsuba_renders_fitted_with_their_lobe(file, name, light, m, rel):
 def test_mitsuba_rough_conductor_fitted_without_fresnel():
     # Mitsuba 3's GGX `roughconductor` (its default material, a perfect reflector:
     # F = 1), m = 0.1, orthographic, light given: `fresnel="none"` is that lobe.
-    mi = pytest.importorskip("mitsuba")
-    mi.set_variant("scalar_rgb")
-    size, m = 96, 0.1
-    light = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
-    scene = _mitsuba_sphere(mi, size, light, 16, {
+    m = 0.1
+    image, scene = _mitsuba_case(96, (0.3, 0.2, 1.0), 16, {
         "type": "roughconductor", "distribution": "ggx", "alpha": m})
-    image = np.asarray(mi.render(scene), np.float32)[..., :3]
-    half = size / 2
-    result = fs.fit(image, _scene(size, (half, half, half / 1.1), tuple(light)),
-                    fs.GGX(fresnel="none"))
+    result = fs.fit(image, scene, fs.GGX(fresnel="none"))
     assert bool(result.converged)
     assert float(result.material.roughness) == pytest.approx(m, rel=0.02)
     # A perfect reflector: ks 1, no diffuse term.
@@ -318,17 +324,11 @@ def test_mitsuba_rough_plastic_is_explained_by_the_rough_diffuse_term():
     # Mitsuba 3's roughplastic: the diffuse term is weighted by the rough surface's
     # transmittance, which the default diffuse term models; the smooth one's 1 − F
     # leaves its misfit at the silhouette.
-    mi = pytest.importorskip("mitsuba")
-    mi.set_variant("scalar_rgb")
-    size, m = 96, 0.25
-    light = np.array([0.4, 0.3, 1.0]) / np.linalg.norm([0.4, 0.3, 1.0])
-    scene = _mitsuba_sphere(mi, size, light, 16, {
+    m = 0.25
+    image, fitted = _mitsuba_case(96, (0.4, 0.3, 1.0), 16, {
         "type": "roughplastic", "distribution": "ggx", "alpha": m, "int_ior": 1.49,
         "ext_ior": 1.0, "diffuse_reflectance": {"type": "rgb",
                                                 "value": [0.6, 0.35, 0.2]}})
-    image = np.asarray(mi.render(scene), np.float32)[..., :3]
-    half = size / 2
-    fitted = _scene(size, (half, half, half / 1.1), tuple(light))
     result = fs.fit(image, fitted, fs.GGX())
     assert bool(result.converged) and bool(result.adequate)
     assert float(result.material.roughness) == pytest.approx(m, rel=0.02)

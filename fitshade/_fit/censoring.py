@@ -102,9 +102,16 @@ def predicted(scene, model, response, material, light: np.ndarray | None,
     towards = towards / np.linalg.norm(towards, axis=-1, keepdims=True)
     colours = np.stack([np.asarray(getattr(material, name), np.float32)
                         for name in ("ambient", "diffuse", "specular")])
+    # A rough diffuse term's roughness travels as its table, as in the fit: one
+    # program for every refit's roughness.
+    from .. import transmittance
+    from .pixels import program_model
+
+    table = (transmittance.host_table(model)
+             if getattr(model, "needs_transmittance", lambda: False)() else None)
     radiance = _radiance()(padded(samples.normal), padded(towards),
                          padded(samples.view), falloff, np.float32(material.alpha),
-                         colours, model)
+                         colours, table, program_model(model))
     return np.asarray(radiance, np.float64)[:count]
 
 
@@ -116,14 +123,15 @@ def _radiance():
     from .._vectors import mean_samples
     from .pixels import lobe_for, lobe_of
 
-    def radiance(normal, light, view, falloff, alpha, colours, model):
-        lobe = lobe_for(normal, light.astype(normal.dtype), model, view, falloff)
+    def radiance(normal, light, view, falloff, alpha, colours, table, model):
+        lobe = lobe_for(normal, light.astype(normal.dtype), model, view, falloff,
+                        table)
         spec = mean_samples(lobe_of(alpha, lobe))
         ambient, diffuse, specular = colours
         return (ambient + diffuse * lobe.cos_light[:, None]
                 + specular * spec[:, None])
 
-    return jax.jit(radiance, static_argnums=6)
+    return jax.jit(radiance, static_argnums=7)
 
 
 def left_out(clipped: Clipped, prediction: np.ndarray) -> np.ndarray:
