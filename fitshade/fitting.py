@@ -28,6 +28,7 @@ from ._fit.colour_map import colour_map_of
 from ._fit.geometry_check import sphere_sensitivity
 from ._fit.problem import colour_map as problem_colour_map
 from ._fit.problem import make_problem
+from ._fit.program_model import program_model
 from ._fit.residual import (
     compact_loss,
     compact_residual,
@@ -249,8 +250,9 @@ def _split_solver(solve):
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# model, free, separable, solver, max_steps, robust, geometry_check
-_STATIC = (9, 10, 11, 12, 13, 14, 15)
+# free, separable, solver, max_steps, robust, geometry_check (the model is traced:
+# `program_model`)
+_STATIC = (10, 11, 12, 13, 14, 15)
 
 
 def compiler_options() -> dict:
@@ -288,14 +290,16 @@ def _arguments(scene: Scene, init: Material | None, solver, free: Free):
     if free.light and not isinstance(scene.light, Directional):
         raise ValueError("Free(light=True) fits a Directional light's direction; "
                          "a Point light is held where it is")
+    # No start is a NaN alpha (the program then starts from its grid), so that
+    # fits with and without a start (a refit from the last one) share a program.
     if init is None:
-        colours, init_alpha = np.zeros(9), None
+        colours, init_alpha = np.zeros(9), np.float32(np.nan)
     else:
         colours = np.concatenate(
             [np.asarray(init.ambient), np.asarray(init.diffuse),
              np.asarray(init.specular)]
         )
-        init_alpha = np.asarray(init.alpha)
+        init_alpha = np.asarray(init.alpha, np.float32)
     if solver is None:
         solver = default()
     if isinstance(scene.light, Directional):
@@ -684,11 +688,10 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
                    checked) -> FitResult:
     """The compiled fit of `arrays` (`_fit`'s), kept on disk where enabled."""
-    model = _pixels.program_model(model)
+    model = program_model(model)  # traced: Phong and Blinn share the program
     if kept_traces.enabled():
-        return kept_traces.solve(_solve, _result_template(), arrays,
-                               (model, free, separable, solver, max_steps, robust,
-                                checked),
+        return kept_traces.solve(_solve, _result_template(), (*arrays, model),
+                               (free, separable, solver, max_steps, robust, checked),
                                compiler_options())
     solver_arrays, solver_rest = _split(solver)
     return _compiled(_split_solver(_solve))(*arrays, solver_arrays, model, free,
@@ -800,16 +803,18 @@ def fit_batch(
         # The geometry check stays out of the vmapped program (both branches of
         # its `cond` would run for every image); the images that may ask it are
         # fitted one by one below.
+        program = program_model(model)
         if kept_traces.enabled() and len(devices) == 1:
-            result = kept_traces.solve(_solve_stack, _result_template(), arrays,
-                                       (model, static_free, separable, solver,
-                                        max_steps, robust, False),
+            result = kept_traces.solve(_solve_stack, _result_template(),
+                                       (*arrays, program),
+                                       (static_free, separable, solver, max_steps,
+                                        robust, False),
                                        compiler_options())
         else:
             solver_arrays, solver_rest = _split(solver)
             result = _compiled(_split_solver(_solve_stack))(
-                *arrays, solver_arrays, model, static_free, separable, solver_rest,
-                max_steps, robust, False)
+                *arrays, solver_arrays, program, static_free, separable,
+                solver_rest, max_steps, robust, False)
         return result if groups * size == batch else _first(result, batch)
 
     result = _censored_stack(run, images, excludes, scene, model, geometry,

@@ -221,10 +221,10 @@ def test_refit_and_json():
     assert set(record["margins"]) == {"model", "specular", "ambient"}
 
 
-def test_a_new_image_shape_compiles_one_fit_program_per_model():
-    # Every candidate of a model (grey or RGB specular, ambient free or zero)
+def test_a_new_image_shape_compiles_one_fit_program():
+    # Every candidate (Phong or Blinn, grey or RGB specular, ambient free or zero)
     # runs one compiled program: on a shape no other test fits, select with its
-    # eight candidates compiles two fit programs, and a second image none.
+    # eight candidates compiles one fit program, and a second image none.
     size, sphere = 44, (22.0, 22.0, 19.0)
     case = dict(model="phong", alpha=25.0, light=_light(40, -1.0), specular=0.45,
                 diffuse=(0.2, 0.3, 0.25), ambient=0.03)
@@ -237,7 +237,7 @@ def test_a_new_image_shape_compiles_one_fit_program_per_model():
         case["light"]))
     with CompileCounter() as first:
         s = select(images[0], scene, supersample=1, refit=False)
-    assert len(s.candidates) == 8 and first.fits == 2
+    assert len(s.candidates) == 8 and first.fits == 1
     with CompileCounter() as second:
         again = select(images[1], scene, supersample=1, refit=False)
     assert second.fits == 0

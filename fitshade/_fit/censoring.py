@@ -105,7 +105,7 @@ def predicted(scene, model, response, material, light: np.ndarray | None,
     # A rough diffuse term's roughness travels as its table, as in the fit: one
     # program for every refit's roughness.
     from .. import transmittance
-    from .pixels import program_model
+    from .program_model import program_model
 
     table = (transmittance.host_table(model)
              if getattr(model, "needs_transmittance", lambda: False)() else None)
@@ -131,7 +131,7 @@ def _radiance():
         return (ambient + diffuse * lobe.cos_light[:, None]
                 + specular * spec[:, None])
 
-    return jax.jit(radiance, static_argnums=7)
+    return jax.jit(radiance)
 
 
 def left_out(clipped: Clipped, prediction: np.ndarray) -> np.ndarray:

@@ -35,7 +35,8 @@ def features(problem: Problem, theta: Array, other: bool = False) -> Features:
         if lobe.kind != "power":
             # A microfacet lobe: its derivative in log alpha by forward mode.
             spec, d_spec = jax.jvp(lambda t: mean_samples(lobe_samples(
-                jnp.exp(t), log_cosine, lobe.log_falloff, lobe.shape, lobe.kind)),
+                jnp.exp(t), log_cosine, lobe.log_falloff, lobe.shape, lobe.kind,
+                lobe.beckmann)),
                 (theta[0],), (jnp.ones_like(theta[0]),))
             return Features(spec, d_spec[None], lobe.cos_light[: spec.size], None)
         lobes = lobe_samples(alpha, log_cosine, lobe.log_falloff)

@@ -20,12 +20,12 @@ from jaxtyping import Bool, Float, Int
 from .. import disc, kept_traces, pinhole, transmittance
 from .._custom_types import Array
 from .._vectors import dot, mean_samples, tiny
-from ..microfacet import GGX, Beckmann
 from ..models import AbstractSpecular, is_microfacet
 from ..response import PixelResponse
 from ..scene import Directional, Orthographic, Pinhole, Point, Scene
 from .cache import BoundedCache, value_key
 from .device import on_device
+from .program_model import beckmann_flag, microfacet_samples, program_model
 
 _PAD = 1024  # the smallest padded pixel count
 _START_PIXELS = 512  # how many pixels the starting-exponent grid looks at
@@ -41,24 +41,29 @@ class Lobe(eqx.Module):
     large negative number where the lobe is 0), and `log f` of the light's falloff
     `f`, so that `spec = mean(exp(alpha*log_cosine + log_falloff))`.
 
-    For a microfacet model (`kind` its name) `log_cosine` is `−tan²θh`,
-    `log_falloff` also holds the log of the per-sample weight `F/(4 N·V)`, and
-    `shape` the tangents the masking needs (`AbstractMicrofacet.features`)."""
+    For a microfacet model (`kind` `"microfacet"`) `log_cosine` is `−tan²θh`,
+    `log_falloff` also holds the log of the per-sample weight `F/(4 N·V)`,
+    `shape` the tangents the masking needs (`AbstractMicrofacet.features`), and
+    `beckmann` (traced, so that one program serves both) whether the
+    distribution is Beckmann's or GGX's."""
 
     cos_light: Float[Array, " P"]  # averaged over the pixel's sub-samples
     log_cosine: Float[Array, "S P"]  # per sub-sample
     log_falloff: Float[Array, "S P"] | None = None  # per sub-sample; None: f = 1
     shape: Float[Array, "2 S P"] | None = None  # microfacet models only
     kind: str = eqx.field(static=True, default="power")
+    beckmann: Bool[Array, ""] | None = None  # microfacet models only
 
 
 def lobe_samples(alpha: Array, log_cosine: Array, log_falloff: Array | None,
-                 shape: Array | None = None, kind: str = "power") -> Array:
+                 shape: Array | None = None, kind: str = "power",
+                 beckmann: Array | None = None) -> Array:
     """`f·cosine^alpha` per sub-sample, from the logs of a `Lobe` (its
-    derivative in `log alpha` is `alpha·log_cosine` times this); for a
-    microfacet `kind`, its lobe from the `Lobe`'s features."""
+    derivative in `log alpha` is `alpha·log_cosine` times this); for the
+    `"microfacet"` kind, the lobe of Beckmann's distribution where `beckmann`,
+    else GGX's, from the `Lobe`'s features."""
     if kind != "power":
-        return _microfacet(kind).samples(alpha, log_cosine, log_falloff, shape)
+        return microfacet_samples(beckmann, alpha, log_cosine, log_falloff, shape)
     exponent = alpha * log_cosine
     if log_falloff is not None:
         exponent = exponent + log_falloff
@@ -68,11 +73,7 @@ def lobe_samples(alpha: Array, log_cosine: Array, log_falloff: Array | None,
 def lobe_of(alpha: Array, lobe: Lobe) -> Array:
     """`lobe_samples` of a whole `Lobe`."""
     return lobe_samples(alpha, lobe.log_cosine, lobe.log_falloff, lobe.shape,
-                        lobe.kind)
-
-
-def _microfacet(kind: str):
-    return GGX() if kind == "ggx" else Beckmann()
+                        lobe.kind, lobe.beckmann)
 
 
 class Tiles(eqx.Module):
@@ -216,7 +217,8 @@ def lobe_for(normal: Array, light: Array, model: AbstractSpecular,
         if falloff is not None:
             diffuse = falloff * diffuse
             log_weight = log_weight + jnp.log(falloff)
-        return Lobe(mean_samples(diffuse), log_cosine, log_weight, shape, model.name)
+        return Lobe(mean_samples(diffuse), log_cosine, log_weight, shape,
+                    "microfacet", beckmann_flag(model))
     gap = model.gap(normal, light, view)
     positive = (cos_light > 0) & (gap < 1 - tiny(normal.dtype))
     log_cosine = jnp.where(positive, jnp.log1p(-jnp.where(positive, gap, 0)), NO_LOBE)
@@ -247,8 +249,11 @@ def _lobes(normal, other_normal, light, other_light, view, other_view, falloff,
         # The structure of `_both_lobes`' result.
         microfacet = is_microfacet(model)
         lobe = Lobe(0, 0, 0 if microfacet or falloff is not None else None,
-                    0 if microfacet else None, model.name if microfacet else "power")
-        return kept_traces.solve(_both_lobes, (lobe, lobe), arrays, (model,), {},
+                    0 if microfacet else None,
+                    "microfacet" if microfacet else "power", 0 if microfacet else None)
+        # The model travels with the arrays: its static fields key the program
+        # (through the tree's structure), its arrays (`Classic`'s flag) do not.
+        return kept_traces.solve(_both_lobes, (lobe, lobe), (*arrays, model), (), {},
                                kind="lobes")
     return _jitted_lobes(*arrays, model)
 
@@ -327,8 +332,9 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
         None if others.view is None else per_sample(others.view),
         _padded_factor(samples.falloff, size, dtype),
         _padded_factor(others.falloff, size, dtype), table, program_model(model))
-    lobe, other_lobe = (jax.tree_util.tree_map(lambda x: np.asarray(x)[..., :count], v)
-                        for v in (lobe, other_lobe))
+    lobe, other_lobe = (jax.tree_util.tree_map(
+        lambda x: np.asarray(x)[..., :count] if np.ndim(x) else np.asarray(x), v)
+        for v in (lobe, other_lobe))
     # Rows: the lit pixels first, then the dark ones (no lobe in either sampling, so
     # spec is 0 there for every alpha), each padded; a free light lights any pixel.
     if free_light:
@@ -353,8 +359,9 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
         log_falloff = (None if v.log_falloff is None
                        else rows(v.log_falloff, 0, lit_size))
         shape = None if v.shape is None else rows(v.shape, 0, lit_size)
+        beckmann = None if v.beckmann is None else on_device(v.beckmann)
         return Lobe(rows(v.cos_light, 0), rows(v.log_cosine, NO_LOBE, lit_size),
-                    log_falloff, shape, v.kind)
+                    log_falloff, shape, v.kind, beckmann)
 
     start = _start_rows(lobe.log_cosine[:, lit_rows])
     # The reference colours come from dark rows, which spec does not touch, where
@@ -394,15 +401,6 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
         triples=on_device(triples, np.int32),
         transmittance=table,
     )
-
-
-def program_model(model: AbstractSpecular) -> AbstractSpecular:
-    """The model as compiled programs take it: a rough diffuse term's roughness
-    travels as the traced `Geometry.transmittance`, so that the refits at each new
-    roughness reuse one program."""
-    if is_microfacet(model) and model.diffuse_roughness is not None:
-        return transmittance.with_roughness(model, None)
-    return model
 
 
 def _clusters(flat: np.ndarray, scene: Scene, interior: np.ndarray) -> np.ndarray:

@@ -51,9 +51,11 @@ def half_width(problem: Problem, theta: Array) -> Array:
     _, offset, _ = split(problem, theta)
     log_cosine = lobe_at(problem, offset).log_cosine  # (S, L), padding NO_LOBE
     alpha = jnp.exp(theta[0])
-    # Where the lobe's shape factor is 1/2: exp(alpha·log_cosine) = 1/2, or GGX's
-    # (1 − alpha·log_cosine)⁻² = 1/2.
-    half = jnp.sqrt(2.0) - 1 if problem.lobe.kind == "ggx" else jnp.log(2.0)
+    # Where the lobe's shape factor is 1/2: exp(alpha·log_cosine) = 1/2 (Phong,
+    # Blinn, Beckmann), or GGX's (1 − alpha·log_cosine)⁻² = 1/2.
+    half = jnp.log(2.0)
+    if problem.lobe.kind == "microfacet":
+        half = jnp.where(problem.lobe.beckmann, half, jnp.sqrt(2.0) - 1)
     samples = jnp.sum(log_cosine > -half / alpha)
     area = samples / log_cosine.shape[0]
     return jnp.sqrt(area / jnp.pi)

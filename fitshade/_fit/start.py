@@ -27,7 +27,7 @@ def grid_losses(problem: Problem, rows: Array, log_alphas: Array) -> Array:
     shape = None if lobe.shape is None else lobe.shape[:, :, None, rows]
     # spec: (G, P)
     spec = mean_samples(lobe_samples(alphas, log_cosine[:, None], log_falloff, shape,
-                                     lobe.kind))
+                                     lobe.kind, lobe.beckmann))
     rows_ = jnp.concatenate([jnp.stack([jnp.ones_like(d), d]), y]) * w  # (5, P)
     plain = rows_ @ jnp.stack([jnp.ones_like(d), d]).T  # (5, 2)
     with_spec = rows_ @ spec.T  # (5, G)
@@ -61,15 +61,22 @@ def vertex(log_grid: Array, losses: Array) -> Array:
 
 
 def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
-    """The solver's starting vector; unless given, `alpha` from a grid of exponents
-    (the vertex of the parabola through its best point and their neighbours)."""
+    """The solver's starting vector; unless given (`init_alpha` None or NaN),
+    `alpha` from a grid of exponents (the vertex of the parabola through its best
+    point and their neighbours)."""
     dtype = problem.pixels.target.dtype
     base = jnp.zeros(nonlinear_count(problem.free), dtype)
-    if init_alpha is None:
+
+    def from_grid():
         log_grid = jnp.log(jnp.asarray(grid, dtype))
-        log_alpha = vertex(log_grid, grid_losses(problem, rows, log_grid))
+        return vertex(log_grid, grid_losses(problem, rows, log_grid))
+
+    if init_alpha is None:
+        log_alpha = from_grid()
     else:
-        log_alpha = jnp.log(jnp.asarray(init_alpha, dtype))
+        init_alpha = jnp.asarray(init_alpha, dtype)
+        log_alpha = jax.lax.cond(jnp.isnan(init_alpha), from_grid,
+                                 lambda: jnp.log(init_alpha))
     params = base.at[0].set(log_alpha)
     if not problem.separable:
         colours = evaluate(problem, params).colours
