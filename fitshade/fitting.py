@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from . import _checks, _level, kept_traces, transmittance
+from . import _checks, _level, kept_traces, program_memory, transmittance
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring
 from ._fit import pixels as _pixels
@@ -273,6 +273,7 @@ def _jitted(function, backend):
 def _compiled(function):
     """`function` jitted with its static arguments, once per backend (a plain
     `jax.jit`: its dispatch is far cheaper than `eqx.filter_jit`'s)."""
+    program_memory.release_if_crowded()
     return _jitted(function, jax.default_backend())
 
 
@@ -480,7 +481,8 @@ def fit(
     **Returns:**
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
-    solver, model, `layout`, `free.light` and pixel counts (those the lobe can
+    solver, model structure (Phong or Blinn; GGX or Beckmann of one Fresnel and
+    diffuse term), `layout`, `free.light` and pixel counts (those the lobe can
     reach and the rest, each padded to steps 19 % apart); with `layout="lit"` the
     colour freedoms with a grey colour share one program and those without share
     another. The geometry is cached per scene.

@@ -26,7 +26,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Bool, Float
 
-from . import _checks
+from . import _checks, program_memory
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring, pixels, resolution
 from ._vectors import mean_samples
@@ -571,6 +571,7 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
         data, geometry = _data(images.astype(dtype), scenes, model, response, mask,
                                dtype)
         lights = _free_lights(scenes, geometry, dtype) if free_light else None
+        program_memory.release_if_crowded()
         out = _joint(data, solver, int(max_steps), lights,
                      model if free_light else None)
         out = jax.tree_util.tree_map(np.asarray, out)

@@ -22,6 +22,7 @@ import tempfile
 
 import jax
 
+from . import program_memory
 from ._fit.cache import BoundedCache
 from ._fit.device import on_device
 
@@ -55,6 +56,7 @@ def solve(solve_function, template, arrays: tuple, static: tuple,
     is part of the key, by its `repr`. `compiler_options` go to XLA. `kind` names
     the files (`fit-…`), one prefix per function.
     """
+    program_memory.release_if_crowded()
     leaves, treedef = jax.tree_util.tree_flatten(arrays)
     leaves = [on_device(leaf) for leaf in leaves]
     signature = [(leaf.shape, str(leaf.dtype)) for leaf in leaves]

@@ -7,8 +7,9 @@ criterion, picks the lowest and says how strong the evidence for the model is.
 Every candidate is a `fit`: the same pixels, projection, solver and assessment, so a
 candidate's `alpha`, `converged` and `identifiable` are exactly what `fit` with that
 model and `Free` returns, and the chosen candidate's `FitResult` is the answer.
-Candidates fit with `layout="sphere"`: all candidates of one model (any
-`Free` of one `light` setting, any light) run one compiled program per image shape.
+Candidates fit with `layout="sphere"`: all candidates (Phong or Blinn, any `Free`
+of one `light` setting, any light) run one compiled program per image shape, and
+the GGX and Beckmann ones another.
 """
 
 import dataclasses

@@ -54,6 +54,21 @@ def _start_notebook(config, notebook):
     return runs[notebook][0]
 
 
+def pytest_runtest_teardown(item, nextitem):
+    # Compiled programs hold memory maps, of which a process may hold only so many
+    # (`fitshade.program_memory`); a test process compiles a few hundred. So
+    # between test files, where no test counts compilations, a process past a third
+    # of its limit drops its compiled programs (the library itself does so at
+    # three quarters, before a fit).
+    if nextitem is None or nextitem.path != item.path:
+        import jax
+
+        from fitshade import program_memory
+
+        if program_memory.crowded(share=1 / 3):
+            jax.clear_caches()
+
+
 def pytest_unconfigure(config):
     for run, folder in config.stash.get(_NOTEBOOK_RUNS, {}).values():
         run.stop()

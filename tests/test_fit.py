@@ -252,6 +252,25 @@ def test_repeated_fits_reuse_compiled_code():
     assert compiled.count > 0
 
 
+def test_phong_blinn_and_a_start_share_one_program():
+    # The model's structure keys the program, not the model: after a Phong fit, a
+    # fit started from a material, and (with every row of the sphere laid out, as
+    # `select` does: the two lobes light different pixels) a Blinn fit, compile no
+    # fit program, and each finds its own image's exponent.
+    phong = reference("phong", 40.0).astype(np.float32)
+    blinn = reference("blinn", 90.0).astype(np.float32)
+    first = fs.fit(phong, scene(), fs.Phong(), supersample=1)
+    sphere = fs.fit(phong, scene(), fs.Phong(), supersample=1, layout="sphere")
+    with CompileCounter() as compiled:
+        again = fs.fit(phong, scene(), fs.Phong(), supersample=1,
+                       init=first.material)
+        b = fs.fit(blinn, scene(), fs.Blinn(), supersample=1, layout="sphere")
+    assert compiled.fits == 0
+    for result, alpha in ((first, 40.0), (sphere, 40.0), (again, 40.0), (b, 90.0)):
+        assert float(result.material.alpha) == pytest.approx(alpha, rel=1e-3)
+        assert bool(result.converged)
+
+
 def _batch_images():
     return np.stack([reference(m, a).astype(np.float32)
                      for m, a in [("phong", 7.0), ("phong", 70.0), ("phong", 700.0),

@@ -608,7 +608,7 @@ def _selected(prepared, scene, args, context) -> dict:
         response = _response_of(prepared.loaded.linear, scene, args)
     started = time.perf_counter()
     # No refit: the record is the chosen candidate's own fit, whose program every
-    # candidate of its model shares (one compiled program per model).
+    # classic candidate shares (and every microfacet one another).
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
                        max_steps=args.max_steps, response=response,
