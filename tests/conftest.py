@@ -57,15 +57,15 @@ def _start_notebook(config, notebook):
 def pytest_runtest_teardown(item, nextitem):
     # Compiled programs hold memory maps, of which a process may hold only so many
     # (`fitshade.program_memory`); a test process compiles a few hundred. So
-    # between test files, where no test counts compilations, a process past a third
-    # of its limit drops its compiled programs (the library itself does so at
-    # three quarters, before a fit).
+    # between test files, where no test counts compilations, a process past 40 %
+    # of its limit drops its compiled programs (the library does so at 75 %, before a
+    # fit: a file of tests compiles far fewer than the 35 % between).
     if nextitem is None or nextitem.path != item.path:
         import jax
 
         from fitshade import program_memory
 
-        if program_memory.crowded(share=1 / 3):
+        if program_memory.crowded(share=0.4):
             jax.clear_caches()
 
 
