@@ -277,6 +277,40 @@ def test_mitsuba_renders_fitted_with_their_lobe(file, name, light, m, rel):
 
 
 
+def test_mitsuba_pinhole_rough_plastic_with_the_light_found():
+    # Mitsuba 3's GGX roughplastic, m = 0.1, through a pinhole (fov 30°, the sphere
+    # above the axis), the light found: m within 2 %, the light within 0.5°.
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    size, fov, centre, m = 96, 30.0, (0.0, 0.5, -4.5), 0.1
+    light = np.array([0.0, 0.4, 1.0]) / np.linalg.norm([0.0, 0.4, 1.0])
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "direct"},
+        "sensor": {"type": "perspective", "fov": fov, "fov_axis": "x",
+                   "to_world": mi.ScalarTransform4f().look_at(
+                       origin=[0, 0, 0], target=[0, 0, -1], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": size, "height": size,
+                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": 32}},
+        "ball": {"type": "sphere", "center": list(centre), "radius": 1.0,
+                 "bsdf": {"type": "roughplastic", "distribution": "ggx", "alpha": m,
+                          "int_ior": 1.49, "diffuse_reflectance": {
+                              "type": "rgb", "value": [0.5, 0.3, 0.2]}}},
+        "sun": {"type": "directional", "direction": (-light).tolist(),
+                "irradiance": {"type": "rgb", "value": [math.pi] * 3}}})
+    image = np.asarray(mi.render(scene), np.float32)[..., :3]
+    # The light given 2° off; the fit finds it.
+    start = np.array([0.0, np.sin(np.radians(23.8)), np.cos(np.radians(23.8))])
+    fitted = fs.Scene(size, size, fs.SphereAt(centre), camera=fs.Pinhole(fov),
+                      light=fs.Directional(tuple(start)))
+    result = fs.fit(image, fitted, fs.GGX(), free=fs.Free(light=True))
+    assert bool(result.converged) and bool(result.adequate)
+    assert float(result.material.roughness) == pytest.approx(m, rel=0.02)
+    found = np.asarray(result.light, np.float64)
+    assert np.degrees(np.arccos(np.clip(found @ light / np.linalg.norm(found), -1,
+                                        1))) < 0.5
+
+
 def test_mitsuba_rough_conductor_fitted_without_fresnel():
     # Mitsuba 3's GGX `roughconductor` (its default material, a perfect reflector:
     # F = 1), m = 0.1, orthographic, light given: `fresnel="none"` is that lobe.
