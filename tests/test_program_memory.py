@@ -1,6 +1,7 @@
 """`fitshade.program_memory`: a process near its limit of memory maps drops its
 compiled programs before the next fit, and fits on as before."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -14,7 +15,7 @@ pytestmark = pytest.mark.skipif(program_memory.limit() == 0,
 SIZE, SPHERE, LIGHT = 48, (24.0, 24.0, 20.0), (0.3, 0.2, 1.0)
 
 
-def _fit(size: int):
+def _fit(size: int = SIZE):
     image = ds.render_sphere(size, size, sphere=SPHERE, alpha=30.0, specular=0.5,
                              diffuse=0.3, ambient=0.02, light=LIGHT)
     scene = fs.Scene(size, size, fs.Sphere(*SPHERE), light=fs.Directional(LIGHT))
@@ -26,7 +27,7 @@ def test_a_crowded_process_drops_its_programs_and_fits_alike(monkeypatch):
     # Any compilation now leaves the process "crowded": the next fit first drops
     # every compiled program, so the mappings fall, and it compiles again.
     monkeypatch.setattr(program_memory, "SHARE", 0.0)
-    _fit(SIZE + 2)  # a shape of its own: compiles
+    jax.jit(lambda x: x * 3.0 + 1.0)(np.float32(2.0))  # any compilation
     held = program_memory.mappings()
     monkeypatch.setattr(program_memory, "SHARE", 1.0)
     program_memory.release_if_crowded()
