@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import OpenEXR
 import pytest
-from helpers import run_cli
+from helpers import CompileCounter, run_cli
 
 import data_synth as ds
 from fitshade.cli import demo
@@ -93,9 +93,13 @@ def test_fit_16_bit_linear_and_summary(files, capsys):
 
 def test_model_auto_reports_its_selection(files, capsys):
     path, truth = files["srgb8"]
-    status, out, err = run_cli(capsys, "fit", path, "--model", "auto", "--free", "auto",
-                           "--json")
+    with CompileCounter() as compiled:
+        status, out, err = run_cli(capsys, "fit", path, "--model", "auto", "--free",
+                                   "auto", "--json")
     assert status == 0, err
+    # Sixteen candidates, at most two fit programs: one for Phong and Blinn, one
+    # for GGX and Beckmann (none where this module compiled them already).
+    assert compiled.fits <= 2
     record = json.loads(out)
     selection = record["selection"]
     assert record["model"] == selection["choice"]["model"] == truth["model"]
