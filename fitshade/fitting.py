@@ -216,7 +216,7 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
     its slowest image is done, so small groups waste fewer steps than one vmap over
     the whole stack. `init_alpha` is one start for every image, or grouped as the
     images `(G, size)`, one start each."""
-    each_start = init_alpha is not None and jnp.ndim(init_alpha) == 2
+    each_start = jnp.ndim(init_alpha) == 2
     starts = init_alpha if each_start else None
 
     # Closures keep the scene and the solver unbatched.

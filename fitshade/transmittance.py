@@ -121,6 +121,13 @@ def transmitted(cosine, values):
     return jnp.interp(c, grid, jnp.asarray(values, c.dtype))
 
 
+def rough_diffuse(model) -> bool:
+    """Whether `model`'s diffuse term is the rough surface's transmittance (a
+    microfacet model's `needs_transmittance`; False for the others, which this
+    module cannot name without an import circle)."""
+    return getattr(model, "needs_transmittance", lambda: False)()
+
+
 def with_roughness(model, roughness):
     """`model` with its diffuse transmittance at `roughness` (None: the smooth
     surface's)."""
@@ -144,8 +151,7 @@ def consistent_fit(run, model, init):
     the next start: its colours held fixed are `init`'s), until the roughness
     stops moving; the first fit has the smooth surface's (the limit m → 0).
     `model` comes back with the roughness its diffuse term was last held at."""
-    if not (getattr(model, "needs_transmittance", lambda: False)()
-            and model.diffuse_roughness is None):
+    if not (rough_diffuse(model) and model.diffuse_roughness is None):
         return run(model, init), model
     result, previous, start = None, None, init
     for _ in range(MAX_ROUNDS):

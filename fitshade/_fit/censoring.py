@@ -107,8 +107,8 @@ def predicted(scene, model, response, material, light: np.ndarray | None,
     from .. import transmittance
     from .program_model import program_model
 
-    table = (transmittance.host_table(model)
-             if getattr(model, "needs_transmittance", lambda: False)() else None)
+    table = (transmittance.host_table(model) if transmittance.rough_diffuse(model)
+             else None)
     radiance = _radiance()(padded(samples.normal), padded(towards),
                          padded(samples.view), falloff, np.float32(material.alpha),
                          colours, table, program_model(model))

@@ -319,7 +319,7 @@ def _build(scene, model, response: PixelResponse, dtype, free_light) -> Geometry
     # The lobes in pixel order, padded so that the compiled code is shared.
     size = padded_size(count)
     table = (on_device(transmittance.host_table(model), dtype)
-             if is_microfacet(model) and model.needs_transmittance() else None)
+             if transmittance.rough_diffuse(model) else None)
 
     def per_sample(x):
         # A uniform stays one vector; per-sample vectors are padded as the normals.

@@ -61,9 +61,9 @@ def vertex(log_grid: Array, losses: Array) -> Array:
 
 
 def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
-    """The solver's starting vector; unless given (`init_alpha` None or NaN),
-    `alpha` from a grid of exponents (the vertex of the parabola through its best
-    point and their neighbours)."""
+    """The solver's starting vector; unless given (`init_alpha` NaN: none), `alpha`
+    from a grid of exponents (the vertex of the parabola through its best point
+    and their neighbours)."""
     dtype = problem.pixels.target.dtype
     base = jnp.zeros(nonlinear_count(problem.free), dtype)
 
@@ -71,12 +71,9 @@ def start(problem: Problem, rows: Array, init_alpha, grid: np.ndarray) -> Array:
         log_grid = jnp.log(jnp.asarray(grid, dtype))
         return vertex(log_grid, grid_losses(problem, rows, log_grid))
 
-    if init_alpha is None:
-        log_alpha = from_grid()
-    else:
-        init_alpha = jnp.asarray(init_alpha, dtype)
-        log_alpha = jax.lax.cond(jnp.isnan(init_alpha), from_grid,
-                                 lambda: jnp.log(init_alpha))
+    init_alpha = jnp.asarray(init_alpha, dtype)
+    log_alpha = jax.lax.cond(jnp.isnan(init_alpha), from_grid,
+                             lambda: jnp.log(init_alpha))
     params = base.at[0].set(log_alpha)
     if not problem.separable:
         colours = evaluate(problem, params).colours
