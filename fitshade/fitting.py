@@ -761,8 +761,12 @@ def fit_batch(
     images (their fits are dropped), so that stacks of any length up to it run
     the same compiled program: a program made for more images costs less to run
     than a new one costs to compile. `supersample` and `response` are `fit`'s;
-    with `"auto"` the response is read from up to 8 images' outlines. Every field
-    of the returned `FitResult` has a leading batch axis of length `batch`.
+    with `"auto"` the response is read from up to 8 images' outlines. A
+    microfacet model whose diffuse term is the rough surface's transmittance
+    (`diffuse="rough"`, no `diffuse_roughness`) depends on each image's own
+    roughness, which one program cannot hold: the stack's fits start `fit`'s, one
+    by one. Every field of the returned `FitResult` has a leading batch axis of
+    length `batch`.
     """
     images = _checks.image_array(images, "images")
     scene.check_image(images, batched=True)
@@ -821,10 +825,37 @@ def fit_batch(
 
     result = _censored_stack(run, images, excludes, scene, model, geometry,
                              response, free)
+    options = dict(free=free, separable=separable, max_steps=max_steps,
+                   response=response, robust=robust)
+    if transmittance.needs_consistency(model):
+        return _consistent_one_by_one(result, scene, model, given, options)
     return _checked_one_by_one(result, scene, model, given,
-                               robust and _geometry_checked(scene), free=free,
-                               separable=separable, max_steps=max_steps,
-                               response=response)
+                               robust and _geometry_checked(scene), **options)
+
+
+def _consistent_one_by_one(result: FitResult, scene, model, given,
+                           options) -> FitResult:
+    """`result` with every image fitted again by `fit`'s own program, its rough
+    diffuse term held at its own roughness (`transmittance.consistent_fit`) from
+    the stack's fit, which held the smooth surface's for every image: each
+    image's roughness moves the diffuse term by a small correction of its own,
+    which one program for the stack cannot hold."""
+    images, excludes = given["images"], given["excludes"]
+    host = jax.tree_util.tree_map(np.array, result)
+    for i in range(images.shape[0]):
+        def run(model, init, i=i):
+            return _censored(images[i], scene, model, solver=given["solver"],
+                             init=init,
+                             exclude=None if excludes is None else excludes[i],
+                             **options)
+
+        start = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host.material)
+        single, _ = transmittance.consistent_fit(
+            run, model, _restart(given["init"], start.alpha),
+            roughness=float(start.roughness))
+        host = jax.tree_util.tree_map(
+            lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
+    return jax.device_put(host)
 
 
 def _censored_stack(run, images, excludes, scene, model, geometry, response,

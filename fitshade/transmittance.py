@@ -143,17 +143,27 @@ CONSISTENT = 1e-3
 MAX_ROUNDS = 6
 
 
-def consistent_fit(run, model, init):
+def needs_consistency(model) -> bool:
+    """Whether fits of `model` hold its diffuse term at their own roughness
+    (`consistent_fit`): a rough diffuse term with no roughness of its own."""
+    return rough_diffuse(model) and model.diffuse_roughness is None
+
+
+def consistent_fit(run, model, init, roughness=None):
     """`(result, model)`: `run(model, init)` (a fit), where `model`'s diffuse term
     is the rough surface's transmittance at the fitted roughness itself. That
     term depends on the roughness only through a small correction, so it is held
     at each fit's roughness and refitted from there (the last fit's material is
     the next start: its colours held fixed are `init`'s), until the roughness
-    stops moving; the first fit has the smooth surface's (the limit m → 0).
+    stops moving; the first fit has the smooth surface's (the limit m → 0), or
+    `roughness`'s where one is known (a fit of the image that held another).
     `model` comes back with the roughness its diffuse term was last held at."""
-    if not (rough_diffuse(model) and model.diffuse_roughness is None):
+    if not needs_consistency(model):
         return run(model, init), model
     result, previous, start = None, None, init
+    if roughness is not None and np.isfinite(roughness):
+        previous = min(float(roughness), 1.0)
+        model = with_roughness(model, previous)
     for _ in range(MAX_ROUNDS):
         result = run(model, start)
         roughness = float(result.material.roughness)

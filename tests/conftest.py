@@ -12,11 +12,19 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # cache and later tests would compile or not depending on what it holds. Tests of
 # the caches set their own folder and take this out of their processes' environment.
 os.environ["FITSHADE_NO_CACHE"] = "1"
-# No JAX persistent compilation cache in the tests: each process compiles its own
-# programs. (A cache shared by the test processes saved a few minutes, but writing
-# one fit_joint program to it crashed a worker once in XLA's serialisation, a
-# segmentation fault in `put_executable_and_time`, on a fresh clone.)
-os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+# One JAX compilation cache for the session, in a folder of its own: the test
+# processes (pytest-xdist's workers, the notebooks' kernels, the commands the tests
+# run in a process of their own) then compile each program once between them, not
+# once each, and a process that dropped its programs (below) loads them again
+# rather than compiling. Set before the workers start, which inherit it; removed at
+# the end. A compilation that hits the cache is still one to `CompileCounter`.
+if "PYTEST_XDIST_WORKER" not in os.environ:
+    _SESSION_CACHE = tempfile.TemporaryDirectory(prefix="fitshade-tests-jax-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE.name
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
+    # A size limit turns on the cache's file lock (`filelock`), so that no process
+    # reads an entry another is still writing; nothing is evicted below it.
+    os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(64 << 30)
 
 # Property tests draw the same examples on every run and every machine, so a failure
 # is reproducible and the suite's time is steady. No deadline: the first example of

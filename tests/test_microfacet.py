@@ -354,6 +354,20 @@ def test_fit_finds_the_roughness_its_diffuse_term_is_at(name, m):
     assert float(smooth.misfit) > float(result.misfit)
 
 
+def test_fit_batch_holds_each_images_diffuse_term_at_its_own_roughness():
+    # A stack of two rough surfaces: one program for the stack holds one diffuse
+    # term, so each image is refitted at its own m, as `fit` fits it alone.
+    truths = (0.12, 0.3)
+    images = np.stack([_reference("ggx", m, fresnel="dielectric",
+                                  diffuse_term="rough", diffuse=(0.5, 0.3, 0.2))
+                       for m in truths]).astype(np.float32)
+    result = fs.fit_batch(images, _scene(), _model("ggx", fresnel="dielectric"),
+                          supersample=2)
+    assert np.allclose(np.asarray(result.material.roughness), truths, rtol=0.005)
+    assert np.all(np.asarray(result.converged)) and np.all(
+        np.asarray(result.adequate))
+
+
 def test_mitsuba_rough_plastic_is_explained_by_the_rough_diffuse_term():
     # Mitsuba 3's roughplastic: the diffuse term is weighted by the rough surface's
     # transmittance, which the default diffuse term models; the smooth one's 1 − F
