@@ -836,9 +836,9 @@ def fit_batch(
 def _consistent_one_by_one(result: FitResult, scene, model, given,
                            options) -> FitResult:
     """`result` with every image fitted again by `fit`'s own program, its rough
-    diffuse term held at its own roughness (`transmittance.consistent_fit`) from
-    the stack's fit, which held the smooth surface's for every image: each
-    image's roughness moves the diffuse term by a small correction of its own,
+    diffuse term held at its own roughness (`transmittance.consistent_fit`), the
+    stack's fit standing for the first fit, which holds the smooth surface's for
+    every image: each image's roughness moves its diffuse term by its own amount,
     which one program for the stack cannot hold."""
     images, excludes = given["images"], given["excludes"]
     host = jax.tree_util.tree_map(np.array, result)
@@ -849,10 +849,9 @@ def _consistent_one_by_one(result: FitResult, scene, model, given,
                              exclude=None if excludes is None else excludes[i],
                              **options)
 
-        start = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host.material)
+        smooth = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host.material)
         single, _ = transmittance.consistent_fit(
-            run, model, _restart(given["init"], start.alpha),
-            roughness=float(start.roughness))
+            run, model, given["init"], smooth_roughness=float(smooth.roughness))
         host = jax.tree_util.tree_map(
             lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
     return jax.device_put(host)

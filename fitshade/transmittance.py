@@ -137,10 +137,10 @@ def with_roughness(model, roughness):
 
 # The refits of a rough diffuse term stop when the roughness moves by less than
 # this (relative), far below the 2 % a fit of a rough surface is asked for. (On a
-# rough plastic the first refit moves it by about 2 %, the second by less than this:
-# three fits.)
+# rough plastic of m = 0.4 the smooth surface's fit is 40 % off; the secant steps
+# settle in four to five fits.)
 CONSISTENT = 1e-3
-MAX_ROUNDS = 6
+MAX_ROUNDS = 8
 
 
 def needs_consistency(model) -> bool:
@@ -149,30 +149,86 @@ def needs_consistency(model) -> bool:
     return rough_diffuse(model) and model.diffuse_roughness is None
 
 
-def consistent_fit(run, model, init, roughness=None):
+def consistent_fit(run, model, init, smooth_roughness=None):
     """`(result, model)`: `run(model, init)` (a fit), where `model`'s diffuse term
-    is the rough surface's transmittance at the fitted roughness itself. That
-    term depends on the roughness only through a small correction, so it is held
-    at each fit's roughness and refitted from there (the last fit's material is
-    the next start: its colours held fixed are `init`'s), until the roughness
-    stops moving; the first fit has the smooth surface's (the limit m → 0), or
-    `roughness`'s where one is known (a fit of the image that held another).
-    `model` comes back with the roughness its diffuse term was last held at."""
+    is the rough surface's transmittance at the fitted roughness itself: the
+    roughness `t` of the term held fixed and the roughness `f(t)` its fit finds
+    agree to `CONSISTENT`. The first fit holds the smooth surface's (the limit
+    t → 0), unless `smooth_roughness` is what such a fit found already (a fit of
+    a stack); the next holds the roughness found, and the ones after follow the
+    secant of `f(t) − t` through the last two (plain iteration, `t ← f(t)`,
+    oscillates about the answer where the diffuse term is strong). A fit whose
+    held roughness moved by more than `WARM_MOVE` from the last fit's starts from
+    `init` (the last fit's material can hold it in that fit's basin); one that
+    moved less starts from the last fit's material, its solution all but (the
+    colours held fixed are `init`'s in it).
+
+    `f` can have a second branch: held far too rough, the diffuse term leaves
+    light at the silhouette that a broad lobe explains better than the true one,
+    and that lobe's own roughness is rough again. A search that ends inadequate
+    (`result.adequate` false) is run once more from `RESTART_ROUGHNESS`, and the
+    fit that explains the image better is kept. `model` comes back with the
+    roughness its diffuse term was last held at."""
     if not needs_consistency(model):
         return run(model, init), model
-    result, previous, start = None, None, init
-    if roughness is not None and np.isfinite(roughness):
-        previous = min(float(roughness), 1.0)
-        model = with_roughness(model, previous)
+    smooth = model
+    held, found = [], []  # the roughness held (0: smooth) and that found, per fit
+    if smooth_roughness is not None and np.isfinite(smooth_roughness):
+        held, found = [0.0], [min(float(smooth_roughness), 1.0)]
+        model = with_roughness(model, found[0])
+    result, model = _search(run, model, init, held, found)
+    if bool(result.adequate):
+        return result, model
+    other, other_model = _search(run, with_roughness(smooth, RESTART_ROUGHNESS),
+                                 init, [], [])
+    if float(other.misfit) < float(result.misfit) or not np.isfinite(
+            float(result.misfit)):
+        return other, other_model
+    return result, model
+
+
+# Where a search that ended inadequate starts again: in the middle of the range of
+# rough surfaces, below the roughness where a broad lobe takes over the diffuse
+# term's silhouette (about 0.6 on a rough plastic of m = 0.4).
+RESTART_ROUGHNESS = 0.25
+
+
+# A refit whose held roughness moved by less than this (relative) starts from the
+# last fit's material.
+WARM_MOVE = 0.1
+
+
+def _search(run, model, init, held, found):
+    """`consistent_fit`'s search from `model`'s roughness, after the fits
+    `held`/`found` (lists, extended)."""
+    result = None
     for _ in range(MAX_ROUNDS):
-        result = run(model, start)
+        t = float(model.diffuse_roughness or 0.0)
+        warm = (result is not None and held[-1] > 0
+                and abs(t / held[-1] - 1) < WARM_MOVE)
+        result = run(model, result.material if warm else init)
         roughness = float(result.material.roughness)
         if not np.isfinite(roughness):
             break
-        roughness = min(roughness, 1.0)
-        if previous is not None and abs(roughness / previous - 1) < CONSISTENT:
+        held.append(float(model.diffuse_roughness or 0.0))
+        found.append(min(roughness, 1.0))
+        if held[-1] > 0 and abs(found[-1] / held[-1] - 1) < CONSISTENT:
             break
-        previous = roughness
-        model = with_roughness(model, roughness)
-        start = result.material
+        model = with_roughness(model, _next_roughness(held, found))
     return result, model
+
+
+def _next_roughness(held, found) -> float:
+    """The roughness to hold next: the secant root of `f(t) − t` through the last
+    two fits, kept within the roughness range they span widened by half, and in
+    (0, 1]; the last found where there is one fit or the secant is flat."""
+    if len(held) < 2:
+        return found[-1]
+    t0, t1 = held[-2], held[-1]
+    g0, g1 = found[-2] - t0, found[-1] - t1
+    if g1 == g0:
+        return found[-1]
+    t = t1 - g1 * (t1 - t0) / (g1 - g0)
+    low, high = min(t0, t1, *found[-2:]), max(t0, t1, *found[-2:])
+    low, high = low - 0.5 * (high - low), high + 0.5 * (high - low)
+    return float(np.clip(t, max(low, 1e-3), min(high, 1.0)))

@@ -340,9 +340,11 @@ def test_transmittance_matches_data_synth(name, m):
     assert np.all(np.asarray(values)[1:8] > smooth[1:8])
 
 
-@pytest.mark.parametrize("name, m", [("ggx", 0.12), ("beckmann", 0.3)])
+@pytest.mark.parametrize("name, m", [("ggx", 0.12), ("beckmann", 0.3), ("ggx", 0.4)])
 def test_fit_finds_the_roughness_its_diffuse_term_is_at(name, m):
-    # The rough diffuse term depends on m: the fit refits it at its own m.
+    # The rough diffuse term depends on m: the fit refits it at its own m. (At
+    # GGX 0.4 the smooth surface's fit is 40 % too rough, and held there the
+    # term's fit finds a broad lobe: the search starts again nearer.)
     image = _reference(name, m, fresnel="dielectric", diffuse_term="rough",
                        diffuse=(0.5, 0.3, 0.2)).astype(np.float32)
     result = fs.fit(image, _scene(), _model(name, fresnel="dielectric"),
