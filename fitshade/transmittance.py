@@ -141,6 +141,13 @@ def with_roughness(model, roughness):
 # settle in four to five fits.)
 CONSISTENT = 1e-3
 MAX_ROUNDS = 8
+# A refit whose held roughness moved by less than this (relative) starts from the
+# last fit's material.
+WARM_MOVE = 0.1
+# Where a search that ended inadequate starts again: in the middle of the range of
+# rough surfaces, below the roughness where a broad lobe takes over the diffuse
+# term's silhouette (about 0.6 on a rough plastic of m = 0.4).
+RESTART_ROUGHNESS = 0.25
 
 
 def needs_consistency(model) -> bool:
@@ -186,16 +193,6 @@ def consistent_fit(run, model, init, smooth_roughness=None):
         return other, other_model
     return result, model
 
-
-# Where a search that ended inadequate starts again: in the middle of the range of
-# rough surfaces, below the roughness where a broad lobe takes over the diffuse
-# term's silhouette (about 0.6 on a rough plastic of m = 0.4).
-RESTART_ROUGHNESS = 0.25
-
-
-# A refit whose held roughness moved by less than this (relative) starts from the
-# last fit's material.
-WARM_MOVE = 0.1
 
 
 def _search(run, model, init, held, found):
