@@ -144,7 +144,7 @@ MAX_ROUNDS = 8
 # A refit whose held roughness moved by less than this (relative) starts from the
 # last fit's material.
 WARM_MOVE = 0.1
-# Where a search that ended inadequate starts again: in the middle of the range of
+# Where a search that ended inadequate or not converged starts again: in the middle of the range of
 # rough surfaces, below the roughness where a broad lobe takes over the diffuse
 # term's silhouette (about 0.6 on a rough plastic of m = 0.4).
 RESTART_ROUGHNESS = 0.25
@@ -172,10 +172,11 @@ def consistent_fit(run, model, init, smooth_roughness=None):
 
     `f` can have a second branch: held far too rough, the diffuse term leaves
     light at the silhouette that a broad lobe explains better than the true one,
-    and that lobe's own roughness is rough again. A search that ends inadequate
-    (`result.adequate` false) is run once more from `RESTART_ROUGHNESS`, and the
-    fit that explains the image better is kept. `model` comes back with the
-    roughness its diffuse term was last held at."""
+    and that lobe's own roughness is rough again; under noise it can explain the
+    image to within its noise, not converged (its roughness imprecise). A search
+    that ends inadequate or not converged is run once more from
+    `RESTART_ROUGHNESS`, and the fit that explains the image better is kept.
+    `model` comes back with the roughness its diffuse term was last held at."""
     if not needs_consistency(model):
         return run(model, init), model
     smooth = model
@@ -184,7 +185,7 @@ def consistent_fit(run, model, init, smooth_roughness=None):
         held, found = [0.0], [min(float(smooth_roughness), 1.0)]
         model = with_roughness(model, found[0])
     result, model = _search(run, model, init, held, found)
-    if bool(result.adequate):
+    if bool(result.adequate) and bool(result.converged):
         return result, model
     other, other_model = _search(run, with_roughness(smooth, RESTART_ROUGHNESS),
                                  init, [], [])
