@@ -144,9 +144,9 @@ MAX_ROUNDS = 8
 # A refit whose held roughness moved by less than this (relative) starts from the
 # last fit's material.
 WARM_MOVE = 0.1
-# Where a search that ended inadequate or not converged starts again: in the middle of the range of
-# rough surfaces, below the roughness where a broad lobe takes over the diffuse
-# term's silhouette (about 0.6 on a rough plastic of m = 0.4).
+# Where a search that ended inadequate or not converged starts again: in the middle
+# of the range of rough surfaces, below the roughness where a broad lobe takes over
+# the diffuse term's silhouette (about 0.6 on a rough plastic of m = 0.4).
 RESTART_ROUGHNESS = 0.25
 
 
