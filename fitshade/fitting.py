@@ -840,18 +840,27 @@ def _consistent_one_by_one(result: FitResult, scene, model, given,
     stack's fit standing for the first fit, which holds the smooth surface's for
     every image: each image's roughness moves its diffuse term by its own amount,
     which one program for the stack cannot hold."""
-    images, excludes = given["images"], given["excludes"]
-    host = jax.tree_util.tree_map(np.array, result)
-    for i in range(images.shape[0]):
-        def run(model, init, i=i):
-            return _censored(images[i], scene, model, solver=given["solver"],
-                             init=init,
-                             exclude=None if excludes is None else excludes[i],
-                             **options)
+    def refit(i, image, exclude, smooth):
+        def run(model, init):
+            return _censored(image, scene, model, solver=given["solver"], init=init,
+                             exclude=exclude, **options)
 
-        smooth = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host.material)
         single, _ = transmittance.consistent_fit(
             run, model, given["init"], smooth_roughness=float(smooth.roughness))
+        return single
+
+    return _refitted(result, np.arange(given["images"].shape[0]), given, refit)
+
+
+def _refitted(result: FitResult, indices, given, refit) -> FitResult:
+    """`result` with the images at `indices` replaced by `refit(i, image, exclude,
+    material)` (a single fit's `FitResult`; `material` is the stack's for it)."""
+    images, excludes = given["images"], given["excludes"]
+    host = jax.tree_util.tree_map(np.array, result)
+    for i in indices:
+        material = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host.material)
+        single = refit(i, images[i], None if excludes is None else excludes[i],
+                       material)
         host = jax.tree_util.tree_map(
             lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
     return jax.device_put(host)
@@ -903,16 +912,12 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
     asks = np.flatnonzero(asks)
     if asks.size == 0:
         return result
-    images, excludes = given["images"], given["excludes"]
-    host = jax.tree_util.tree_map(np.array, result)
-    for i in asks:
-        single = _censored(images[i], scene, model, solver=given["solver"],
-                           init=given["init"],
-                           exclude=None if excludes is None else excludes[i],
-                           **options)
-        host = jax.tree_util.tree_map(
-            lambda whole, one, i=i: _set(whole, i, np.asarray(one)), host, single)
-    return jax.device_put(host)
+
+    def refit(i, image, exclude, material):
+        return _censored(image, scene, model, solver=given["solver"],
+                         init=given["init"], exclude=exclude, **options)
+
+    return _refitted(result, asks, given, refit)
 
 
 def _set(whole: np.ndarray, index: int, value: np.ndarray) -> np.ndarray:

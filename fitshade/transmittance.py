@@ -195,7 +195,6 @@ def consistent_fit(run, model, init, smooth_roughness=None):
     return result, model
 
 
-
 def _search(run, model, init, held, found):
     """`consistent_fit`'s search from `model`'s roughness, after the fits
     `held`/`found` (lists, extended)."""
@@ -208,7 +207,7 @@ def _search(run, model, init, held, found):
         roughness = float(result.material.roughness)
         if not np.isfinite(roughness):
             break
-        held.append(float(model.diffuse_roughness or 0.0))
+        held.append(t)
         found.append(min(roughness, 1.0))
         if held[-1] > 0 and abs(found[-1] / held[-1] - 1) < CONSISTENT:
             break
