@@ -396,7 +396,7 @@ def fit(
     uncertainty: Literal["robust", "white"] = "robust",
     supersample: int | Literal["auto"] | None = None,
     response: PixelResponse | Literal["auto"] | None = None,
-    layout: Literal["lit", "sphere"] = "lit",
+    layout: Literal["sphere", "lit"] = "sphere",
     sphere_uncertainty=None,
 ) -> FitResult:
     """Fit `model`'s exponent and colours to a linear image of `scene`'s sphere.
@@ -450,12 +450,12 @@ def fit(
       `fs.PixelResponse(K, known, blur, blur_stderr)` (for instance one found
       once with `fs.pixel_response(image, scene)` and reused; `blur` is a lens's
       Gaussian point-spread σ in pixels), or `"auto"`.
-    - `layout`: how the compiled program lays out the fit: `"lit"` (default) as
-      the rows the light can reach, and per-channel colour systems where no colour
-      is grey, fastest for one fit; `"sphere"` every pixel on the sphere and the
-      general colour system, so that fits of one sphere under any light and with
-      any `Free` (of one `light` setting) share one compiled program (as
-      `select`'s candidates do).
+    - `layout`: how the compiled program lays out the fit: `"sphere"` (default)
+      every pixel on the sphere and the general colour system, so that fits of one
+      sphere under any light and with any `Free` (of one `light` setting) share
+      one compiled program; `"lit"` only the rows the light can reach, and
+      per-channel colour systems where no colour is grey: a program per light
+      (its lit-pixel count), as fast to run (`benchmarks/layout.py`).
     - `sphere_uncertainty`: the sphere's standard errors `(σcx, σcy, σr)` in
       pixels, or their covariance `(3, 3)`, for a sphere found from the image
       (`fitshade.detect.find_sphere(image, with_stderr=True)`); orthographic
@@ -482,10 +482,11 @@ def fit(
 
     A `FitResult`. Compiled code is shared by every fit with the same image shape,
     solver, model structure (Phong or Blinn; GGX or Beckmann of one Fresnel and
-    diffuse term), `layout`, `free.light` and pixel counts (those the lobe can
-    reach and the rest, each padded to steps 19 % apart); with `layout="lit"` the
-    colour freedoms with a grey colour share one program and those without share
-    another. The geometry is cached per scene.
+    diffuse term), pixel sampling `K`, `free.light` and count of pixels on the
+    sphere (padded to steps 19 % apart), whatever the light and the colours
+    `free` frees (with `layout="lit"`, the pixels the lobe can reach key it, and
+    the colour freedoms with a grey colour share one program and those without
+    share another). The geometry is cached per scene.
     """
     image = _checks.image_array(image)
     scene.check_image(image)
@@ -631,7 +632,7 @@ def _interior(scene, model, dtype, options) -> np.ndarray:
     free = options["free"]
     geometry = _pixels.geometry(
         scene, model, options["response"], dtype,
-        free.light or options.get("every_row_lit", False))
+        free.light or options.get("every_row_lit", True))
     return np.asarray(geometry.take)[np.asarray(geometry.valid)]
 
 
@@ -657,7 +658,7 @@ def _robust(uncertainty) -> bool:
 
 
 def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_steps,
-         response: PixelResponse, every_row_lit=False, robust=True) -> FitResult:
+         response: PixelResponse, every_row_lit=True, robust=True) -> FitResult:
     """`fit` with its arguments resolved. With `every_row_lit` every pixel counts
     as lit, so that the compiled code's shapes depend on the sphere alone, not on
     the light. The caller has checked `image` (`_checks.image_array`,
@@ -785,10 +786,11 @@ def fit_batch(
     grouped = _pixels.on_device(_in_groups(images, groups, size))
     if len(devices) > 1:
         grouped, _ = _shard(grouped, None, devices)
-    geometry = _pixels.geometry(scene, model, response, grouped.dtype, free.light)
+    # Every pixel of the sphere is a row, whatever the light, as for `fit`.
+    geometry = _pixels.geometry(scene, model, response, grouped.dtype, True)
     light0, colours, init_alpha, solver = _arguments(scene, init, solver, free)
     robust = _robust(uncertainty)
-    colour_map, static_free = _colour_layout(free, separable, False)
+    colour_map, static_free = _colour_layout(free, separable, True)
 
     def run(masks, starts) -> FitResult:
         """The stack's fits with the pixels of `masks` left out (None: none),

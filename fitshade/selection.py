@@ -7,9 +7,9 @@ criterion, picks the lowest and says how strong the evidence for the model is.
 Every candidate is a `fit`: the same pixels, projection, solver and assessment, so a
 candidate's `alpha`, `converged` and `identifiable` are exactly what `fit` with that
 model and `Free` returns, and the chosen candidate's `FitResult` is the answer.
-Candidates fit with `layout="sphere"`: all candidates (Phong or Blinn, any `Free`
-of one `light` setting, any light) run one compiled program per image shape, and
-the GGX and Beckmann ones another.
+Candidates fit with `fit`'s default layout (`layout="sphere"`): all candidates
+(Phong or Blinn, any `Free` of one `light` setting, any light) run one compiled
+program per image shape, and the GGX and Beckmann ones another.
 """
 
 import dataclasses
@@ -90,7 +90,7 @@ class Candidate:
 class Selection:
     """The outcome of `select`.
 
-    - `best`: the chosen `Candidate`; `fit` is its `FitResult` (see `refit`).
+    - `best`: the chosen `Candidate`; `fit` is its `FitResult`.
     - `candidates`: every candidate scored, in the order tried.
     - `criterion`: `"bic"` or `"aicc"`; `evidence`: the score difference taken as
       decisive.
@@ -209,12 +209,10 @@ def select(
     - `evidence`: the criterion difference between the best candidates of two models
       below which they count as indistinguishable (10: "very strong" on the
       Kass-Raftery scale).
-    - `refit`: fit the chosen candidate again with `fit`'s own pixel layout
-      (default), so that `Selection.fit` is exactly what `fit` with its model and
-      `Free` returns. Candidates lay every pixel out as lit, so that candidates
-      of any light share compiled code; their `alpha` and flags are `fit`'s too,
-      to rounding (an `alpha` that is not identifiable may wander elsewhere on
-      its flat loss). Without a refit, `fit` is the candidate's own result.
+    - `refit`: kept for compatibility. Every candidate is fitted as `fit` fits
+      by default (every pixel of the sphere a row, so that candidates of any
+      light share compiled code), so `Selection.fit` is exactly what `fit` with
+      its model and `Free` returns, with or without it.
 
     **Returns:**
 
@@ -235,13 +233,12 @@ def select(
     image = _checks.image_array(image)
     scene.check_image(image)
     # The response is found once; image and mask go to the device once, for every
-    # candidate, and every candidate lays its pixels out over the whole sphere, so
-    # that candidates of any light share compiled code.
+    # candidate.
     response = resolve(supersample, response, image, scene, batched=False)
     image, exclude = (x if x is None or isinstance(x, jax.Array) else
                       jax.device_put(np.asarray(x)) for x in (image, exclude))
     options = dict(solver=solver, init=init, exclude=exclude, max_steps=max_steps,
-                   separable=True, response=response, layout="sphere")
+                   separable=True, response=response)
     candidates = []
     for model in models:
         for f in frees:
@@ -255,13 +252,7 @@ def select(
     margins = _margins(best, candidates)
     distinguishable, reason = _verdict(best, candidates, margins, criterion,
                                        evidence)
-    result = best.fit
-    if refit:
-        # The chosen candidate fitted with `fit`'s own pixel layout, so that the
-        # answer is exactly what `fit` with its model and `Free` gives.
-        result = fit(image, scene, best.model, free=best.free,
-                     **dict(options, layout="lit"))
-    return Selection(best, result, tuple(candidates), criterion, float(evidence),
+    return Selection(best, best.fit, tuple(candidates), criterion, float(evidence),
                      margins, distinguishable, reason, pixels)
 
 

@@ -434,7 +434,7 @@ def _start(group, args, context):
         from .reduce import fit_binned
 
         return fit_binned(group[0], scene, context["model"], blur=args.blur,
-                          layout=_layout(args), **options)
+                          **options)
     if light_list.given(args):
         return _each_under_its_light(group, scene, args, context, options)
     if len(group) == 1:
@@ -458,17 +458,11 @@ def _start(group, args, context):
                         pad_to=capacity, **options)
 
 
-def _layout(args) -> str:
-    """`fit`'s layout: with a light per image, every pixel of the sphere is a row
-    whatever the light, so that the images' fits share one compiled program (the
-    light's lobe enters it as values); else the rows the light reaches."""
-    return "sphere" if light_list.given(args) else "lit"
-
-
 def _each_under_its_light(group, scene, args, context, options):
     """The fits of images of one size, each under its own light (`--lights`,
     `--light-positions`): one `fit` each, all of them one compiled program
-    (`_layout`), with one pixel sampling for the set. A `FitResult` with a
+    (every pixel of the sphere is a row, whatever the light), with one pixel
+    sampling for the set. A `FitResult` with a
     leading axis for more than one image."""
     import jax
     import numpy as np
@@ -478,7 +472,7 @@ def _each_under_its_light(group, scene, args, context, options):
     results = [fs.fit(prepared.loaded.linear,
                       _scene(fs, prepared, args.fov, args.falloff),
                       context["model"], exclude=prepared.exclude, response=response,
-                      layout=_layout(args), **options) for prepared in group]
+                      **options) for prepared in group]
     if len(results) == 1:
         return results[0]
     return jax.tree_util.tree_map(

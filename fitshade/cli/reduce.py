@@ -129,15 +129,14 @@ def _file_sampling(full: LoadedImage, sphere) -> tuple[int, bool]:
     return _DEFAULT_SAMPLES, False
 
 
-def fit_binned(prepared, scene, model, *, blur, solver, free, max_steps,
-               layout="lit"):
+def fit_binned(prepared, scene, model, *, blur, solver, free, max_steps):
     """`fitshade.fit` of a binned image with its sampling `prepared.supersample`,
     `(K, known)`: a capped sampling is an assumption (not known), so that the fit
     asks whether alpha hangs on it. `blur` is `--blur`."""
     import fitshade as fs
 
     return fs.fit(prepared.loaded.linear, scene, model, solver=solver, free=free,
-                  exclude=prepared.exclude, max_steps=max_steps, layout=layout,
+                  exclude=prepared.exclude, max_steps=max_steps,
                   response=binned_response(prepared, scene, blur))
 
 
