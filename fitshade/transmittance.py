@@ -173,9 +173,12 @@ def consistent_fit(run, model, init, smooth_roughness=None):
     `f` can have a second branch: held far too rough, the diffuse term leaves
     light at the silhouette that a broad lobe explains better than the true one,
     and that lobe's own roughness is rough again; under noise it can explain the
-    image to within its noise, not converged (its roughness imprecise). A search
-    that ends inadequate or not converged is run once more from
-    `RESTART_ROUGHNESS`, and the fit that explains the image better is kept.
+    image to within its noise, converged or not. Held smooth, the diffuse term
+    leaves more light at the limb than the rough one, so the first fit's
+    roughness lies above the answer: a search that ends rougher than that first
+    fit has climbed to the second branch. Such a search, and one that ends
+    inadequate or not converged, is run once more from `RESTART_ROUGHNESS`, and
+    the fit that explains the image better is kept.
     `model` comes back with the roughness its diffuse term was last held at."""
     if not needs_consistency(model):
         return run(model, init), model
@@ -185,7 +188,8 @@ def consistent_fit(run, model, init, smooth_roughness=None):
         held, found = [0.0], [min(float(smooth_roughness), 1.0)]
         model = with_roughness(model, found[0])
     result, model = _search(run, model, init, held, found)
-    if bool(result.adequate) and bool(result.converged):
+    climbed = len(found) > 1 and found[-1] > found[0] * (1 + CONSISTENT)
+    if bool(result.adequate) and bool(result.converged) and not climbed:
         return result, model
     other, other_model = _search(run, with_roughness(smooth, RESTART_ROUGHNESS),
                                  init, [], [])
