@@ -133,6 +133,20 @@ def test_well_posed_fits_are_identifiable(noisy_fits):
     assert all(bool(r.identifiable) for _, r in noisy_fits)
 
 
+def test_a_broad_highlight_under_one_pixels_noise_is_identifiable():
+    # A broad highlight whose peak is 1.5 σ of the noise: no pixel shows it, but
+    # its thousands of pixels do; the same noise with no highlight does not.
+    noise = np.random.default_rng(2).normal(0.0, 0.02, (SIZE, SIZE, 3))
+    results = {ks: fs.fit((reference("phong", 8.0, specular=(ks, ks, ks)) + noise
+                           ).astype(np.float32), scene(), fs.Phong(), supersample=1)
+               for ks in (0.03, 0.0)}
+    assert not bool(results[0.0].identifiable)
+    faint = results[0.03]
+    assert bool(faint.identifiable)
+    alpha, stderr = float(faint.material.alpha), float(faint.stderr.alpha)
+    assert abs(alpha - 8.0) < 3 * stderr < 0.5 * alpha
+
+
 # --------------------------------------------------------------- cross-model
 
 

@@ -59,6 +59,7 @@ from .resolution import (
     core_clipped,
     flanks_misfit,
     half_width,
+    lobe_norm,
     lobe_peak,
     lobe_reach,
     lower_bound,
@@ -79,7 +80,9 @@ STATIONARY = 1e-3  # the largest change of log alpha one more step may make
 PRECISION = 0.05  # three standard errors of alpha within this fraction of it
 IDENTIFIABLE_STDERR = 0.1  # alpha's standard error below this fraction of it
 SHOULDER = 0.25  # the lobe must reach this on a used pixel
-SIGNAL_OVER_NOISE = 5.0  # the highlight's peak over the residual's σ
+# The highlight's signal over all its pixels (`lobe_norm`, a z-score of its
+# brightness) over the residual's σ.
+SIGNAL_OVER_NOISE = 5.0
 SIGNAL_OVER_LEVEL = 1e-3  # the highlight's peak over the image's level
 ADEQUATE_MISFIT = 1.5  # rms over the noise up to which the model explains the image
 # The smallest noise the misfit is measured against, as a fraction of the image's
@@ -206,12 +209,15 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
                                                     fisher, known, tolerance)
     solved = (solver_result == optx.RESULTS.successful) & jnp.all(
         jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
-    precise = 3 * alpha_se <= PRECISION * alpha
+    # Precision is asked of the parameter reported: a microfacet roughness
+    # m = alpha^(-1/2) has half alpha's relative error.
+    precision = PRECISION * (2.0 if problem.lobe.kind == "microfacet" else 1.0)
+    precise = 3 * alpha_se <= precision * alpha
     if robust and geometry_check:
         # Only a fit that the robust error alone keeps from converging asks whether
         # its misfit is the geometry's (the check costs a pass over the pixels).
         asks = (solved & stationary & identifiable & resolved & ~precise
-                & (3 * fisher.free_se[0] <= PRECISION))
+                & (3 * fisher.free_se[0] <= precision))
         robust_se = jnp.sqrt(jnp.maximum(robust_var, 0))
         lobe_misfit = asks & _only_if(asks, lambda: _lobe_misfit(
             problem, e, f, params[:n], colours, robust_se, tiles))
@@ -258,20 +264,20 @@ def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se, theta):
     """The highlight's shoulder is seen, its signal stands above the noise and the
     image's own level, and alpha's standard error is small."""
     spec_peak = lobe_peak(problem, theta)
-    signal = jnp.max(colours[6:9]) * spec_peak
     reach = spec_peak if problem.lobe.kind == "power" else lobe_reach(problem, theta)
     return ((reach >= SHOULDER)
-            & (signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
-            & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level)
+            & _seen(problem, colours, sigma2, theta)
             & (alpha_se < IDENTIFIABLE_STDERR * alpha))
 
 
 def _seen(problem: Problem, colours, sigma2, theta):
-    """The highlight stands above the noise and the image's level (whatever its
-    width)."""
-    signal = jnp.max(colours[6:9]) * lobe_peak(problem, theta)
-    return ((signal > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
-            & (signal > SIGNAL_OVER_LEVEL * problem.pixels.level))
+    """The highlight stands above the noise over its pixels (`lobe_norm`) and its
+    peak above the image's level (whatever its width)."""
+    specular = jnp.max(colours[6:9])
+    return ((specular * lobe_norm(problem, theta)
+             > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
+            & (specular * lobe_peak(problem, theta)
+               > SIGNAL_OVER_LEVEL * problem.pixels.level))
 
 
 def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher,

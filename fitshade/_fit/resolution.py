@@ -80,6 +80,15 @@ def lobe_peak(problem: Problem, theta: Array) -> Array:
     return jnp.max(jnp.where(measured, spec, 0))
 
 
+def lobe_norm(problem: Problem, theta: Array) -> Array:
+    """`√Σ spec²` of the pixel-averaged lobe over the pixels the image measures:
+    times the specular colour, the highlight's signal over all its pixels (a lobe
+    spread over many pixels stands out of the noise with a peak that one pixel's
+    noise hides; for a highlight of one pixel it is the peak)."""
+    spec, measured = _measured_lobe(problem, theta)
+    return jnp.sqrt(jnp.sum(jnp.where(measured, spec, 0) ** 2))
+
+
 def lobe_reach(problem: Problem, theta: Array) -> Array:
     """`lobe_peak` as a share of the lobe's peak: for Phong and Blinn that peak is
     1; a microfacet lobe's (its scale set by Fresnel and the distribution's
