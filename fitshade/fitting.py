@@ -674,18 +674,67 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
     arrays = (image, exclude, geometry, light0, colours, init_alpha, sampling,
               colour_map)
     checked = robust and _geometry_checked(scene)
-    if checked and not every_row_lit:
-        # A fit of its own: most converge or fail without the geometry check, so
-        # they run (and compile) the smaller program alone, and one that may ask
-        # it (identifiable, not converged) runs again with it, as `fit_batch`
-        # does. (With every row lit, as `select` fits its candidates, some of
-        # which ask it, one program with the check serves them all.)
+    if checked and separable:
+        # Most fits converge or fail without the geometry check, so the fit
+        # program leaves it out; one that only its precision keeps from converging
+        # asks it at its solution, in a small program of its own (compiled only
+        # where a fit asks).
+        result = _solve_program(arrays, model, free, separable, solver, max_steps,
+                                robust, False)
+        if bool(result.reason == Reason.imprecise) and _geometry_explains(
+                arrays, model, free, separable, result):
+            result = eqx.tree_at(lambda r: (r.reason, r.converged), result,
+                                 (Reason.converged, jnp.ones((), bool)))
+        return result
+    if checked:
+        # A joint fit's solution holds its colours: one that may ask the check
+        # (identifiable, not converged) runs again with it in its program.
         result = _solve_program(arrays, model, free, separable, solver, max_steps,
                                 robust, False)
         if not bool(result.identifiable) or bool(result.converged):
             return result
     return _solve_program(arrays, model, free, separable, solver, max_steps, robust,
                           checked)
+
+
+def _geometry_explains(arrays, model, free, separable, result: FitResult) -> bool:
+    """Whether the assessment at `result`'s solution, with the geometry check
+    (`assess(..., geometry_check=True)`), converges: the misfit behind its robust
+    error is not the geometry's. A separable fit's solution is its `alpha` and
+    its light (the colours are projected again)."""
+    program = _check_program(jax.default_backend())
+    return bool(program(*arrays, jnp.log(result.material.alpha), result.light,
+                        program_model(model), free, separable))
+
+
+@functools.cache
+def _check_program(backend):
+    program_memory.release_if_crowded()
+    return jax.jit(_assess_with_check, static_argnums=(11, 12),
+                   compiler_options=compiler_options())
+
+
+def _assess_with_check(image, exclude, geometry, light0, init_colours, init_alpha,
+                       sampling, colours, log_alpha, fitted_light, model, free,
+                       separable):
+    """`_solve`'s assessment with the geometry check at the solution `log_alpha`
+    (and the light `fitted_light`, where free), without the solve: whether it
+    converges."""
+    del init_alpha
+    image, level = _level.in_program(image)
+    pixels = _pixels.gather(image, exclude, geometry)
+    problem = make_problem(pixels, geometry, light0, init_colours * level, colours,
+                           model, free, separable)
+    params = log_alpha[None].astype(problem.light0.dtype)
+    if free.light:
+        # The offset along the tangents that gives the fitted light direction.
+        light = jnp.asarray(fitted_light, params.dtype)
+        offset = problem.tangents @ light / jnp.dot(problem.light0, light)
+        params = jnp.concatenate([params, offset])
+    a = assess(problem, params, optx.RESULTS.successful, None,
+               sampling[1].astype(jnp.int32), True, geometry.tiles, True,
+               blur=sampling[2], bound=False)
+    return a.reason == Reason.converged
 
 
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
