@@ -455,7 +455,8 @@ def fit(
       sphere under any light and with any `Free` (of one `light` setting) share
       one compiled program; `"lit"` only the rows the light can reach, and
       per-channel colour systems where no colour is grey: a program per light
-      (its lit-pixel count), as fast to run (`benchmarks/layout.py`).
+      (its lit-pixel count) and per kind of `Free`, each a little faster to run
+      and to compile (`benchmarks/layout.py`).
     - `sphere_uncertainty`: the sphere's standard errors `(σcx, σcy, σr)` in
       pixels, or their covariance `(3, 3)`, for a sphere found from the image
       (`fitshade.detect.find_sphere(image, with_stderr=True)`); orthographic
