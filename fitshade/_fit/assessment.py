@@ -174,15 +174,15 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         robust_var, free_cov = jnp.zeros((), dtype), None
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
-    identifiable = _identifiable(problem, f, colours, fisher.sigma2, alpha, alpha_se,
-                                 params[:n])
+    # The highlight stands out of the noise (whatever its width).
+    seen = _seen(problem, colours, fisher.sigma2, params[:n])
+    identifiable = _identifiable(problem, seen, alpha, alpha_se, params[:n])
     rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
     noise_floor = jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
     misfit = rms / noise_floor
     # A highlight narrower than the response, or its core clipped where the lobe
     # does not explain the flanks that are left (their shape is then the lamp's):
     # the image tells alpha only a bound.
-    seen = _seen(problem, colours, fisher.sigma2, params[:n])
     width = resolved_width(blur, sampling_mode != ASSUMED_MODE)
     unresolved = seen & ((half_width(problem, params[:n]) < width)
                          | (core_clipped(problem, params[:n])
@@ -260,14 +260,12 @@ def _fisher(e, tie, used, pixels) -> _Fisher:
     return _Fisher(jtj, scale, inverse, sigma2, free_se)
 
 
-def _identifiable(problem: Problem, f, colours, sigma2, alpha, alpha_se, theta):
-    """The highlight's shoulder is seen, its signal stands above the noise and the
-    image's own level, and alpha's standard error is small."""
-    spec_peak = lobe_peak(problem, theta)
-    reach = spec_peak if problem.lobe.kind == "power" else lobe_reach(problem, theta)
-    return ((reach >= SHOULDER)
-            & _seen(problem, colours, sigma2, theta)
-            & (alpha_se < IDENTIFIABLE_STDERR * alpha))
+def _identifiable(problem: Problem, seen, alpha, alpha_se, theta):
+    """The highlight's shoulder is seen, it stands out of the noise (`seen`, from
+    `_seen`), and alpha's standard error is small."""
+    reach = (lobe_peak(problem, theta) if problem.lobe.kind == "power"
+             else lobe_reach(problem, theta))
+    return (reach >= SHOULDER) & seen & (alpha_se < IDENTIFIABLE_STDERR * alpha)
 
 
 def _seen(problem: Problem, colours, sigma2, theta):

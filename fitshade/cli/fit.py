@@ -601,12 +601,11 @@ def _selected(prepared, scene, args, context) -> dict:
     else:
         response = _response_of(prepared.loaded.linear, scene, args)
     started = time.perf_counter()
-    # No refit: the record is the chosen candidate's own fit, whose program every
-    # classic candidate shares (and every microfacet one another).
+    # The record is the chosen candidate's own fit, `fit`'s answer, whose program
+    # every classic candidate shares (and every microfacet one another).
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, response=response,
-                       refit=False)
+                       max_steps=args.max_steps, response=response)
     seconds = prepared.seconds + time.perf_counter() - started
     record = _note_intensity(prepared, _note_mismatch(prepared, _note_binning(
         prepared, fit_record(prepared, selection.fit, args, seconds))))
