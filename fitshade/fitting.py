@@ -164,8 +164,12 @@ class FitResult(eqx.Module):
 def _solve(
     image, exclude, geometry, light0, init_colours, init_alpha, sampling, colours,
     model, free, separable, solver, max_steps, robust=True, geometry_check=False,
-    bound=True,
+    bound=None,
 ) -> FitResult:
+    # A separable fit finds its bound on alpha, where it needs one, in a program of
+    # its own (`_with_lower_bound`); a joint fit's solution holds its colours, so
+    # its program finds the bound. (`inf` is a bound left to find.)
+    bound = not separable if bound is None else bound
     # At the standard level: any positive scale float32 holds fits alike.
     image, level = _level.in_program(image)
     pixels = _pixels.gather(image, exclude, geometry)
@@ -686,7 +690,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
                 arrays, model, free, separable, result):
             result = eqx.tree_at(lambda r: (r.reason, r.converged), result,
                                  (Reason.converged, jnp.ones((), bool)))
-        return result
+        return _with_lower_bound(arrays, model, free, separable, result, robust)
     if checked:
         # A joint fit's solution holds its colours: one that may ask the check
         # (identifiable, not converged) runs again with it in its program.
@@ -694,33 +698,57 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
                                 robust, False)
         if not bool(result.identifiable) or bool(result.converged):
             return result
-    return _solve_program(arrays, model, free, separable, solver, max_steps, robust,
-                          checked)
+    result = _solve_program(arrays, model, free, separable, solver, max_steps,
+                            robust, checked)
+    return (_with_lower_bound(arrays, model, free, separable, result, robust)
+            if separable else result)
 
 
 def _geometry_explains(arrays, model, free, separable, result: FitResult) -> bool:
     """Whether the assessment at `result`'s solution, with the geometry check
     (`assess(..., geometry_check=True)`), converges: the misfit behind its robust
-    error is not the geometry's. A separable fit's solution is its `alpha` and
-    its light (the colours are projected again)."""
-    program = _check_program(jax.default_backend())
-    return bool(program(*arrays, jnp.log(result.material.alpha), result.light,
-                        program_model(model), free, separable))
+    error is not the geometry's."""
+    assessment = _assessed_at(arrays, model, free, separable, result, robust=True,
+                              geometry_check=True, bound=False)
+    return bool(assessment.reason == Reason.converged)
+
+
+def _with_lower_bound(arrays, model, free, separable, result: FitResult, robust
+                      ) -> FitResult:
+    """`result` with its bound on alpha found where the fit program left it to
+    find (`inf`: a highlight seen whose alpha the image does not resolve): the
+    assessment at the solution, with the bound's scan, in a program of its own.
+    The scan is a fifth of the fit program, and few fits need it."""
+    if not np.isinf(np.asarray(result.alpha_lower_bound)):
+        return result
+    assessment = _assessed_at(arrays, model, free, separable, result, robust=robust,
+                              geometry_check=False, bound=True)
+    return eqx.tree_at(lambda r: r.alpha_lower_bound, result,
+                       assessment.alpha_lower_bound)
+
+
+def _assessed_at(arrays, model, free, separable, result: FitResult, *, robust,
+                 geometry_check, bound):
+    """The assessment (`assess`) of a separable fit at `result`'s solution, its
+    `alpha` and its light (the colours are projected again), without the solve."""
+    program = _assessment_program(jax.default_backend())
+    return program(*arrays, jnp.log(result.material.alpha), result.light,
+                   program_model(model), free, separable, robust, geometry_check,
+                   bound)
 
 
 @functools.cache
-def _check_program(backend):
+def _assessment_program(backend):
     program_memory.release_if_crowded()
-    return jax.jit(_assess_with_check, static_argnums=(11, 12),
+    return jax.jit(_assess_at, static_argnums=(11, 12, 13, 14, 15),
                    compiler_options=compiler_options())
 
 
-def _assess_with_check(image, exclude, geometry, light0, init_colours, init_alpha,
-                       sampling, colours, log_alpha, fitted_light, model, free,
-                       separable):
-    """`_solve`'s assessment with the geometry check at the solution `log_alpha`
-    (and the light `fitted_light`, where free), without the solve: whether it
-    converges."""
+def _assess_at(image, exclude, geometry, light0, init_colours, init_alpha, sampling,
+               colours, log_alpha, fitted_light, model, free, separable, robust,
+               geometry_check, bound):
+    """`_solve`'s assessment at the solution `log_alpha` (and the light
+    `fitted_light`, where free), without the solve."""
     del init_alpha
     image, level = _level.in_program(image)
     pixels = _pixels.gather(image, exclude, geometry)
@@ -732,10 +760,9 @@ def _assess_with_check(image, exclude, geometry, light0, init_colours, init_alph
         light = jnp.asarray(fitted_light, params.dtype)
         offset = problem.tangents @ light / jnp.dot(problem.light0, light)
         params = jnp.concatenate([params, offset])
-    a = assess(problem, params, optx.RESULTS.successful, None,
-               sampling[1].astype(jnp.int32), True, geometry.tiles, True,
-               blur=sampling[2], bound=False)
-    return a.reason == Reason.converged
+    return assess(problem, params, optx.RESULTS.successful, None,
+                  sampling[1].astype(jnp.int32), robust, geometry.tiles,
+                  geometry_check, blur=sampling[2], bound=bound)
 
 
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
@@ -881,8 +908,10 @@ def fit_batch(
                    response=response, robust=robust)
     if transmittance.needs_consistency(model):
         return _consistent_one_by_one(result, scene, model, given, options)
+    single = (light0, colours, init_alpha, sampling, colour_map)
     return _checked_one_by_one(result, scene, model, given,
-                               robust and _geometry_checked(scene), **options)
+                               robust and _geometry_checked(scene), single,
+                               static_free, geometry, **options)
 
 
 def _consistent_one_by_one(result: FitResult, scene, model, given,
@@ -953,23 +982,49 @@ def _censored_stack(run, images, excludes, scene, model, geometry, response,
 
 
 def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked,
-                        **options) -> FitResult:
-    """`result` with the images that may ask the geometry check (identifiable, not
-    converged, where `geometry_checked`) or whose highlight the image does not
-    resolve (their bound on alpha left to find) fitted again by `fit`'s own
-    program, which runs both: each image's answer is then `fit`'s."""
-    asks = np.isinf(np.asarray(result.alpha_lower_bound))  # bound left to find
-    if geometry_checked:
-        asks |= np.asarray(result.identifiable) & ~np.asarray(result.converged)
-    asks = np.flatnonzero(asks)
-    if asks.size == 0:
+                        single, static_free, geometry, **options) -> FitResult:
+    """`result` with what the stack's program leaves out, image by image, as `fit`
+    does it: the geometry check of a fit that only its precision keeps from
+    converging (where `geometry_checked`), and the bound on alpha of a highlight
+    the image does not resolve (left `inf`). A separable fit asks them of the
+    assessment at its solution (`_assessed_at`); a joint fit (whose solution
+    holds its colours) and an image with clipped pixels (whose censored set the
+    stack's fits kept) are fitted again by `fit`'s own program, which runs both.
+    `single` holds a single fit's arguments past its image and mask."""
+    bound = np.isinf(np.asarray(result.alpha_lower_bound))
+    imprecise = np.asarray(result.reason == Reason.imprecise)
+    if not options["separable"]:
+        imprecise = np.asarray(result.identifiable) & ~np.asarray(result.converged)
+    check = imprecise & geometry_checked
+    refit = (bound | check) & ((np.asarray(result.clipped) > 0)
+                               | (not options["separable"]))
+    host = None
+    for i in np.flatnonzero((bound | check) & ~refit):
+        if host is None:
+            host = jax.tree_util.tree_map(np.array, result)
+        exclude = given["excludes"]
+        arrays = (_pixels.on_device(given["images"][i]),
+                  _check_exclude(None if exclude is None else exclude[i],
+                                 given["images"].shape[1:-1]),
+                  geometry, *single)
+        one = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host)
+        if check[i] and _geometry_explains(arrays, model, static_free, True, one):
+            one = eqx.tree_at(lambda r: (r.reason, r.converged), one,
+                              (Reason.converged, np.ones((), bool)))
+        one = _with_lower_bound(arrays, model, static_free, True, one,
+                                options["robust"])
+        host = jax.tree_util.tree_map(
+            lambda whole, x, i=i: _set(whole, i, np.asarray(x)), host, one)
+    if host is not None:
+        result = jax.device_put(host)
+    if not refit.any():
         return result
 
-    def refit(i, image, exclude, material):
+    def fit_again(i, image, exclude, material):
         return _censored(image, scene, model, solver=given["solver"],
                          init=given["init"], exclude=exclude, **options)
 
-    return _refitted(result, asks, given, refit)
+    return _refitted(result, np.flatnonzero(refit), given, fit_again)
 
 
 def _set(whole: np.ndarray, index: int, value: np.ndarray) -> np.ndarray:
