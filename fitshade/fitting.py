@@ -22,7 +22,7 @@ from . import _checks, _level, kept_traces, program_memory, transmittance
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring
 from ._fit import pixels as _pixels
-from ._fit.assessment import assess
+from ._fit.assessment import assess, lower_bound_at
 from ._fit.cache import BoundedCache, IdentityCache, value_key
 from ._fit.colour_map import colour_map_of
 from ._fit.geometry_check import sphere_sensitivity
@@ -690,7 +690,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
                 arrays, model, free, separable, result):
             result = eqx.tree_at(lambda r: (r.reason, r.converged), result,
                                  (Reason.converged, jnp.ones((), bool)))
-        return _with_lower_bound(arrays, model, free, separable, result, robust)
+        return _with_lower_bound(arrays, model, free, result)
     if checked:
         # A joint fit's solution holds its colours: one that may ask the check
         # (identifiable, not converged) runs again with it in its program.
@@ -700,56 +700,42 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
             return result
     result = _solve_program(arrays, model, free, separable, solver, max_steps,
                             robust, checked)
-    return (_with_lower_bound(arrays, model, free, separable, result, robust)
-            if separable else result)
+    return _with_lower_bound(arrays, model, free, result) if separable else result
 
 
-def _geometry_explains(arrays, model, free, separable, result: FitResult) -> bool:
-    """Whether the assessment at `result`'s solution, with the geometry check
-    (`assess(..., geometry_check=True)`), converges: the misfit behind its robust
-    error is not the geometry's."""
-    assessment = _assessed_at(arrays, model, free, separable, result, robust=True,
-                              geometry_check=True, bound=False)
-    return bool(assessment.reason == Reason.converged)
-
-
-def _with_lower_bound(arrays, model, free, separable, result: FitResult, robust
-                      ) -> FitResult:
-    """`result` with its bound on alpha found where the fit program left it to
-    find (`inf`: a highlight seen whose alpha the image does not resolve): the
-    assessment at the solution, with the bound's scan, in a program of its own.
-    The scan is a fifth of the fit program, and few fits need it."""
+def _with_lower_bound(arrays, model, free, result: FitResult) -> FitResult:
+    """`result` (a separable fit's) with its bound on alpha found where the fit
+    program left it to find (`inf`: a highlight seen whose alpha the image does
+    not resolve), in a small program of its own: the loss's scan below the
+    solution is a tenth of the fit program, and few fits need it."""
     if not np.isinf(np.asarray(result.alpha_lower_bound)):
         return result
-    assessment = _assessed_at(arrays, model, free, separable, result, robust=robust,
-                              geometry_check=False, bound=True)
-    return eqx.tree_at(lambda r: r.alpha_lower_bound, result,
-                       assessment.alpha_lower_bound)
-
-
-def _assessed_at(arrays, model, free, separable, result: FitResult, *, robust,
-                 geometry_check, bound):
-    """The assessment (`assess`) of a separable fit at `result`'s solution, its
-    `alpha` and its light (the colours are projected again), without the solve."""
-    program = _assessment_program(jax.default_backend())
-    return program(*arrays, jnp.log(result.material.alpha), result.light,
-                   program_model(model), free, separable, robust, geometry_check,
-                   bound)
+    bound = _bound_program(jax.default_backend())(
+        *arrays, jnp.log(result.material.alpha), result.light, result.stderr.alpha,
+        program_model(model), free)
+    return eqx.tree_at(lambda r: r.alpha_lower_bound, result, bound)
 
 
 @functools.cache
-def _assessment_program(backend):
+def _bound_program(backend):
     program_memory.release_if_crowded()
-    return jax.jit(_assess_at, static_argnums=(11, 12, 13, 14, 15),
+    return jax.jit(_bound_at, static_argnums=(12,),
                    compiler_options=compiler_options())
 
 
-def _assess_at(image, exclude, geometry, light0, init_colours, init_alpha, sampling,
-               colours, log_alpha, fitted_light, model, free, separable, robust,
-               geometry_check, bound):
-    """`_solve`'s assessment at the solution `log_alpha` (and the light
-    `fitted_light`, where free), without the solve."""
-    del init_alpha
+def _bound_at(image, exclude, geometry, light0, init_colours, init_alpha, sampling,
+              colours, log_alpha, fitted_light, alpha_stderr, model, free):
+    """`assess`'s bound on alpha at a separable fit's solution, without the
+    solve (`lower_bound_at`)."""
+    problem, params = _problem_at(image, exclude, geometry, light0, init_colours,
+                                  colours, log_alpha, fitted_light, model, free, True)
+    return lower_bound_at(problem, params, alpha_stderr.astype(params.dtype))
+
+
+def _problem_at(image, exclude, geometry, light0, init_colours, colours, log_alpha,
+                fitted_light, model, free, separable):
+    """The problem of `_solve` and the nonlinear parameters of its solution
+    `log_alpha` (and the light `fitted_light`, where free)."""
     image, level = _level.in_program(image)
     pixels = _pixels.gather(image, exclude, geometry)
     problem = make_problem(pixels, geometry, light0, init_colours * level, colours,
@@ -760,9 +746,40 @@ def _assess_at(image, exclude, geometry, light0, init_colours, init_alpha, sampl
         light = jnp.asarray(fitted_light, params.dtype)
         offset = problem.tangents @ light / jnp.dot(problem.light0, light)
         params = jnp.concatenate([params, offset])
-    return assess(problem, params, optx.RESULTS.successful, None,
-                  sampling[1].astype(jnp.int32), robust, geometry.tiles,
-                  geometry_check, blur=sampling[2], bound=bound)
+    return problem, params
+
+
+def _geometry_explains(arrays, model, free, separable, result: FitResult) -> bool:
+    """Whether the assessment at `result`'s solution, with the geometry check
+    (`assess(..., geometry_check=True)`), converges: the misfit behind its robust
+    error is not the geometry's. A separable fit's solution is its `alpha` and
+    its light (the colours are projected again)."""
+    program = _check_program(jax.default_backend())
+    return bool(program(*arrays, jnp.log(result.material.alpha), result.light,
+                        program_model(model), free, separable))
+
+
+@functools.cache
+def _check_program(backend):
+    program_memory.release_if_crowded()
+    return jax.jit(_assess_with_check, static_argnums=(11, 12),
+                   compiler_options=compiler_options())
+
+
+def _assess_with_check(image, exclude, geometry, light0, init_colours, init_alpha,
+                       sampling, colours, log_alpha, fitted_light, model, free,
+                       separable):
+    """`_solve`'s assessment with the geometry check at the solution `log_alpha`
+    (and the light `fitted_light`, where free), without the solve: whether it
+    converges."""
+    del init_alpha
+    problem, params = _problem_at(image, exclude, geometry, light0, init_colours,
+                                  colours, log_alpha, fitted_light, model, free,
+                                  separable)
+    a = assess(problem, params, optx.RESULTS.successful, None,
+               sampling[1].astype(jnp.int32), True, geometry.tiles, True,
+               blur=sampling[2], bound=False)
+    return a.reason == Reason.converged
 
 
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
@@ -986,11 +1003,12 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
     """`result` with what the stack's program leaves out, image by image, as `fit`
     does it: the geometry check of a fit that only its precision keeps from
     converging (where `geometry_checked`), and the bound on alpha of a highlight
-    the image does not resolve (left `inf`). A separable fit asks them of the
-    assessment at its solution (`_assessed_at`); a joint fit (whose solution
-    holds its colours) and an image with clipped pixels (whose censored set the
-    stack's fits kept) are fitted again by `fit`'s own program, which runs both.
-    `single` holds a single fit's arguments past its image and mask."""
+    the image does not resolve (left `inf`). A separable fit asks them at its
+    solution, in the small programs `fit` uses (`_geometry_explains`,
+    `_with_lower_bound`); a joint fit (whose solution holds its colours) and an
+    image with clipped pixels (whose censored set the stack's fits kept) are
+    fitted again by `fit`'s own program. `single` holds a single fit's arguments
+    past its image and mask."""
     bound = np.isinf(np.asarray(result.alpha_lower_bound))
     imprecise = np.asarray(result.reason == Reason.imprecise)
     if not options["separable"]:
@@ -1011,8 +1029,7 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
         if check[i] and _geometry_explains(arrays, model, static_free, True, one):
             one = eqx.tree_at(lambda r: (r.reason, r.converged), one,
                               (Reason.converged, np.ones((), bool)))
-        one = _with_lower_bound(arrays, model, static_free, True, one,
-                                options["robust"])
+        one = _with_lower_bound(arrays, model, static_free, one)
         host = jax.tree_util.tree_map(
             lambda whole, x, i=i: _set(whole, i, np.asarray(x)), host, one)
     if host is not None:

@@ -238,6 +238,23 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         adequate=misfit <= ADEQUATE_MISFIT)
 
 
+def lower_bound_at(problem: Problem, theta: Array, alpha_stderr: Array) -> Array:
+    """`assess`'s bound on alpha at the nonlinear solution `theta` of a separable
+    fit whose alpha has the standard error `alpha_stderr` (the larger of the
+    classical and the robust one): the loss's rise is judged against the residual
+    variance widened by their ratio, which the classical error's share of the
+    Gauss-Newton matrix gives back (`(se/alpha)² / (JᵀJ)⁻¹₀₀`), so that no pass
+    for the robust error is needed."""
+    e = evaluate(problem, theta)
+    tie, _ = colour_map(problem, theta.dtype)
+    fisher = _fisher(e, tie, problem.colours.used, jnp.sum(problem.pixels.weight))
+    relative = alpha_stderr / jnp.exp(theta[0])
+    widened = jnp.maximum(relative**2 / jnp.maximum(fisher.inverse[0, 0],
+                                                    tiny(theta.dtype)),
+                          fisher.sigma2)
+    return lower_bound(problem, theta, e.squares, widened)
+
+
 def _fisher(e, tie, used, pixels) -> _Fisher:
     """The Gauss-Newton matrix `JᵀJ` in the full parameter space (log alpha, the
     light offsets, the free colours), whatever the solver saw: its colour block is
