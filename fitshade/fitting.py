@@ -22,7 +22,7 @@ from . import _checks, _level, kept_traces, program_memory, transmittance
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring
 from ._fit import pixels as _pixels
-from ._fit.assessment import assess, lower_bound_at
+from ._fit.assessment import assess, lower_bound_at, misfit_is_the_lobes_at
 from ._fit.cache import BoundedCache, IdentityCache, value_key
 from ._fit.colour_map import colour_map_of
 from ._fit.geometry_check import sphere_sensitivity
@@ -687,7 +687,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
         result = _solve_program(arrays, model, free, separable, solver, max_steps,
                                 robust, False)
         if bool(result.reason == Reason.imprecise) and _geometry_explains(
-                arrays, model, free, separable, result):
+                arrays, model, free, result):
             result = eqx.tree_at(lambda r: (r.reason, r.converged), result,
                                  (Reason.converged, jnp.ones((), bool)))
         return _with_lower_bound(arrays, model, free, result)
@@ -749,37 +749,31 @@ def _problem_at(image, exclude, geometry, light0, init_colours, colours, log_alp
     return problem, params
 
 
-def _geometry_explains(arrays, model, free, separable, result: FitResult) -> bool:
-    """Whether the assessment at `result`'s solution, with the geometry check
-    (`assess(..., geometry_check=True)`), converges: the misfit behind its robust
-    error is not the geometry's. A separable fit's solution is its `alpha` and
-    its light (the colours are projected again)."""
+def _geometry_explains(arrays, model, free, result: FitResult) -> bool:
+    """Whether a separable fit that ends `imprecise` converges with the geometry
+    check (`assess(..., geometry_check=True)`): the misfit behind its robust
+    error is not the geometry's. Asked at its solution, its `alpha` and its light
+    (the colours are projected again), in a small program of its own."""
     program = _check_program(jax.default_backend())
     return bool(program(*arrays, jnp.log(result.material.alpha), result.light,
-                        program_model(model), free, separable))
+                        result.stderr.alpha, program_model(model), free))
 
 
 @functools.cache
 def _check_program(backend):
     program_memory.release_if_crowded()
-    return jax.jit(_assess_with_check, static_argnums=(11, 12),
+    return jax.jit(_check_at, static_argnums=(12,),
                    compiler_options=compiler_options())
 
 
-def _assess_with_check(image, exclude, geometry, light0, init_colours, init_alpha,
-                       sampling, colours, log_alpha, fitted_light, model, free,
-                       separable):
-    """`_solve`'s assessment with the geometry check at the solution `log_alpha`
-    (and the light `fitted_light`, where free), without the solve: whether it
-    converges."""
-    del init_alpha
+def _check_at(image, exclude, geometry, light0, init_colours, init_alpha, sampling,
+              colours, log_alpha, fitted_light, alpha_stderr, model, free):
+    """`assess`'s geometry check at a separable fit's solution, without the solve
+    (`misfit_is_the_lobes_at`)."""
     problem, params = _problem_at(image, exclude, geometry, light0, init_colours,
-                                  colours, log_alpha, fitted_light, model, free,
-                                  separable)
-    a = assess(problem, params, optx.RESULTS.successful, None,
-               sampling[1].astype(jnp.int32), True, geometry.tiles, True,
-               blur=sampling[2], bound=False)
-    return a.reason == Reason.converged
+                                  colours, log_alpha, fitted_light, model, free, True)
+    return misfit_is_the_lobes_at(problem, params, alpha_stderr.astype(params.dtype),
+                                  geometry.tiles)
 
 
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
@@ -1026,7 +1020,7 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
                                  given["images"].shape[1:-1]),
                   geometry, *single)
         one = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host)
-        if check[i] and _geometry_explains(arrays, model, static_free, True, one):
+        if check[i] and _geometry_explains(arrays, model, static_free, one):
             one = eqx.tree_at(lambda r: (r.reason, r.converged), one,
                               (Reason.converged, np.ones((), bool)))
         one = _with_lower_bound(arrays, model, static_free, one)

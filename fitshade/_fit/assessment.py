@@ -209,9 +209,7 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
                                                     fisher, known, tolerance)
     solved = (solver_result == optx.RESULTS.successful) & jnp.all(
         jnp.isfinite(colours)) & jnp.isfinite(log_alpha)
-    # Precision is asked of the parameter reported: a microfacet roughness
-    # m = alpha^(-1/2) has half alpha's relative error.
-    precision = PRECISION * (2.0 if problem.lobe.kind == "microfacet" else 1.0)
+    precision = _precision(problem)
     precise = 3 * alpha_se <= precision * alpha
     if robust and geometry_check:
         # Only a fit that the robust error alone keeps from converging asks whether
@@ -253,6 +251,28 @@ def lower_bound_at(problem: Problem, theta: Array, alpha_stderr: Array) -> Array
                                                     tiny(theta.dtype)),
                           fisher.sigma2)
     return lower_bound(problem, theta, e.squares, widened)
+
+
+def misfit_is_the_lobes_at(problem: Problem, theta: Array, alpha_stderr: Array,
+                           tiles: Tiles) -> Array:
+    """`assess`'s geometry check at the nonlinear solution `theta` of a separable
+    fit that only its precision kept from converging (`Reason.imprecise`: every
+    other check passed): whether it converges, precise by the classical error and
+    its misfit not the geometry's. Its robust error is then the one it reports,
+    `alpha_stderr` (the larger of the two), so no pass for it is needed."""
+    e = evaluate(problem, theta)
+    tie, _ = colour_map(problem, theta.dtype)
+    fisher = _fisher(e, tie, problem.colours.used, jnp.sum(problem.pixels.weight))
+    robust_se = alpha_stderr / jnp.exp(theta[0])
+    classical = 3 * fisher.free_se[0] <= _precision(problem)
+    return classical & _lobe_misfit(problem, e, e.features, theta, e.colours,
+                                    robust_se, tiles)
+
+
+def _precision(problem: Problem):
+    """The relative precision a converged fit claims of the parameter reported: a
+    microfacet roughness m = alpha^(-1/2) has half alpha's relative error."""
+    return PRECISION * (2.0 if problem.lobe.kind == "microfacet" else 1.0)
 
 
 def _fisher(e, tie, used, pixels) -> _Fisher:
