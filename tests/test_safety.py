@@ -69,8 +69,10 @@ def test_interlaced_transparent_png_reads_its_samples(tmp_path, bits):
 
 # ------------------------------------------------------ the library's arguments
 
-SCENE = fs.Scene(32, 32, fs.Sphere(16.0, 16.0, 12.0))
-IMAGE = np.full((32, 32, 3), 0.1, np.float32)
+# The scale test's sphere, so that both fit through its compiled programs.
+SIZE = 64
+SCENE = fs.Scene(SIZE, SIZE, fs.Sphere(32.0, 32.0, 26.0))
+IMAGE = np.full((SIZE, SIZE, 3), 0.1, np.float32)
 
 
 @pytest.mark.parametrize(
@@ -87,11 +89,11 @@ IMAGE = np.full((32, 32, 3), 0.1, np.float32)
          ["max_steps"]),
         (lambda: fs.fit(IMAGE, SCENE, fs.Phong(), max_steps=2.5), TypeError,
          ["max_steps"]),
-        (lambda: fs.fit(IMAGE, SCENE, fs.Phong(), exclude=np.zeros((32, 32))),
+        (lambda: fs.fit(IMAGE, SCENE, fs.Phong(), exclude=np.zeros((SIZE, SIZE))),
          TypeError, ["exclude", "float"]),
         (lambda: fs.fit(np.full_like(IMAGE, np.nan), SCENE, fs.Phong()), ValueError,
          ["image", "no pixel"]),
-        (lambda: fs.fit(IMAGE, SCENE, fs.Phong(), exclude=np.ones((32, 32), bool)),
+        (lambda: fs.fit(IMAGE, SCENE, fs.Phong(), exclude=np.ones((SIZE, SIZE), bool)),
          ValueError, ["image", "no pixel"]),
         (lambda: fs.fit_batch(np.stack([IMAGE, np.full_like(IMAGE, np.inf)]), SCENE,
                               fs.Phong()), ValueError, ["images[1]", "no pixel"]),
@@ -113,9 +115,9 @@ def test_the_library_refuses_at_the_call(make, error, words):
 def test_the_checks_leave_usable_images_alone():
     """NaN on part of an image, or most of it excluded, is still a fit's input."""
     image = IMAGE.copy()
-    image[:20] = np.nan
-    exclude = np.zeros((32, 32), bool)
-    exclude[:, :8] = True
+    image[:40] = np.nan
+    exclude = np.zeros((SIZE, SIZE), bool)
+    exclude[:, :16] = True
     result = fs.fit(image, SCENE, fs.Phong(), exclude=exclude)
     assert 0 < int(result.pixels) < np.count_nonzero(~exclude)
     batch = fs.fit_batch(np.stack([image, IMAGE]), SCENE, fs.Phong(),
@@ -152,9 +154,10 @@ def test_any_scale_that_float32_holds_fits_alike():
     truth = dict(alpha=30.0, specular=0.5, diffuse=(0.3, 0.2, 0.35),
                  ambient=(0.01, 0.01, 0.01))
     light = (-0.3, 0.4, 1.0)
-    image = ds.render_sphere(64, 64, sphere=(32.0, 32.0, 26.0), light=light,
+    image = ds.render_sphere(SIZE, SIZE, sphere=(32.0, 32.0, 26.0), light=light,
                              model="phong", **truth).astype(np.float32)
-    scene = fs.Scene(64, 64, fs.Sphere(32.0, 32.0, 26.0), light=fs.Directional(light))
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(32.0, 32.0, 26.0),
+                     light=fs.Directional(light))
     scales = np.array([1e-30, 1.0, 1e30], np.float32)
     batch = fs.fit_batch(image * scales[:, None, None, None], scene, fs.Phong())
     for k, scale in enumerate(scales):
