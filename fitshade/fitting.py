@@ -710,16 +710,31 @@ def _with_lower_bound(arrays, model, free, result: FitResult) -> FitResult:
     solution is a tenth of the fit program, and few fits need it."""
     if not np.isinf(np.asarray(result.alpha_lower_bound)):
         return result
-    bound = _bound_program(jax.default_backend())(
-        *arrays, jnp.log(result.material.alpha), result.light, result.stderr.alpha,
-        program_model(model), free)
+    bound = _at_solution(_bound_at, arrays, model, free, result)
     return eqx.tree_at(lambda r: r.alpha_lower_bound, result, bound)
 
 
+def _geometry_explains(arrays, model, free, result: FitResult) -> bool:
+    """Whether a separable fit that ends `imprecise` converges with the geometry
+    check (`assess(..., geometry_check=True)`): the misfit behind its robust
+    error is not the geometry's. Asked at its solution, in a small program of its
+    own."""
+    return bool(_at_solution(_check_at, arrays, model, free, result))
+
+
+def _at_solution(function, arrays, model, free, result: FitResult):
+    """`function` (`_bound_at` or `_check_at`) of `arrays` (`_fit`'s) at a
+    separable fit's solution: its `alpha`, its light and alpha's standard error
+    (the colours are projected again)."""
+    program = _solution_program(function, jax.default_backend())
+    return program(*arrays, jnp.log(result.material.alpha), result.light,
+                   result.stderr.alpha, program_model(model), free)
+
+
 @functools.cache
-def _bound_program(backend):
+def _solution_program(function, backend):
     program_memory.release_if_crowded()
-    return jax.jit(_bound_at, static_argnums=(12,),
+    return jax.jit(function, static_argnums=(12,),
                    compiler_options=compiler_options())
 
 
@@ -728,42 +743,8 @@ def _bound_at(image, exclude, geometry, light0, init_colours, init_alpha, sampli
     """`assess`'s bound on alpha at a separable fit's solution, without the
     solve (`lower_bound_at`)."""
     problem, params = _problem_at(image, exclude, geometry, light0, init_colours,
-                                  colours, log_alpha, fitted_light, model, free, True)
+                                  colours, log_alpha, fitted_light, model, free)
     return lower_bound_at(problem, params, alpha_stderr.astype(params.dtype))
-
-
-def _problem_at(image, exclude, geometry, light0, init_colours, colours, log_alpha,
-                fitted_light, model, free, separable):
-    """The problem of `_solve` and the nonlinear parameters of its solution
-    `log_alpha` (and the light `fitted_light`, where free)."""
-    image, level = _level.in_program(image)
-    pixels = _pixels.gather(image, exclude, geometry)
-    problem = make_problem(pixels, geometry, light0, init_colours * level, colours,
-                           model, free, separable)
-    params = log_alpha[None].astype(problem.light0.dtype)
-    if free.light:
-        # The offset along the tangents that gives the fitted light direction.
-        light = jnp.asarray(fitted_light, params.dtype)
-        offset = problem.tangents @ light / jnp.dot(problem.light0, light)
-        params = jnp.concatenate([params, offset])
-    return problem, params
-
-
-def _geometry_explains(arrays, model, free, result: FitResult) -> bool:
-    """Whether a separable fit that ends `imprecise` converges with the geometry
-    check (`assess(..., geometry_check=True)`): the misfit behind its robust
-    error is not the geometry's. Asked at its solution, its `alpha` and its light
-    (the colours are projected again), in a small program of its own."""
-    program = _check_program(jax.default_backend())
-    return bool(program(*arrays, jnp.log(result.material.alpha), result.light,
-                        result.stderr.alpha, program_model(model), free))
-
-
-@functools.cache
-def _check_program(backend):
-    program_memory.release_if_crowded()
-    return jax.jit(_check_at, static_argnums=(12,),
-                   compiler_options=compiler_options())
 
 
 def _check_at(image, exclude, geometry, light0, init_colours, init_alpha, sampling,
@@ -771,9 +752,26 @@ def _check_at(image, exclude, geometry, light0, init_colours, init_alpha, sampli
     """`assess`'s geometry check at a separable fit's solution, without the solve
     (`misfit_is_the_lobes_at`)."""
     problem, params = _problem_at(image, exclude, geometry, light0, init_colours,
-                                  colours, log_alpha, fitted_light, model, free, True)
+                                  colours, log_alpha, fitted_light, model, free)
     return misfit_is_the_lobes_at(problem, params, alpha_stderr.astype(params.dtype),
                                   geometry.tiles)
+
+
+def _problem_at(image, exclude, geometry, light0, init_colours, colours, log_alpha,
+                fitted_light, model, free):
+    """The problem of a separable `_solve` and the nonlinear parameters of its
+    solution `log_alpha` (and the light `fitted_light`, where free)."""
+    image, level = _level.in_program(image)
+    pixels = _pixels.gather(image, exclude, geometry)
+    problem = make_problem(pixels, geometry, light0, init_colours * level, colours,
+                           model, free, True)
+    params = log_alpha[None].astype(problem.light0.dtype)
+    if free.light:
+        # The offset along the tangents that gives the fitted light direction.
+        light = jnp.asarray(fitted_light, params.dtype)
+        offset = problem.tangents @ light / jnp.dot(problem.light0, light)
+        params = jnp.concatenate([params, offset])
+    return problem, params
 
 
 def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
@@ -1011,12 +1009,12 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
     refit = (bound | check) & ((np.asarray(result.clipped) > 0)
                                | (not options["separable"]))
     host = None
+    excludes = given["excludes"]
     for i in np.flatnonzero((bound | check) & ~refit):
         if host is None:
             host = jax.tree_util.tree_map(np.array, result)
-        exclude = given["excludes"]
         arrays = (_pixels.on_device(given["images"][i]),
-                  _check_exclude(None if exclude is None else exclude[i],
+                  _check_exclude(None if excludes is None else excludes[i],
                                  given["images"].shape[1:-1]),
                   geometry, *single)
         one = jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], host)

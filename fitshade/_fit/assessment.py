@@ -243,9 +243,7 @@ def lower_bound_at(problem: Problem, theta: Array, alpha_stderr: Array) -> Array
     variance widened by their ratio, which the classical error's share of the
     Gauss-Newton matrix gives back (`(se/alpha)² / (JᵀJ)⁻¹₀₀`), so that no pass
     for the robust error is needed."""
-    e = evaluate(problem, theta)
-    tie, _ = colour_map(problem, theta.dtype)
-    fisher = _fisher(e, tie, problem.colours.used, jnp.sum(problem.pixels.weight))
+    e, fisher = _evaluated(problem, theta)
     relative = alpha_stderr / jnp.exp(theta[0])
     widened = jnp.maximum(relative**2 / jnp.maximum(fisher.inverse[0, 0],
                                                     tiny(theta.dtype)),
@@ -260,13 +258,19 @@ def misfit_is_the_lobes_at(problem: Problem, theta: Array, alpha_stderr: Array,
     other check passed): whether it converges, precise by the classical error and
     its misfit not the geometry's. Its robust error is then the one it reports,
     `alpha_stderr` (the larger of the two), so no pass for it is needed."""
-    e = evaluate(problem, theta)
-    tie, _ = colour_map(problem, theta.dtype)
-    fisher = _fisher(e, tie, problem.colours.used, jnp.sum(problem.pixels.weight))
+    e, fisher = _evaluated(problem, theta)
     robust_se = alpha_stderr / jnp.exp(theta[0])
     classical = 3 * fisher.free_se[0] <= _precision(problem)
     return classical & _lobe_misfit(problem, e, e.features, theta, e.colours,
                                     robust_se, tiles)
+
+
+def _evaluated(problem: Problem, theta: Array):
+    """The evaluation at a separable fit's nonlinear solution `theta` (colours
+    projected) and its Gauss-Newton matrix (`_Fisher`)."""
+    e = evaluate(problem, theta)
+    tie, _ = colour_map(problem, theta.dtype)
+    return e, _fisher(e, tie, problem.colours.used, jnp.sum(problem.pixels.weight))
 
 
 def _precision(problem: Problem):
