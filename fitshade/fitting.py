@@ -885,13 +885,16 @@ def fit_batch(
             masks = _excluded(np.asarray(masks, bool))
         masks = None if masks is None else _pixels.on_device(
             _in_groups(masks, groups, size))
-        alphas = init_alpha if starts is None else _pixels.on_device(
-            _in_groups(starts, groups, size))
+        # One start per image, `init`'s where none is given: the censored refit,
+        # started from each image's last fit, then runs in the same program.
+        if starts is None:
+            starts = np.full(batch, init_alpha, np.float32)
+        alphas = _pixels.on_device(_in_groups(np.asarray(starts, np.float32),
+                                              groups, size))
         if len(devices) > 1:
             if masks is not None:
                 _, masks = _shard(grouped, masks, devices)
-            if starts is not None:
-                alphas, _ = _shard(alphas, None, devices)
+            alphas, _ = _shard(alphas, None, devices)
         arrays = (grouped, masks, geometry, light0, colours, alphas, sampling,
                   colour_map)
         # The geometry check stays out of the vmapped program (both branches of
