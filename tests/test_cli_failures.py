@@ -3,8 +3,9 @@ numbers float32 cannot hold, renders too large for memory, odd file names, files
 too large or out of memory, damaged caches, two spheres in one image.
 
 Fits run in this process where they can (one image shape for the whole module, so
-JAX compiles the fit once); the broken pipe and the caches need a process of their
-own.
+JAX compiles the fit once); the broken pipe, the signals and the caches need a
+process of their own. Those processes share the suite's compilation cache (the
+tests' environment), except where the command's own caches are tested.
 """
 
 import errno
@@ -63,7 +64,7 @@ def balls(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cache_home(tmp_path_factory):
-    """`XDG_CACHE_HOME` for the module's own processes: they share compilations."""
+    """`XDG_CACHE_HOME` for the processes that test the command's own caches."""
     return tmp_path_factory.mktemp("cache")
 
 
@@ -154,14 +155,14 @@ def test_out_of_memory_is_that_files_error(balls, tmp_path, capsys, monkeypatch)
     assert [json.loads(line) for line in out.splitlines()] == written
 
 
-def test_closed_stdout_still_writes_the_results(balls, tmp_path, cache_home):
+def test_closed_stdout_still_writes_the_results(balls, tmp_path):
     """`fitshade fit ... --json -o r.jsonl | head -1`: the reader leaves after one
     line; -o still gets every record, and the exit is the quiet broken-pipe one."""
     results = tmp_path / "r.jsonl"
     with subprocess.Popen(
-        [sys.executable, "-m", "fitshade", "fit", *balls, "--json", "-o", results],
+        [sys.executable, "-m", "fitshade", "fit", *balls, *GIVEN, "--json", "-o",
+         results],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=_cached(cache_home),
     ) as process:
         first = json.loads(process.stdout.readline())
         process.stdout.close()
@@ -264,25 +265,25 @@ def _closing(redirection, *argv):
             "fitshade", *map(str, argv)]
 
 
-def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path, cache_home):
+def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path):
     """`fitshade fit ... >&-` is one line and exit 2, with -o complete;
     `render` with stderr closed and stdout on /dev/full is exit 2 too."""
     results = tmp_path / "r.jsonl"
     result = subprocess.run(
         _closing(">&-", "fit", balls[0], *GIVEN, "--json", "-o", results),
-        stderr=subprocess.PIPE, text=True, timeout=300, env=_cached(cache_home))
+        stderr=subprocess.PIPE, text=True, timeout=300)
     assert result.returncode == 2
     one_line(result.stderr, "stdout", "closed")
     assert [r["image"] for r in _records(results)] == [balls[0]]
     if os.path.exists("/dev/full"):
         result = subprocess.run(
             _closing("> /dev/full 2>&-", "render", "-o", tmp_path / "x.png",
-                     "--size", "16"), timeout=300, env=_cached(cache_home))
+                     "--size", "16"), timeout=300)
         assert result.returncode == 2
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum):
+def test_a_signal_keeps_the_finished_records(balls, tmp_path, signum):
     """SIGINT or SIGTERM after the first record: -o holds exactly the records
     printed before it (whole JSON Lines), the exit is 128 + the signal with one
     line; a second SIGINT 50 ms later ends the process as cleanly."""
@@ -294,7 +295,6 @@ def test_a_signal_keeps_the_finished_records(balls, tmp_path, cache_home, signum
     with subprocess.Popen(
         [sys.executable, "-m", "fitshade", "fit", *images, "--json", "-o", results],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=_cached(cache_home),
     ) as process:
         first = process.stdout.readline()
         process.send_signal(signum)
@@ -511,7 +511,8 @@ def test_damaged_caches_cost_at_most_one_line(balls, cache_home):
         if run_number:
             for entry in folder.glob("jit_*"):
                 entry.write_bytes(damaged)
-        result = _console("fit", balls[0], "--json", env=_cached(cache_home))
+        result = _console("fit", balls[0], *GIVEN, "--json",
+                          env=_cached(cache_home))
         assert result.returncode == 0, result.stderr
         assert len(result.stderr.splitlines()) <= 1, result.stderr
         assert json.loads(result.stdout)["converged"]

@@ -27,6 +27,9 @@ SIZE = 24  # every fitted image has this size, so the fit compiles once
 # Given, not detected: damage elsewhere in the file should not move the sphere (nor
 # change the compiled shapes); the default radius data_synth draws.
 SPHERE = f"{SIZE / 2},{SIZE / 2},{0.4 * SIZE}"
+# And the sampling data_synth renders with (the blur is still read from the outline):
+# a damaged outline read as another sampling would be another compiled program.
+GIVEN = ["--sphere", SPHERE, "--supersample", "4"]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 FUZZ = dict(
     derandomize=True,
@@ -166,9 +169,7 @@ def test_fit_survives_damaged_files(originals, sphere, fuzz_folder, capsys):
     def check(damage):
         path = _write(fuzz_folder, *damage)
         results.unlink(missing_ok=True)
-        status = cli.main(
-            ["fit", str(path), "--sphere", SPHERE, "--json", "-o", str(results)]
-        )
+        status = cli.main(["fit", str(path), *GIVEN, "--json", "-o", str(results)])
         out, err = capsys.readouterr()
         assert status in (0, 2, 3), err
         assert "Traceback" not in err
@@ -185,7 +186,7 @@ def test_fit_survives_damaged_files(originals, sphere, fuzz_folder, capsys):
     # The undamaged files fit; one of them is the first compilation.
     for kind in kinds:
         path = _write(fuzz_folder, kind, originals[kind])
-        assert cli.main(["fit", str(path), "--sphere", SPHERE, "--json"]) in (0, 3)
+        assert cli.main(["fit", str(path), *GIVEN, "--json"]) in (0, 3)
         capsys.readouterr()
     check()
 
