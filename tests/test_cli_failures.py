@@ -159,9 +159,10 @@ def test_closed_stdout_still_writes_the_results(balls, tmp_path):
     """`fitshade fit ... --json -o r.jsonl | head -1`: the reader leaves after one
     line; -o still gets every record, and the exit is the quiet broken-pipe one."""
     results = tmp_path / "r.jsonl"
+    # Found spheres: the images are fitted one by one, so the reader leaves while
+    # the run is under way.
     with subprocess.Popen(
-        [sys.executable, "-m", "fitshade", "fit", *balls, *GIVEN, "--json", "-o",
-         results],
+        [sys.executable, "-m", "fitshade", "fit", *balls, "--json", "-o", results],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     ) as process:
         first = json.loads(process.stdout.readline())
