@@ -212,26 +212,22 @@ def _solve(
         alpha_lower_bound=a.alpha_lower_bound), level)
 
 
-def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alpha,
+def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alphas,
                  sampling, colours, model, free, separable, solver, max_steps, robust,
                  geometry_check=False):
     """The fits of a stack split into groups `(G, size, ...)`, one vmapped solve per
     group in turn, as one stack `(G * size, ...)`: a vmapped solver loop runs until
     its slowest image is done, so small groups waste fewer steps than one vmap over
-    the whole stack. `init_alpha` is one start for every image, or grouped as the
-    images `(G, size)`, one start each."""
-    each_start = jnp.ndim(init_alpha) == 2
-    starts = init_alpha if each_start else None
-
+    the whole stack. `init_alphas` holds each image's start, grouped as the images
+    `(G, size)` (NaN: the starting grid)."""
     # Closures keep the scene and the solver unbatched.
     def solve_one(image, exclude, start):
-        return _solve(image, exclude, geometry, light0, init_colours,
-                      start if each_start else init_alpha, sampling, colours, model,
-                      free, separable, solver, max_steps, robust, geometry_check,
-                      bound=False)
+        return _solve(image, exclude, geometry, light0, init_colours, start,
+                      sampling, colours, model, free, separable, solver, max_steps,
+                      robust, geometry_check, bound=False)
 
     result = jax.lax.map(lambda group: jax.vmap(solve_one)(*group),
-                         (groups, excludes, starts))
+                         (groups, excludes, init_alphas))
     return jax.tree_util.tree_map(
         lambda leaf: leaf.reshape(-1, *leaf.shape[2:]), result)
 

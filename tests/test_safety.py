@@ -71,7 +71,8 @@ def test_interlaced_transparent_png_reads_its_samples(tmp_path, bits):
 
 # The scale test's sphere, so that both fit through its compiled programs.
 SIZE = 64
-SCENE = fs.Scene(SIZE, SIZE, fs.Sphere(32.0, 32.0, 26.0))
+SPHERE = (32.0, 32.0, 26.0)
+SCENE = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE))
 IMAGE = np.full((SIZE, SIZE, 3), 0.1, np.float32)
 
 
@@ -154,10 +155,9 @@ def test_any_scale_that_float32_holds_fits_alike():
     truth = dict(alpha=30.0, specular=0.5, diffuse=(0.3, 0.2, 0.35),
                  ambient=(0.01, 0.01, 0.01))
     light = (-0.3, 0.4, 1.0)
-    image = ds.render_sphere(SIZE, SIZE, sphere=(32.0, 32.0, 26.0), light=light,
-                             model="phong", **truth).astype(np.float32)
-    scene = fs.Scene(SIZE, SIZE, fs.Sphere(32.0, 32.0, 26.0),
-                     light=fs.Directional(light))
+    image = ds.render_sphere(SIZE, SIZE, sphere=SPHERE, light=light, model="phong",
+                             **truth).astype(np.float32)
+    scene = fs.Scene(SIZE, SIZE, fs.Sphere(*SPHERE), light=fs.Directional(light))
     scales = np.array([1e-30, 1.0, 1e30], np.float32)
     batch = fs.fit_batch(image * scales[:, None, None, None], scene, fs.Phong())
     for k, scale in enumerate(scales):
