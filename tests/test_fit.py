@@ -336,8 +336,10 @@ def test_batch_on_four_devices_matches_one(tmp_path):
         result = fs.fit_batch(images, scene, fs.Phong())
         print(json.dumps([float(a) for a in result.material.alpha]))
     """)
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu")
+    # Four host devices, with the suite's other XLA flags (`conftest.py`).
+    flags = [os.environ.get("XLA_FLAGS", ""),
+             "--xla_force_host_platform_device_count=4"]
+    env = dict(os.environ, XLA_FLAGS=" ".join(flags).strip(), JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", script], env=env, check=True,
                          capture_output=True, text=True).stdout
     four = json.loads(out.strip().splitlines()[-1])
