@@ -13,13 +13,13 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # the caches set their own folder and take this out of their processes' environment.
 os.environ["FITSHADE_NO_CACHE"] = "1"
 # The suite's programs are compiled without XLA's backend (LLVM) optimisation, as a
-# debug build is: they compute the same operations, compile in a third of the time
-# and run several times slower, which the suite's small images hardly feel
-# (compiling is most of its time). The library, the command and the benchmarks run
-# the optimised programs. Set before JAX starts, and inherited by the processes
-# the tests start (the commands, the notebooks' kernels). An `XLA_FLAGS` that
-# names an optimisation level keeps it (`--xla_backend_optimization_level=2`
-# tests the optimised programs).
+# debug build is: they compute the same operations and run several times slower,
+# which the suite's small images hardly feel, and the suite's XLA compile time falls
+# to a third (compiling was most of its time). The library, the command and the
+# benchmarks run the optimised programs. Set before JAX starts, and inherited by
+# the processes the tests start (the commands, the notebooks' kernels). An
+# `XLA_FLAGS` that names an optimisation level keeps it
+# (`--xla_backend_optimization_level=2` tests the optimised programs).
 _FLAGS = os.environ.get("XLA_FLAGS", "")
 if "xla_backend_optimization_level" not in _FLAGS:
     os.environ["XLA_FLAGS"] = f"{_FLAGS} --xla_backend_optimization_level=0".strip()
