@@ -62,18 +62,6 @@ def balls(tmp_path_factory):
             for k, a in enumerate((20.0, 40.0, 80.0))]
 
 
-@pytest.fixture(scope="module")
-def cache_home(tmp_path_factory):
-    """`XDG_CACHE_HOME` for the processes that test the command's own caches."""
-    return tmp_path_factory.mktemp("cache")
-
-
-def _cached(cache_home):
-    env = dict(os.environ, XDG_CACHE_HOME=str(cache_home))
-    env.pop("FITSHADE_NO_CACHE", None)
-    return env
-
-
 def _console(*argv, env=None, **kwargs):
     return subprocess.run([sys.executable, "-m", "fitshade", *map(str, argv)],
                           capture_output=True, text=True, timeout=300, env=env,
@@ -500,10 +488,13 @@ def test_an_unusable_cache_folder_is_one_line(tmp_path, capsys, monkeypatch):
     one_line(err, "cache", "without it")
 
 
-def test_damaged_caches_cost_at_most_one_line(balls, cache_home):
+def test_damaged_caches_cost_at_most_one_line(balls, tmp_path):
     """Garbage files in the compilation cache, then its every entry damaged: each
     run exits 0 with at most one line on stderr."""
-    folder = cache_home / "fitshade" / "jax"
+    # The command's own caches, in a folder of this test's.
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
+    env.pop("FITSHADE_NO_CACHE", None)
+    folder = tmp_path / "fitshade" / "jax"
     folder.mkdir(parents=True, exist_ok=True)
     for k in range(5):
         (folder / f"garbage-{k}").write_bytes(os.urandom(100 * k))
@@ -512,8 +503,7 @@ def test_damaged_caches_cost_at_most_one_line(balls, cache_home):
         if run_number:
             for entry in folder.glob("jit_*"):
                 entry.write_bytes(damaged)
-        result = _console("fit", balls[0], *GIVEN, "--json",
-                          env=_cached(cache_home))
+        result = _console("fit", balls[0], *GIVEN, "--json", env=env)
         assert result.returncode == 0, result.stderr
         assert len(result.stderr.splitlines()) <= 1, result.stderr
         assert json.loads(result.stdout)["converged"]
