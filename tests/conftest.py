@@ -13,10 +13,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # the caches set their own folder and take this out of their processes' environment.
 os.environ["FITSHADE_NO_CACHE"] = "1"
 # The suite's programs are compiled without XLA's backend (LLVM) optimisation, as a
-# debug build is: they compute the same operations and run several times slower,
-# which the suite's small images hardly feel, and the suite's XLA compile time falls
-# to a third (compiling was most of its time). The library, the command and the
-# benchmarks run the optimised programs. Set before JAX starts, and inherited by
+# debug build is: they compute the same operations, compile faster and run slower
+# (the headline fit's program: 1.1-1.3 s to compile against 2.0-2.4 s, 30 ms a fit
+# against 4.3 ms), and the suite is mostly compiling. The library, the command and
+# the benchmarks run the optimised programs. Set before JAX starts, and inherited by
 # the processes the tests start (the commands, the notebooks' kernels). An
 # `XLA_FLAGS` that names an optimisation level keeps it
 # (`--xla_backend_optimization_level=2` tests the optimised programs).
