@@ -14,13 +14,16 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ["FITSHADE_NO_CACHE"] = "1"
 # The suite's programs are compiled without XLA's backend (LLVM) optimisation, as a
 # debug build is: they compute the same operations, compile faster and run slower
-# (the headline fit's program: 1.1-1.3 s to compile against 2.0-2.4 s, 30 ms a fit
-# against 4.3 ms), and the suite is mostly compiling. The library, the command and
-# the benchmarks run the optimised programs. Set before JAX starts, and inherited by
-# the processes the tests start (the commands, the notebooks' kernels). An
-# `XLA_FLAGS` that names an optimisation level keeps it
-# (`--xla_backend_optimization_level=2` tests the optimised programs).
+# (the headline fit's program: 1.0-1.3 s to compile against 2.0-2.4 s, 27-30 ms a
+# fit against 2.3-4.3 ms), and the suite is mostly compiling. The library, the
+# command and the benchmarks run the optimised programs. Set before JAX starts, and
+# inherited by the commands the tests run in processes of their own. An `XLA_FLAGS`
+# that names an optimisation level keeps it (`--xla_backend_optimization_level=2`
+# tests the optimised programs). The notebooks' kernels, which run far more than
+# they compile, get the flags as they were (`helpers.NotebookRun`): the two
+# notebooks' tests take 32 s so, against 64 s unoptimised.
 _FLAGS = os.environ.get("XLA_FLAGS", "")
+os.environ.setdefault("FITSHADE_TESTS_OPTIMISED_XLA_FLAGS", _FLAGS)
 if "xla_backend_optimization_level" not in _FLAGS:
     os.environ["XLA_FLAGS"] = f"{_FLAGS} --xla_backend_optimization_level=0".strip()
 # One JAX compilation cache for the session, in a folder of its own: the test

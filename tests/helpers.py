@@ -127,6 +127,8 @@ notebook = nbformat.read(path, as_version=4)
 client = NotebookClient(notebook, kernel_name="python3", timeout=300,
                         resources={"metadata": {"path": os.path.dirname(path)}})
 env = dict(os.environ, FITSHADE_NOTEBOOK_RESULTS=os.path.join(folder, "results.json"))
+if "FITSHADE_TESTS_OPTIMISED_XLA_FLAGS" in env:  # `conftest.py`: optimised programs
+    env["XLA_FLAGS"] = env.pop("FITSHADE_TESTS_OPTIMISED_XLA_FLAGS")
 env.setdefault("JAX_PLATFORMS", "cpu")
 try:
     client.execute(env=env)  # raises CellExecutionError on any error in a cell

@@ -122,9 +122,12 @@ def test_solver_state_keeps_the_sums_of_its_solution():
     kept = solution.state.aux
     fresh = evaluate(problem, solution.value)
     assert abs(float(solution.value[0] - start[0])) > 0.1
+    # Dᵀr is a small difference of sums whose terms are bounded by ‖D‖‖r‖
+    # (Cauchy-Schwarz): float32 sums in another order differ by a few 1e-7 of that.
+    d_r_floor = 1e-5 * float(np.sqrt(np.trace(np.asarray(fresh.d_d)) * fresh.squares))
     for name in ("colours", "squares", "gram", "d_r", "d_d", "x_d", "x_r"):
         # Xᵀr is ~0 at the projection, a difference of sums ~1e4: their rounding.
-        atol = 1e-3 if name == "x_r" else 1e-6
+        atol = {"x_r": 1e-3, "d_r": d_r_floor}.get(name, 1e-6)
         np.testing.assert_allclose(np.asarray(getattr(kept, name)),
                                    np.asarray(getattr(fresh, name)),
                                    rtol=1e-5, atol=atol, err_msg=name)
