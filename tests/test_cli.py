@@ -54,8 +54,13 @@ def files(tmp_path_factory):
                            diffuse=(0.2, 0.3, 0.2), ambient=0.01,
                            light=(0.5, -0.2, 1), sphere=(50.3, 45.8, 38.2), bits=16,
                            colorspace="linear"),
+        # Point-sampled, for the tests that run many fits: one sample a pixel to
+        # fit, not sixteen.
         "matte": _write(folder, "matte", specular=0.0, ambient=0.02,
-                        light=(0.3, 0.2, 1)),
+                        light=(0.3, 0.2, 1), supersample=1),
+        "point": _write(folder, "point", alpha=30, specular=(0.5, 0.4, 0.3),
+                        diffuse=(0.3, 0.2, 0.35), ambient=0.02,
+                        light=(-0.3, 0.4, 1), supersample=1),
     }
 
 
@@ -92,13 +97,13 @@ def test_fit_16_bit_linear_and_summary(files, capsys):
 
 
 def test_model_auto_reports_its_selection(files, capsys):
-    path, truth = files["srgb8"]
+    path, truth = files["point"]
     with CompileCounter() as compiled:
         status, out, err = run_cli(capsys, "fit", path, "--model", "auto", "--free",
                                    "auto", "--json")
     assert status == 0, err
     # Sixteen candidates, at most two fit programs: one for Phong and Blinn, one
-    # for GGX and Beckmann (none where this module compiled them already).
+    # for GGX and Beckmann.
     assert compiled.fits <= 2
     record = json.loads(out)
     selection = record["selection"]

@@ -32,11 +32,14 @@ from fitshade.models import MODEL_NAMES as MODELS
 from fitshade.solvers import BENCH_SOLVER_NAMES, SOLVER_NAMES, solver_named
 
 SIZE = 96  # the shape of every fitted image here
-# data_synth's default sphere and test_cli's light: the batched fit of the sphere
-# and light given is the one test_cli compiles.
+# data_synth's default sphere and test_cli's light.
 SPHERE = (48.0, 48.0, 38.4)
 LIGHT = (-0.3, 0.4, 1.0)
-GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LIGHT))]
+# What the command is told of the balls: their sphere, light and pixel response
+# (point-sampled renders, without a lens). The failures tested here are the
+# command's, not the detection's: a fit with nothing to find is the quickest.
+GIVEN = ["--sphere", ",".join(map(str, SPHERE)), "--light", ",".join(map(str, LIGHT)),
+         "--supersample", "1", "--blur", "0"]
 
 
 def one_line(err, *words):
@@ -48,8 +51,11 @@ def one_line(err, *words):
 
 
 def _ball(folder, name, alpha=30.0, **params):
+    """A point-sampled render (a hard outline: where the sphere is found, so is
+    its sampling, at once)."""
     case = ds.make_case(name.removesuffix(".png"), size=SIZE, alpha=alpha,
-                        sphere=SPHERE, light=LIGHT, ambient=0.02, **params)
+                        sphere=SPHERE, light=LIGHT, ambient=0.02, supersample=1,
+                        **params)
     path = os.path.join(folder, name)
     ds.write_png(path, case.codes)
     return path
