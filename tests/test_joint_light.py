@@ -81,7 +81,8 @@ def test_free_light_on_the_command_line(capsys, tmp_path, images):
     lights = tmp_path / "lights.txt"
     lights.write_text("".join(f"{x} {y} {z}\n" for x, y, z in GIVEN))
     flags = ["--sphere", ",".join(f"{v:g}" for v in SPHERE), "--lights", lights,
-             "--supersample", "1", "--model", "phong", "--joint", "--free", "light"]
+             "--supersample", "1", "--blur", "0", "--model", "phong", "--joint",
+             "--free", "light"]
     status, out, err = run_cli(capsys, "fit", *paths, *flags, "--json")
     assert status == 0, err
     record = json.loads(out)
