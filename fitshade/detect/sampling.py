@@ -711,50 +711,52 @@ def _blur_basis(band: _BlurBand, sigma):
 def _chi2(band: _BlurBand, sigma, noise, weight):
     """χ² of each sampling `(samplings,)` at blur σ, the background and shading
     solved per arc, and each pixel's share `(n, samplings)`."""
-    basis = _blur_basis(band, sigma)
-    shares = np.stack([np.sum((_residual(band, basis[:, index], noise, weight)
-                               / noise) ** 2, axis=1)
-                       for index in range(basis.shape[1])], axis=1)
+    residual = _residual(band, _blur_basis(band, sigma), noise, weight)
+    shares = np.sum((residual / noise) ** 2, axis=-1)
     return np.sum(shares * weight[:, None], axis=0), shares
 
 
 def _residual(band: _BlurBand, basis, noise, weight):
-    """The residual `(n, channels)` for one sampling's basis `(n, 6)`; where the
-    file clipped the noise at black, the clipped mean is fitted by Gauss-Newton,
-    each channel on its own."""
-    coef = _sector_solve(basis, band.values, band.sector, band.sectors, weight)
-    prediction = np.einsum("nf,nfc->nc", basis, coef[band.sector])
+    """The residual `(n, samplings, channels)` for every sampling's basis
+    `(n, samplings, 6)` at once; where the file clipped the noise at black, the
+    clipped mean is fitted by Gauss-Newton, each channel on its own."""
+    coef = _sector_solve(basis, band.values[:, None], band.sector, band.sectors,
+                         weight)
+    prediction = np.einsum("nsf,nsfc->nsc", basis, coef[band.sector])
     if not band.clipped:
-        return band.values - prediction
+        return band.values[:, None] - prediction
     for channel, scale in enumerate(noise):
-        values, fitted = band.values[:, channel:channel + 1], prediction[:, channel]
+        values, fitted = band.values[:, None, channel], prediction[..., channel]
         for _ in range(2):
             mean, below = _clipped_mean(fitted, scale)
-            coef = _sector_solve(below[:, None] * basis,
-                                 values - (mean - below * fitted)[:, None],
+            coef = _sector_solve(below[..., None] * basis,
+                                 (values - (mean - below * fitted))[..., None],
                                  band.sector, band.sectors, weight)
-            fitted = np.einsum("nf,nf->n", basis, coef[band.sector][..., 0])
-        prediction[:, channel] = _clipped_mean(fitted, scale)[0]
-    return band.values - prediction
+            fitted = np.einsum("nsf,nsf->ns", basis, coef[band.sector][..., 0])
+        prediction[..., channel] = _clipped_mean(fitted, scale)[0]
+    return band.values[:, None] - prediction
 
 
 def _sector_solve(basis, values, sector, sectors, weight):
-    """Weighted least squares of `values (n, channels) ≈ basis · coef` per sector,
-    `coef (sectors, functions, channels)`; the pixels come sorted by sector."""
-    size = basis.shape[1]
-    against = np.concatenate([basis, values], axis=1) * weight[:, None]
+    """Weighted least squares of `values (n, ..., channels) ≈ basis · coef` per
+    sector, for bases `(n, ..., functions)` (the `...` solved side by side),
+    `coef (sectors, ..., functions, channels)`; the pixels come sorted by sector."""
+    size = basis.shape[-1]
+    values = np.broadcast_to(values, basis.shape[:-1] + values.shape[-1:])
+    weight = weight.reshape((-1,) + (1,) * (basis.ndim - 1))
+    against = np.concatenate([basis, values], axis=-1) * weight
     sums = _sector_sums(basis, against, sector, sectors)
-    normal, rhs = sums[:, :, :size], sums[:, :, size:]
-    ridge = 1e-9 * (np.trace(normal, axis1=1, axis2=2) + 1.0)
-    return np.linalg.solve(normal + ridge[:, None, None] * np.eye(size), rhs)
+    normal, rhs = sums[..., :size], sums[..., size:]
+    ridge = 1e-9 * (np.trace(normal, axis1=-2, axis2=-1) + 1.0)
+    return np.linalg.solve(normal + ridge[..., None, None] * np.eye(size), rhs)
 
 
 def _sector_sums(basis, against, sector, sectors):
-    """`Σ basis_i · against_j` per sector, `(sectors, functions, columns)`, in one
-    pass: the pixels come sorted by sector, and an empty sector sums to 0."""
+    """`Σ basis_i · against_j` per sector, `(sectors, ..., functions, columns)`, in
+    one pass: the pixels come sorted by sector, and an empty sector sums to 0."""
     # A last row of zeros is what an empty sector at the end sums to.
-    products = np.empty((len(basis) + 1, basis.shape[1], against.shape[1]))
-    np.multiply(basis[:, :, None], against[:, None, :], out=products[:-1])
+    products = np.empty((len(basis) + 1,) + basis.shape[1:] + against.shape[-1:])
+    np.multiply(basis[..., :, None], against[..., None, :], out=products[:-1])
     products[-1] = 0.0
     starts = np.searchsorted(sector, np.arange(sectors))
     sums = np.add.reduceat(products, starts, axis=0)
