@@ -97,7 +97,7 @@ def main():
         if camera == "orthographic":
             models = (fs.Phong(), fs.Blinn(), fs.GGX(fresnel=fresnel),
                       fs.Beckmann(fresnel=fresnel))
-            chosen = select(image, scene, models=models, refit=False)
+            chosen = select(image, scene, models=models)
             print(f"  select: {chosen.reason}", flush=True)
 
 

@@ -14,6 +14,7 @@ program per image shape, and the GGX and Beckmann ones another.
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Sequence
 from typing import Literal
 
@@ -174,7 +175,7 @@ def select(
     supersample: int | str | None = None,
     response: PixelResponse | str | None = None,
     max_steps: int = 256,
-    refit: bool = True,
+    refit: bool | None = None,
 ) -> Selection:
     """Choose the specular model and the free colours that `image` supports.
 
@@ -209,10 +210,11 @@ def select(
     - `evidence`: the criterion difference between the best candidates of two models
       below which they count as indistinguishable (10: "very strong" on the
       Kass-Raftery scale).
-    - `refit`: kept for compatibility. Every candidate is fitted as `fit` fits
-      by default (every pixel of the sphere a row, so that candidates of any
-      light share compiled code), so `Selection.fit` is exactly what `fit` with
-      its model and `Free` returns, with or without it.
+    - `refit`: deprecated, and ignored with a `DeprecationWarning`. Every
+      candidate is fitted as `fit` fits by default (every pixel of the sphere a
+      row, so that candidates of any light share compiled code), so
+      `Selection.fit` is exactly what `fit` with its model and `Free` returns:
+      there is nothing to fit again.
 
     **Returns:**
 
@@ -222,6 +224,10 @@ def select(
     """
     if criterion not in ("bic", "aicc"):
         raise ValueError(f"criterion must be 'bic' or 'aicc', got {criterion!r}")
+    if refit is not None:
+        warnings.warn("select's `refit` is deprecated and does nothing: "
+                      "`Selection.fit` is always `fit`'s result for the chosen "
+                      "model and Free", DeprecationWarning, stacklevel=2)
     frees = freedoms() if free is None else (
         (free,) if isinstance(free, Free) else tuple(free))
     models = tuple(models)

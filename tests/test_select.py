@@ -75,7 +75,7 @@ def _select_all(cases, sigma, seed, **options):
     for i, case in enumerate(cases):
         image, exclude = _image(case, sigma, seed + i)
         selection = select(image, _scene(case["light"]), exclude=exclude,
-                           supersample=K, refit=False, **options)
+                           supersample=K, **options)
         out.append((case, selection))
     return out
 
@@ -158,7 +158,7 @@ def test_scores_match_reference(criterion):
                 specular=(0.5, 0.5, 0.4), diffuse=(0.3, 0.2, 0.25), ambient=0.02)
     image, exclude = _image(case, 0.01, 7000)
     s = select(image, _scene(case["light"]), exclude=exclude, supersample=K,
-               refit=False, criterion=criterion)
+               criterion=criterion)
     used = _used_pixels(exclude)
     n = 3 * int(used.sum())
     assert s.pixels == used.sum() and len(s.candidates) == 8
@@ -221,6 +221,20 @@ def test_refit_and_json():
     assert set(record["margins"]) == {"model", "specular", "ambient"}
 
 
+def test_refit_is_deprecated_and_changes_nothing():
+    case = dict(model="blinn", alpha=40.0, light=_light(30, 0.5), specular=0.45,
+                diffuse=(0.2, 0.3, 0.25), ambient=0.03)
+    image, exclude = _image(case, 0.01, 8100)
+    plain = select(image, _scene(case["light"]), exclude=exclude, supersample=K)
+    with pytest.warns(DeprecationWarning, match="refit"):
+        told = select(image, _scene(case["light"]), exclude=exclude, supersample=K,
+                      refit=True)
+    # One compiled program, the same inputs: the same fits.
+    assert [c.score for c in told.candidates] == pytest.approx(
+        [c.score for c in plain.candidates], rel=1e-6)
+    assert told.best.name == plain.best.name == "blinn"
+
+
 def test_a_new_image_shape_compiles_one_fit_program():
     # Every candidate (Phong or Blinn, grey or RGB specular, ambient free or zero)
     # runs one compiled program: on a shape no other test fits, select with its
@@ -236,10 +250,10 @@ def test_a_new_image_shape_compiles_one_fit_program():
     scene = fs.Scene(size, size, fs.Sphere(*sphere), light=fs.Directional(
         case["light"]))
     with CompileCounter() as first:
-        s = select(images[0], scene, supersample=1, refit=False)
+        s = select(images[0], scene, supersample=1)
     assert len(s.candidates) == 8 and first.fits == 1
     with CompileCounter() as second:
-        again = select(images[1], scene, supersample=1, refit=False)
+        again = select(images[1], scene, supersample=1)
     assert second.fits == 0
     assert again.best.name == "phong"
     assert again.best.alpha == pytest.approx(60.0, rel=0.01)
@@ -251,7 +265,7 @@ def test_fixed_diffuse():
     image, exclude = _image(case, 0.01, 9000)
     init = fs.Material(1.0, 0.0, case["diffuse"], 0.0)
     s = select(image, _scene(case["light"]), exclude=exclude, supersample=K,
-               free=freedoms("fixed"), init=init, refit=False)
+               free=freedoms("fixed"), init=init)
     assert [c.k for c in s.candidates[:4]] == [3, 6, 5, 8]
     assert all(np.array_equal(np.asarray(c.material.diffuse),
                               np.asarray(init.diffuse)) for c in s.candidates)
@@ -273,8 +287,7 @@ def test_free_light():
     image, exclude = _image(case, 0.01, 9500, CLI_SPHERE, CLI_K)
     start = np.asarray(truth) + np.array([0.08, -0.05, 0.0])  # about 5° off
     s = select(image, _scene(tuple(start), CLI_SPHERE), exclude=exclude,
-               supersample=CLI_K, models=(fs.Blinn(),), free=freedoms(light=True),
-               refit=False)
+               supersample=CLI_K, models=(fs.Blinn(),), free=freedoms(light=True))
     angle = math.degrees(math.acos(np.clip(np.dot(s.best.light, truth), -1, 1)))
     assert angle < 0.3
     assert [c.k for c in s.candidates] == [8, 11, 10, 13]
