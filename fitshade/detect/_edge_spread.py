@@ -37,21 +37,23 @@ def _moments(z):
     """`M_p(z)` for each of `_POWERS`, any array `z`: the table linearly
     interpolated, its asymptotic series above it, 0 below."""
     grid, table = _table()
+    z = np.asarray(z, dtype=np.float64)
     place = (np.clip(z, -_REACH, _REACH) + _REACH) / _STEP
     index = np.minimum(place.astype(np.int64), len(grid) - 2)
     fraction = place - index
-    high = np.maximum(z, _REACH)
-    root, inverse = np.sqrt(high), 1.0 / (high * high)
+    below = table[:, index]  # every power's row at once
+    moments = below + fraction * (table[:, index + 1] - below)
     above = z > _REACH
-    moments = []
-    for row, p in zip(table, _POWERS):
-        inside = row[index] + fraction * (row[index + 1] - row[index])
-        # E[(z + Z)^p] = z^p (1 + C(p, 2)/z² + 3 C(p, 4)/z⁴ + …) for large z.
-        c2 = p * (p - 1) / 2
-        c4 = p * (p - 1) * (p - 2) * (p - 3) / 24
-        series = _power(high, root, p) * (1 + inverse * (c2 + 3 * c4 * inverse))
-        moments.append(np.where(above, series, inside))
-    return moments
+    if np.any(above):
+        high = z[above]
+        root, inverse = np.sqrt(high), 1.0 / (high * high)
+        for moment, p in zip(moments, _POWERS):
+            # E[(z + Z)^p] = z^p (1 + C(p, 2)/z² + 3 C(p, 4)/z⁴ + …) for large z.
+            c2 = p * (p - 1) / 2
+            c4 = p * (p - 1) * (p - 2) * (p - 3) / 24
+            series = 1 + inverse * (c2 + 3 * c4 * inverse)
+            moment[above] = _power(high, root, p) * series
+    return list(moments)
 
 
 def _power(x, root, p):

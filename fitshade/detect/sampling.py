@@ -752,16 +752,20 @@ def _sector_solve(basis, values, sector, sectors, weight):
 
 
 def _sector_sums(basis, against, sector, sectors):
-    """`Σ basis_i · against_j` per sector, `(sectors, ..., functions, columns)`, in
-    one pass: the pixels come sorted by sector, and an empty sector sums to 0."""
-    # A last row of zeros is what an empty sector at the end sums to.
-    products = np.empty((len(basis) + 1,) + basis.shape[1:] + against.shape[-1:])
-    np.multiply(basis[..., :, None], against[..., None, :], out=products[:-1])
-    products[-1] = 0.0
-    starts = np.searchsorted(sector, np.arange(sectors))
-    sums = np.add.reduceat(products, starts, axis=0)
-    sums[np.bincount(sector, minlength=sectors) == 0] = 0.0
-    return sums
+    """`Σ basis_i · against_j` per sector, `(sectors, ..., functions, columns)`:
+    the pixels come sorted by sector; each sector's pixels are laid out in a row
+    of their own (zeros after its last), so that the sums are one stack of matrix
+    products; an empty sector sums to 0."""
+    counts = np.bincount(sector, minlength=sectors)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    place = np.arange(len(sector)) - starts[sector]
+    rows = (sectors, max(int(counts.max(initial=0)), 1))
+    padded = [np.zeros(rows + x.shape[1:]) for x in (basis, against)]
+    for target, x in zip(padded, (basis, against)):
+        target[sector, place] = x
+    # (sectors, ..., functions, pixels) @ (sectors, ..., pixels, columns)
+    left, right = (np.moveaxis(x, 1, -2) for x in padded)
+    return np.swapaxes(left, -1, -2) @ right
 
 
 def _parabola_minimum(grid, chi2):
