@@ -8,6 +8,7 @@ process of their own. Those processes share the suite's compilation cache (the
 tests' environment), except where the command's own caches are tested.
 """
 
+import concurrent.futures
 import errno
 import io
 import json
@@ -25,7 +26,8 @@ from helpers import run_cli
 
 import data_synth as ds
 import fitshade
-from fitshade.cli import parser, prepare, progress
+from fitshade.cli import interrupts, parser, prepare, progress
+from fitshade.cli.errors import Interrupted
 from fitshade.detect import find_sphere
 from fitshade.images import read_image
 from fitshade.models import MODEL_NAMES as MODELS
@@ -275,6 +277,29 @@ def test_closed_stdout_and_stderr_are_exit_2(balls, tmp_path):
             _closing("> /dev/full 2>&-", "render", "-o", tmp_path / "x.png",
                      "--size", "16"), timeout=300)
         assert result.returncode == 2
+
+
+def test_a_signal_while_waiting_for_a_thread_leaves_its_lock_whole():
+    """SIGTERM while the main thread waits for another thread's result: raised
+    between the waits (`interrupts.wait_for`), so the future's lock is left as
+    it was and the result can still be set and read."""
+    future = concurrent.futures.Future()
+    previous = {each: signal.getsignal(each) for each in interrupts.SIGNALS}
+    sender = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
+    fallback = threading.Timer(60, future.set_result, (None,))  # no signal came
+    try:
+        with pytest.raises(Interrupted), interrupts.interruptible():
+            sender.start()
+            fallback.start()
+            interrupts.wait_for(future)
+    finally:
+        fallback.cancel()
+        sender.join()
+        with interrupts.signals_held():  # the interruption's holding ends here
+            for each, handler in previous.items():
+                signal.signal(each, handler)
+    future.set_result(7)
+    assert interrupts.wait_for(future) == 7
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])

@@ -34,7 +34,7 @@ from .errors import (
     report,
 )
 from .inputs import folder_failure, image_paths
-from .interrupts import interruptible, signals_held
+from .interrupts import deferred, interruptible, signals_held, wait_for
 from .jax_setup import configure_jax
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
@@ -84,9 +84,11 @@ class _Run:
                 and self.args.output is None)
 
     # Output holds OUTPUT_LOCK: the threads reading images may be collecting what
-    # a decoder prints to the process's descriptors.
+    # a decoder prints to the process's descriptors. A signal that comes meanwhile
+    # is raised once the lock is let go (`deferred`), and a record is kept
+    # exactly when it is printed.
     def fail(self, message: str) -> None:
-        with OUTPUT_LOCK:
+        with deferred(), OUTPUT_LOCK:
             self.progress.clear()
             report(message)
         self.bad += 1
@@ -94,21 +96,22 @@ class _Run:
 
     def note(self, message: str) -> None:
         """Say `message` on stderr, where the image's record comes out."""
-        with OUTPUT_LOCK:
+        with deferred(), OUTPUT_LOCK:
             self.progress.clear()
             report(message)
 
     def emit(self, record: dict, text: str) -> None:
         """Print `record` (as `text`, made with `record_text`) and keep it."""
-        self.records.append(record)
-        with OUTPUT_LOCK:
-            if self.shares_terminal:
-                self.progress.clear()
-            self.stdout.line(text)
+        with deferred():
+            self.records.append(record)
+            with OUTPUT_LOCK:
+                if self.shares_terminal:
+                    self.progress.clear()
+                self.stdout.line(text)
         self.progress.advance()
 
     def show_progress(self) -> None:
-        with OUTPUT_LOCK:
+        with deferred(), OUTPUT_LOCK:
             self.progress.show("")
 
     def record_text(self, record: dict) -> str:
@@ -363,7 +366,7 @@ class _Fit:
         self.future = run.fitter.submit(_fit_group, run, group)
 
     def outcome(self, index):
-        return self.future.result()[index]
+        return wait_for(self.future)[index]
 
 
 def _fit_group(run, group) -> list:

@@ -11,8 +11,15 @@ replaced; the command enters that block after an interruption whether or not it
 has a file to write. (Holding is a flag the handlers read rather than a signal mask: in
 a process with threads, a masked main thread would only pass the signal to
 another thread, whose arrival Python still hands to the main thread's handler.)
+
+An exception raised by a handler inside `threading`'s own code (a wait on another
+thread's result, a lock taken to print) can leave a lock released twice, and the
+command would end in "cannot release un-acquired lock" instead of keeping its
+results. So the main thread waits for other threads through `wait_for` and prints
+inside `deferred()`: a first signal that comes there is raised when the block ends.
 """
 
+import concurrent.futures
 import contextlib
 import os
 import signal
@@ -25,6 +32,10 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 _holding = False  # inside `signals_held`
 _pending: list[int] = []  # signals that came meanwhile
+_deferring = 0  # inside `deferred` (nested)
+_deferred: list[int] = []  # the first signal, which came inside `deferred`
+# How long a wait on another thread runs between looks at a deferred signal.
+WAIT_SLICE = 0.05
 
 
 def _exit_now(signum, frame) -> None:
@@ -50,7 +61,40 @@ def _raise_interrupted(signum, frame) -> None:
     # Further signals wait for the finished records to be written (the command's
     # `signals_held` block), then exit.
     _holding = True
+    if _deferring:
+        _deferred.append(signum)  # raised where the `deferred` block ends
+        return
     raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def deferred():
+    """A first SIGINT or SIGTERM that comes while the block runs raises
+    `Interrupted` when the block ends, not inside it (in the main thread, which
+    Python's handlers run in; elsewhere this does nothing)."""
+    global _deferring
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _deferring += 1
+    try:
+        yield
+    finally:
+        _deferring -= 1
+    if not _deferring and _deferred:
+        signum = _deferred.pop()
+        raise Interrupted(signum)
+
+
+def wait_for(future: concurrent.futures.Future):
+    """`future.result()`, waited for in slices of `WAIT_SLICE` seconds, each
+    `deferred`: a signal is raised between them."""
+    while True:
+        with deferred():
+            try:
+                return future.result(timeout=WAIT_SLICE)
+            except concurrent.futures.TimeoutError:
+                pass
 
 
 @contextlib.contextmanager

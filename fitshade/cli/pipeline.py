@@ -11,6 +11,7 @@ import concurrent.futures
 import os
 
 from .errors import Failure
+from .interrupts import wait_for
 
 # Prepared images held ahead of the fits, in bytes of pixels and in count: enough
 # to fill the next batched fit while this one runs.
@@ -60,7 +61,7 @@ class Prepared:
         while self._queued:
             path, future = self._queued.popleft()
             try:
-                result = future.result()
+                result = wait_for(future)
             except Failure as failure:
                 result = failure
             self._learn_size(result)
