@@ -283,6 +283,8 @@ def test_a_signal_while_waiting_for_a_thread_leaves_its_lock_whole():
     """SIGTERM while the main thread waits for another thread's result: raised
     between the waits (`interrupts.wait_for`), so the future's lock is left as
     it was and the result can still be set and read."""
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signal handlers run in the main thread only")
     future = concurrent.futures.Future()
     previous = {each: signal.getsignal(each) for each in interrupts.SIGNALS}
     sender = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
