@@ -46,10 +46,10 @@ def files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("synth")
     # Radii of 37.5 to 38.5 px keep the fit's padded pixel count, hence its
     # compilation, the same. Ambient light keeps colours off their bound of 0.
+    srgb8 = dict(alpha=30, specular=(0.5, 0.4, 0.3), diffuse=(0.3, 0.2, 0.35),
+                 ambient=0.02, light=(-0.3, 0.4, 1))
     return {
-        "srgb8": _write(folder, "srgb8", alpha=30, specular=(0.5, 0.4, 0.3),
-                        diffuse=(0.3, 0.2, 0.35), ambient=0.02,
-                        light=(-0.3, 0.4, 1)),
+        "srgb8": _write(folder, "srgb8", **srgb8),
         "linear16": _write(folder, "linear16", alpha=60, specular=0.5,
                            diffuse=(0.2, 0.3, 0.2), ambient=0.01,
                            light=(0.5, -0.2, 1), sphere=(50.3, 45.8, 38.2), bits=16,
@@ -58,9 +58,7 @@ def files(tmp_path_factory):
         # fit, not sixteen.
         "matte": _write(folder, "matte", specular=0.0, ambient=0.02,
                         light=(0.3, 0.2, 1), supersample=1),
-        "point": _write(folder, "point", alpha=30, specular=(0.5, 0.4, 0.3),
-                        diffuse=(0.3, 0.2, 0.35), ambient=0.02,
-                        light=(-0.3, 0.4, 1), supersample=1),
+        "point": _write(folder, "point", **srgb8, supersample=1),
     }
 
 

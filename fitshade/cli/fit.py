@@ -15,6 +15,7 @@ exactly this run's records.
 """
 
 import concurrent.futures
+import contextlib
 import itertools
 import json
 import os
@@ -58,6 +59,15 @@ CHUNK_IMAGES = 128
 CHUNK_BYTES = 2**27
 
 
+@contextlib.contextmanager
+def _printing():
+    """Output holds OUTPUT_LOCK (the threads reading images may be collecting
+    what a decoder prints to the process's descriptors); a signal that comes
+    meanwhile is raised once the lock is let go (`deferred`)."""
+    with deferred(), OUTPUT_LOCK:
+        yield
+
+
 class _Run:
     """One `fit` command's state: the records so far, the failures, the output."""
 
@@ -83,35 +93,29 @@ class _Run:
         return ((self.stdout.broken or self.stdout.error is not None)
                 and self.args.output is None)
 
-    # Output holds OUTPUT_LOCK: the threads reading images may be collecting what
-    # a decoder prints to the process's descriptors. A signal that comes meanwhile
-    # is raised once the lock is let go (`deferred`), and a record is kept
-    # exactly when it is printed.
     def fail(self, message: str) -> None:
-        with deferred(), OUTPUT_LOCK:
-            self.progress.clear()
-            report(message)
+        self.note(message)
         self.bad += 1
         self.progress.advance()
 
     def note(self, message: str) -> None:
         """Say `message` on stderr, where the image's record comes out."""
-        with deferred(), OUTPUT_LOCK:
+        with _printing():
             self.progress.clear()
             report(message)
 
     def emit(self, record: dict, text: str) -> None:
-        """Print `record` (as `text`, made with `record_text`) and keep it."""
-        with deferred():
+        """Print `record` (as `text`, made with `record_text`) and keep it: a
+        record is kept exactly when it is printed."""
+        with _printing():
             self.records.append(record)
-            with OUTPUT_LOCK:
-                if self.shares_terminal:
-                    self.progress.clear()
-                self.stdout.line(text)
+            if self.shares_terminal:
+                self.progress.clear()
+            self.stdout.line(text)
         self.progress.advance()
 
     def show_progress(self) -> None:
-        with deferred(), OUTPUT_LOCK:
+        with _printing():
             self.progress.show("")
 
     def record_text(self, record: dict) -> str:
@@ -169,7 +173,7 @@ def fit_command(args) -> int:
         finally:
             # After a signal the fit that runs is not waited for.
             run.fitter.shutdown(wait=interrupted is None, cancel_futures=True)
-            with OUTPUT_LOCK:
+            with _printing():
                 run.progress.clear()
         with signals_held():
             if args.output is not None:
