@@ -541,9 +541,15 @@ def _with_sphere_part(result: FitResult, covariance, image, scene, model, free,
                            np.asarray(m.specular)]).astype(image.dtype)
     theta = np.zeros(1 + 2 * int(free.light), image.dtype)
     theta[0] = np.log(float(m.alpha))
-    d_alpha, d_colours = _sphere_derivatives_program()(
-        _pixels.on_device(image), _check_exclude(exclude, image.shape[:-1]), geometry,
-        light0, nine, colour_map, theta, model, keyed, separable)
+    arrays = (_pixels.on_device(image), _check_exclude(exclude, image.shape[:-1]),
+              geometry, light0, nine, colour_map, theta)
+    if kept_traces.enabled():
+        d_alpha, d_colours = kept_traces.solve(
+            _sphere_derivatives, (0, 0), arrays, (model, keyed, separable),
+            compiler_options(), kind="sphere")
+    else:
+        d_alpha, d_colours = _sphere_derivatives_program()(*arrays, model, keyed,
+                                                           separable)
     # Pixels to the derivative's sphere parameters: centre offsets in radii (eye
     # space, y up: against the rows) and the log radius.
     r = float(scene.sphere.radius)

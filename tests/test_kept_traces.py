@@ -61,6 +61,23 @@ def test_a_kept_trace_fits_as_the_direct_program_without_tracing(store, monkeypa
         assert fs.reason_name(result.reason) == fs.reason_name(direct.reason)
 
 
+def test_the_sphere_derivatives_are_kept_and_widen_the_errors_alike(store):
+    # The sphere's uncertainty (a sphere found from the outline) enters the
+    # errors through a second program, kept as its own trace.
+    image = _blinn_image()
+    sigma = (0.05, 0.05, 0.03)
+    kept = fs.fit(image, SCENE, fs.Blinn(), sphere_uncertainty=sigma)
+    assert len(list(store.glob("sphere-*.jaxexport"))) == 1
+    kept_traces.enable(None)
+    direct = fs.fit(image, SCENE, fs.Blinn(), sphere_uncertainty=sigma)
+    plain = fs.fit(image, SCENE, fs.Blinn())
+    assert float(direct.stderr.alpha) > float(plain.stderr.alpha)
+    np.testing.assert_allclose(
+        np.asarray(kept.stderr.alpha), np.asarray(direct.stderr.alpha), rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(kept.stderr.specular),
+                               np.asarray(direct.stderr.specular), rtol=1e-4)
+
+
 def test_a_solver_whose_trace_cannot_be_stored_still_fits(store):
     # GaussNewton's automatic linear solver (QR) calls LAPACK's ormqr, which
     # jax.export does not keep: the fit runs in the process and stores nothing.

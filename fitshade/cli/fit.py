@@ -23,7 +23,7 @@ import sys
 import time
 
 from ..images.native_output import OUTPUT_LOCK, native_output_discarded
-from . import light_list, progress
+from . import kept_responses, light_list, progress
 from .errors import (
     EXIT_BROKEN_PIPE,
     EXIT_OK,
@@ -36,7 +36,7 @@ from .errors import (
 )
 from .inputs import folder_failure, image_paths
 from .interrupts import deferred, interruptible, signals_held, wait_for
-from .jax_setup import configure_jax
+from .jax_setup import cache_base, cache_disabled, configure_jax, unusable
 from .output import Stdout, check_not_an_input, check_output, write_text_atomic
 from .pipeline import Prepared
 from .prepare import PreparedImage, prepare_image, read_mask
@@ -400,6 +400,7 @@ def _out_of_memory(exc) -> bool:
 
 def _fit_context(args) -> dict:
     configure_jax(args.no_cache)
+    _keep_responses(args.no_cache)
     import fitshade as fs
 
     from ..models import model_named
@@ -414,6 +415,14 @@ def _fit_context(args) -> dict:
         free=fs.Free(specular=specular, light=args.light == "auto"),
         sampling={},  # per scene: the pixel sampling found on its first chunk
     )
+
+
+def _keep_responses(no_cache: bool) -> None:
+    """Found pixel responses kept in the cache folder, unless it is off or cannot
+    be used (`configure_jax` has then said so)."""
+    folder = os.path.join(cache_base(), "responses")
+    usable = not cache_disabled(no_cache) and unusable(folder) is None
+    kept_responses.enable(folder if usable else None)
 
 
 def _scene(fs, prepared, fov, falloff):
@@ -522,7 +531,18 @@ def _scene_sampling(images, scene, sphere, args, context):
 
 def _response_of(images, scene, args, batched=False):
     """The pixel response of `--supersample` and `--blur`: each as given, or found
-    from the outline of `images` (a stack, with `batched`) where it is auto."""
+    from the outline of `images` (a stack, with `batched`) where it is auto; a
+    found one is kept between runs (`kept_responses`)."""
+    import fitshade as fs
+
+    if args.supersample != "auto" and args.blur != "auto":
+        return fs.PixelResponse(args.supersample, blur=float(args.blur))
+    return kept_responses.found(
+        images, scene, (args.supersample, args.blur, batched),
+        lambda: _find_response(images, scene, args, batched))
+
+
+def _find_response(images, scene, args, batched):
     import dataclasses
 
     import fitshade as fs
@@ -532,8 +552,7 @@ def _response_of(images, scene, args, batched=False):
     if args.supersample == "auto":
         response = fs.pixel_response(images, scene, batched=batched)
     else:
-        blur, blur_stderr = (found_blur(images, scene, batched=batched)
-                             if args.blur == "auto" else (0.0, 0.0))
+        blur, blur_stderr = found_blur(images, scene, batched=batched)
         response = fs.PixelResponse(args.supersample, blur=blur,
                                     blur_stderr=blur_stderr)
     if args.blur == "auto":
