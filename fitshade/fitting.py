@@ -42,7 +42,7 @@ from .rendering import Material
 from .response import PixelResponse, resolve
 from .scene import Directional, Orthographic, Pinhole, Scene
 from .solvers import default
-from .verdict import Reason
+from .verdict import Reason, code_of, reason_code
 
 ColourFreedom = Literal["rgb", "grey", "fixed", "zero"]
 _BLOCKS = ("ambient", "diffuse", "specular")  # the order of the linear bases 1, d, s
@@ -235,24 +235,68 @@ def _solve_stack(groups, excludes, geometry, light0, init_colours, init_alphas,
 @functools.cache
 def _split_solver(solve):
     """`solve` (`_solve` or `_solve_stack`) taking its solver as two arguments, its
-    arrays (traced) and the rest (static), for `jax.jit`."""
+    arrays (traced) and the rest (static, in `_Settings`), for `jax.jit`."""
     def fit_program(images, excludes, geometry, light0, init_colours, init_alpha,
-                    sampling, colours, solver_arrays, model, free, separable,
-                    solver_rest, max_steps, robust, geometry_check):
-        solver = eqx.combine(solver_arrays, solver_rest)
+                    sampling, colours, solver_arrays, model, settings):
+        solver = eqx.combine(solver_arrays, settings.solver_rest)
         return solve(images, excludes, geometry, light0, init_colours, init_alpha,
-                     sampling, colours, model, free, separable, solver, max_steps,
-                     robust, geometry_check)
+                     sampling, colours, model, settings.free, settings.separable,
+                     solver, settings.max_steps, settings.robust,
+                     settings.geometry_check)
 
     return fit_program
+
+
+class _Settings:
+    """A fit program's static arguments as one value with its hash made once:
+    `jax.jit` hashes its static arguments on every call, and a `Free` or a
+    solver's static part (Modules) takes tens of microseconds to hash, a share
+    of a small fit. Made through `_settings`, once per combination of objects."""
+
+    __slots__ = ("free", "separable", "solver_rest", "max_steps", "robust",
+                 "geometry_check", "_values", "_hash")
+
+    def __init__(self, free, separable, solver_rest, max_steps, robust,
+                 geometry_check):
+        self.free, self.separable, self.solver_rest = free, separable, solver_rest
+        self.max_steps, self.robust, self.geometry_check = (max_steps, robust,
+                                                            geometry_check)
+        self._values = (free, separable, solver_rest, max_steps, robust,
+                        geometry_check)
+        self._hash = hash(self._values)
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return isinstance(other, _Settings) and (
+            self is other or (self._hash == other._hash
+                              and self._values == other._values))
+
+
+_SETTINGS = BoundedCache(32)
+
+
+def _settings(free, separable, solver_rest, max_steps, robust,
+              geometry_check) -> _Settings:
+    """The `_Settings` of these values, one object while the same objects come
+    back (looked up by their identity: hashing them is what it saves)."""
+    key = (id(free), separable, id(solver_rest), max_steps, robust, geometry_check)
+    settings = _SETTINGS.get(key, lambda: _Settings(
+        free, separable, solver_rest, max_steps, robust, geometry_check))
+    if settings.free is not free or settings.solver_rest is not solver_rest:
+        # Another object at a reused address: the entry is made again.
+        settings = _Settings(free, separable, solver_rest, max_steps, robust,
+                             geometry_check)
+        _SETTINGS.put(key, settings)
+    return settings
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
 # and run no faster (`benchmarks/compile_options.py` measures it).
 _CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
-# free, separable, solver, max_steps, robust, geometry_check (the model is traced:
-# `program_model`)
-_STATIC = (10, 11, 12, 13, 14, 15)
+# `_Settings` (the model is traced: `program_model`)
+_STATIC = (10,)
 
 
 def compiler_options() -> dict:
@@ -277,12 +321,20 @@ def _compiled(function):
     return _jitted(function, jax.default_backend())
 
 
+_IMPRECISE = code_of("imprecise")
 _SPLIT = BoundedCache(16)
+_SPLIT_OF = BoundedCache(16)  # by identity: (solver, split)
 
 
 def _split(solver):
-    """`solver`'s arrays (traced) and the rest (static), keyed by its values."""
-    return _SPLIT.get(value_key(solver), lambda: eqx.partition(solver, eqx.is_array))
+    """`solver`'s arrays (traced) and the rest (static), keyed by its values (the
+    same solver object again is found by its identity, without its key)."""
+    held = _SPLIT_OF.get(id(solver), lambda: None)
+    if held is not None and held[0] is solver:
+        return held[1]
+    split = _SPLIT.get(value_key(solver), lambda: eqx.partition(solver, eqx.is_array))
+    _SPLIT_OF.put(id(solver), (solver, split))
+    return split
 
 
 def _arguments(scene: Scene, init: Material | None, solver, free: Free):
@@ -490,7 +542,8 @@ def fit(
     share another). The geometry is cached per scene.
     """
     image = _checks.image_array(image)
-    scene.check_image(image)
+    # Through the class: a Module's bound method is a Module made on each access.
+    type(scene).check_image(scene, image)
     covariance = _sphere_covariance(sphere_uncertainty, scene)
     response = resolve(supersample, response, image, scene, batched=False)
     every_row_lit = _every_row_lit(layout)
@@ -688,7 +741,7 @@ def _fit(image, scene, model, *, solver, free, init, exclude, separable, max_ste
         # where a fit asks).
         result = _solve_program(arrays, model, free, separable, solver, max_steps,
                                 robust, False)
-        if bool(result.reason == Reason.imprecise) and _geometry_explains(
+        if reason_code(result.reason) == _IMPRECISE and _geometry_explains(
                 arrays, model, free, result):
             result = eqx.tree_at(lambda r: (r.reason, r.converged), result,
                                  (Reason.converged, jnp.ones((), bool)))
@@ -785,9 +838,9 @@ def _solve_program(arrays, model, free, separable, solver, max_steps, robust,
                                (free, separable, solver, max_steps, robust, checked),
                                compiler_options())
     solver_arrays, solver_rest = _split(solver)
-    return _compiled(_split_solver(_solve))(*arrays, solver_arrays, model, free,
-                                            separable, solver_rest, max_steps, robust,
-                                            checked)
+    return _compiled(_split_solver(_solve))(
+        *arrays, solver_arrays, model,
+        _settings(free, separable, solver_rest, max_steps, robust, checked))
 
 
 def _colour_layout(free: Free, separable: bool, shared: bool):
@@ -912,8 +965,9 @@ def fit_batch(
         else:
             solver_arrays, solver_rest = _split(solver)
             result = _compiled(_split_solver(_solve_stack))(
-                *arrays, solver_arrays, program, static_free, separable,
-                solver_rest, max_steps, robust, False)
+                *arrays, solver_arrays, program,
+                _settings(static_free, separable, solver_rest, max_steps, robust,
+                          False))
         return result if groups * size == batch else _first(result, batch)
 
     result = _censored_stack(run, images, excludes, scene, model, geometry,
@@ -1007,7 +1061,7 @@ def _checked_one_by_one(result: FitResult, scene, model, given, geometry_checked
     fitted again by `fit`'s own program. `single` holds a single fit's arguments
     past its image and mask."""
     bound = np.isinf(np.asarray(result.alpha_lower_bound))
-    imprecise = np.asarray(result.reason == Reason.imprecise)
+    imprecise = reason_code(result.reason) == _IMPRECISE
     if not options["separable"]:
         imprecise = np.asarray(result.identifiable) & ~np.asarray(result.converged)
     check = imprecise & geometry_checked

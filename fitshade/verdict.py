@@ -10,6 +10,7 @@ A fit is `converged` only when every check of `fitshade._fit.assessment` passes;
 """
 
 import equinox as eqx
+import jax
 import numpy as np
 
 
@@ -34,13 +35,22 @@ REASONS = ("converged", "not_identifiable", "solver_failed", "not_stationary",
 
 def reason_name(reason) -> str | list:
     """The name of `reason` (a `Reason` item; a list of names for a batch's)."""
-    codes = np.zeros(np.shape(_equal(reason, Reason.converged)), int)
-    for i, name in enumerate(REASONS):
-        codes = np.where(_equal(reason, getattr(Reason, name)), i, codes)
-    if codes.ndim == 0:
-        return REASONS[int(codes)]
-    return [REASONS[i] for i in codes.ravel()]
+    codes = reason_code(reason)
+    names = [_NAMES[int(code)] for code in codes.ravel()]
+    return names[0] if codes.ndim == 0 else names
 
 
-def _equal(reason, item) -> np.ndarray:
-    return np.asarray(reason == item)
+def reason_code(reason) -> np.ndarray:
+    """`reason`'s item as its index among `Reason`'s items (on the host: one
+    transfer, no computation on the device), for comparing with `code_of`."""
+    (value,) = jax.tree_util.tree_leaves(reason)
+    return np.asarray(value)
+
+
+def code_of(name: str) -> int:
+    """The index `reason_code` gives for the item called `name`."""
+    return _CODES[name]
+
+
+_CODES = {name: int(reason_code(getattr(Reason, name))) for name in REASONS}
+_NAMES = {code: name for name, code in _CODES.items()}

@@ -10,6 +10,8 @@ roughness reuse one program too. Programs take the result as an ordinary (traced
 argument: its static fields key the compilation, its arrays do not.
 """
 
+import functools
+
 import jax
 import numpy as np
 from jaxtyping import Bool
@@ -58,10 +60,16 @@ def beckmann_flag(model: AbstractMicrofacet):
     return np.asarray(isinstance(model, Beckmann))
 
 
+@functools.cache
+def _classic(blinn: bool) -> "Classic":
+    # One object per lobe: a fit makes no Module of its own for it.
+    return Classic(np.asarray(blinn))
+
+
 def program_model(model: AbstractSpecular) -> AbstractSpecular:
     """`model` as compiled programs take it (see the module's docstring)."""
     if isinstance(model, (Phong, Blinn)):
-        return Classic(np.asarray(isinstance(model, Blinn)))
+        return _classic(isinstance(model, Blinn))
     if isinstance(model, (GGX, Beckmann)):
         return Microfacet(fresnel=model.fresnel, ior=model.ior, diffuse=model.diffuse,
                           beckmann=beckmann_flag(model))
