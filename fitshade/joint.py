@@ -29,6 +29,7 @@ from jaxtyping import Bool, Float
 from . import _checks, program_memory
 from ._custom_types import Array, Scalar, Vector
 from ._fit import censoring, pixels, resolution
+from ._fit.assessment import SIGNAL_OVER_LEVEL, SIGNAL_OVER_NOISE
 from ._vectors import mean_samples
 from .models import AbstractSpecular, Blinn, Phong
 from .rendering import Material
@@ -398,7 +399,9 @@ def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
     image_count = jnp.maximum(jnp.sum(data.weight, axis=1), 1)
     spec = jax.vmap(_spec, (None, 0, 0 if data.log_falloff is not None else None))(
         theta[0], data.log_cosine, data.log_falloff)
-    seen = jnp.max(jnp.where(data.weight > 0, spec, 0))
+    on_used = jnp.where(data.weight > 0, spec, 0)
+    seen = jnp.max(on_used)
+    norm = jnp.sqrt(jnp.sum(on_used**2))  # the lobe's signal over every used pixel
     # The loss going down in alpha from the solution, the colours projected again
     # and the lights held: where alpha is not identifiable, it bounds alpha.
     rises = resolution.scan_rises(
@@ -413,7 +416,8 @@ def _joint(data: _Data, solver, max_steps: int, lights: _Lights | None = None,
         step=jnp.where(jtj > 0, jtr / jtj, jnp.inf),
         image_rms=jnp.sqrt(image_squares / (3 * image_count)),
         rms=jnp.sqrt(squares / jnp.maximum(3 * used, 1)),
-        sigma=jnp.sqrt(variance), seen=seen, offsets=offsets, pixels=used,
+        sigma=jnp.sqrt(variance), seen=seen, norm=norm, offsets=offsets,
+        pixels=used,
         rises=rises,
         steps=solution.stats["num_steps"], result=solution.result)
 
@@ -539,8 +543,10 @@ def fit_joint(images, scenes: Sequence[Scene], model: AbstractSpecular, *,
     **Returns:**
 
     A `JointResult`. `converged` asks that the solver succeeded, that `alpha` is
-    identifiable (a used pixel where the lobe reaches 0.25, its peak above 5σ of
-    the residual, a relative error under 10 %), stationary, consistent
+    identifiable (a used pixel where the lobe reaches 0.25; its signal over the
+    used pixels of every image, `ks·√Σ lobe²`, above 5σ of the residual and its
+    peak above a thousandth of the images' level, as a single fit's; a relative
+    error under 10 %), stationary, consistent
     (`consistency <= 4`) and precise (three standard errors within 5 %). The
     pixel sampling is not varied here: each image's own fit asks that.
     """
@@ -666,9 +672,12 @@ def _assessed(out: dict, per_image, level: float) -> JointResult:
         floor = np.asarray(per_image.rms, float) / np.asarray(per_image.misfit, float)
         misfit = float(np.sqrt(np.mean((out["image_rms"] / floor) ** 2)))
     consistent = not consistency > _CONSISTENT  # NaN: nothing to compare
-    peak = float(np.max(ks)) * float(out["seen"])
-    seen = (out["seen"] >= _SEEN_LOBE and peak > 5 * float(out["sigma"])
-            and peak > 1e-3 * level)
+    # Seen as a single fit sees it (`assessment._seen`): the highlight's signal
+    # over all its pixels above the noise, its peak above the images' level.
+    specular = float(np.max(ks))
+    seen = (out["seen"] >= _SEEN_LOBE
+            and specular * float(out["norm"]) > SIGNAL_OVER_NOISE * float(out["sigma"])
+            and specular * float(out["seen"]) > SIGNAL_OVER_LEVEL * level)
     finite = np.isfinite(alpha) and np.isfinite(log_stderr)
     identifiable = bool(seen and finite and log_stderr < _IDENTIFIED)
     solved = bool(out["result"] == optx.RESULTS.successful) and finite

@@ -29,9 +29,9 @@ UW_BALLS = str(SHARED / "real" / "uw_balls")
 LIGHTS = lights_round_the_view(COUNT)
 
 
-def _images(alphas) -> np.ndarray:
+def _images(alphas, specular=0.5) -> np.ndarray:
     return np.stack([ds.add_noise(ds.render_sphere(
-        SIZE, SIZE, sphere=SPHERE, alpha=a, specular=0.5, diffuse=(0.5, 0.3, 0.2),
+        SIZE, SIZE, sphere=SPHERE, alpha=a, specular=specular, diffuse=(0.5, 0.3, 0.2),
         ambient=0.02, light=light), NOISE, seed)
         for seed, (a, light) in enumerate(zip(alphas, LIGHTS))]).astype(np.float32)
 
@@ -86,6 +86,20 @@ def test_an_image_of_another_material_is_flagged_and_named(one_odd):
 
 def _write(path, image):
     ds.write_png(path, ds.quantise(np.clip(image, 0, 1), 16), srgb=False, gamma=1.0)
+
+
+def test_a_faint_broad_highlight_is_identified_as_each_image_alone_identifies_it():
+    # Its peak (ks = 0.02) is under 5σ of the noise, its signal over its pixels
+    # well above: each image's own fit identifies alpha, and so must the joint
+    # fit of all ten.
+    result = fs.fit_joint(_images([20.0] * COUNT, specular=0.02), _scenes(),
+                          fs.Phong())
+    assert 0.02 < 5 * NOISE
+    assert np.all(np.asarray(result.per_image.identifiable))
+    assert bool(result.identifiable)
+    assert abs(float(result.alpha) - 20.0) < 3 * float(result.alpha_stderr)
+    assert float(result.alpha_stderr) < float(
+        np.min(np.asarray(result.per_image.stderr.alpha)))
 
 
 def test_joint_command_line_round_trip(capsys, tmp_path, one_material):
