@@ -62,7 +62,7 @@ def shade(
     surface: Surface,
     material: Material,
     model: AbstractSpecular,
-    light_colour: Vector = jnp.ones(3),
+    light_colour: Vector = np.ones(3),
 ) -> Array:
     """Radiance `ambient + light_colour*f*(kd*max(N·L, 0) + ks*spec)` of each sample,
     `f` the light's falloff (`Surface.falloff`; 1 when None).

@@ -9,6 +9,8 @@ size, the blur's true shape, clipping). `alpha` is then not identifiable, and th
 honest statement is a bound: the smallest `alpha` the image does not rule out.
 """
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -23,7 +25,7 @@ from .problem import Problem, lobe_at, split
 # a pixel's too. (A known sampling without blur, a render's, is modelled exactly:
 # there a highlight of a fraction of a pixel still tells alpha.)
 LEAST_HALF_WIDTH = 1.0
-_GAUSSIAN_HALF_WIDTH = (2 * jnp.log(2.0)) ** 0.5
+_GAUSSIAN_HALF_WIDTH = math.sqrt(2 * math.log(2.0))
 # The share of the highlight's core (where it is above half its peak) that may be
 # clipped: above it the image shows only the highlight's flanks, where a real
 # lamp's size and the lens's flare, not the lobe, set the shape. (A core clipped
@@ -39,7 +41,7 @@ FLANK_MISFIT = 0.15
 # The bound's scan: log alpha below the solution in steps of a quarter octave, over
 # a factor of 2^6.
 _SCAN_STEPS = 24
-_SCAN_STEP = jnp.log(2.0) / 4
+_SCAN_STEP = math.log(2.0) / 4
 BOUND_SIGMAS = 3.0  # the bound rules out what is this many standard errors away
 
 
