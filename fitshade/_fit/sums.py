@@ -48,24 +48,37 @@ def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
     in (a running sum over every row costs XLA on the CPU several times more).
     Its rounding is float32's of the largest partial sum, a few tiles' sums at
     most over a residual that sums to zero, and far below a tile's own."""
-    stacked = jnp.stack(rows)
-    count, size = stacked.shape
+    size = rows[0].size
     block = math.gcd(size, _TILE_BLOCK)
     bounds = jnp.stack([starts, ends])  # (2, groups, C)
     if block < 8:
-        running = jnp.cumsum(stacked, axis=1)
+        running = jnp.cumsum(jnp.stack(rows), axis=1)
         # Read where it is needed only (a padded copy would be written out in full).
         at = jnp.where(bounds > 0, running[:, jnp.maximum(bounds - 1, 0)], 0)
         return jnp.sum(at[:, 1] - at[:, 0], axis=1)
-    blocks = stacked.reshape(count, size // block, block)
-    sums = jnp.sum(blocks, 2)
+    count = size // block
+    blocks = [row.reshape(count, block) for row in rows]
+    # One pass for every row's block sums: the rows are not written out.
+    sums = jnp.stack(summed(blocks, 1))  # (rows, blocks)
     before = jnp.cumsum(sums, 1) - sums  # the rows before each block
-    which = jnp.minimum(bounds // block, size // block - 1)
+    which = jnp.minimum(bounds // block, count - 1)
     into = bounds - which * block  # rows of that block before the bound, ≤ block
-    inside = jnp.sum(jnp.where(jnp.arange(block) < into[..., None],
-                               blocks[:, which], 0), -1)
+    head = jnp.arange(block) < into[..., None]
+    inside = jnp.stack(summed([jnp.where(head, b[which], 0) for b in blocks], -1))
     at = before[:, which] + inside
     return jnp.sum(at[:, 1] - at[:, 0], axis=1)
+
+
+def summed(rows: list[Array], axis: int) -> list[Array]:
+    """The sums of arrays of one shape along `axis`, in one variadic reduction:
+    XLA on the CPU fuses their products into it, where a plain sum of each (a
+    library call) would have each written out first."""
+    if len(rows) == 1:
+        return [jnp.sum(rows[0], axis)]
+    zero = jnp.zeros((), rows[0].dtype)
+    return list(jax.lax.reduce(
+        tuple(rows), (zero,) * len(rows),
+        lambda x, y: tuple(a + b for a, b in zip(x, y)), (axis % rows[0].ndim,)))
 
 
 _TILE_BLOCK = 64
