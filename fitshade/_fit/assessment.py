@@ -55,16 +55,7 @@ from .geometry_check import geometry_explained
 from .pixels import Tiles
 from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
-from .resolution import (
-    core_clipped,
-    flanks_misfit,
-    half_width,
-    lobe_norm,
-    lobe_peak,
-    lobe_reach,
-    lower_bound,
-    resolved_width,
-)
+from .resolution import Highlight, flanks_misfit, highlight, lower_bound, resolved_width
 from .small_linalg import spd_solve
 from .sums import blocked_sums, tile_sums
 
@@ -80,7 +71,7 @@ STATIONARY = 1e-3  # the largest change of log alpha one more step may make
 PRECISION = 0.05  # three standard errors of alpha within this fraction of it
 IDENTIFIABLE_STDERR = 0.1  # alpha's standard error below this fraction of it
 SHOULDER = 0.25  # the lobe must reach this on a used pixel
-# The highlight's signal over all its pixels (`lobe_norm`, a z-score of its
+# The highlight's signal over all its pixels (`Highlight.norm`, a z-score of its
 # brightness) over the residual's σ.
 SIGNAL_OVER_NOISE = 5.0
 SIGNAL_OVER_LEVEL = 1e-3  # the highlight's peak over the image's level
@@ -174,9 +165,10 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
         robust_var, free_cov = jnp.zeros((), dtype), None
     alpha_se = alpha * jnp.sqrt(jnp.maximum(fisher.free_se[0] ** 2, robust_var))
     noise = _noise(problem, colours, f)
+    lobe = highlight(problem, params[:n], colours, residual)
     # The highlight stands out of the noise (whatever its width).
-    seen = _seen(problem, colours, fisher.sigma2, params[:n])
-    identifiable = _identifiable(problem, seen, alpha, alpha_se, params[:n])
+    seen = _seen(problem, colours, fisher.sigma2, lobe)
+    identifiable = _identifiable(lobe, seen, alpha, alpha_se)
     rms = jnp.sqrt(e.squares / jnp.maximum(3 * pixels, 1))
     noise_floor = jnp.maximum(noise, RESOLUTION * problem.pixels.level + tiny(dtype))
     misfit = rms / noise_floor
@@ -184,10 +176,8 @@ def assess(problem: Problem, params, solver_result, at_solution=None,
     # does not explain the flanks that are left (their shape is then the lamp's):
     # the image tells alpha only a bound.
     width = resolved_width(blur, sampling_mode != ASSUMED_MODE)
-    unresolved = seen & ((half_width(problem, params[:n]) < width)
-                         | (core_clipped(problem, params[:n])
-                            & flanks_misfit(problem, params[:n], colours, residual,
-                                            noise_floor)))
+    unresolved = seen & ((lobe.half_width < width)
+                         | (lobe.core_clipped & flanks_misfit(lobe, noise_floor)))
     identifiable = identifiable & ~unresolved
     # Where a highlight is seen but alpha is not identifiable, the image still
     # bounds it from below.
@@ -301,22 +291,18 @@ def _fisher(e, tie, used, pixels) -> _Fisher:
     return _Fisher(jtj, scale, inverse, sigma2, free_se)
 
 
-def _identifiable(problem: Problem, seen, alpha, alpha_se, theta):
-    """The highlight's shoulder is seen, it stands out of the noise (`seen`, from
-    `_seen`), and alpha's standard error is small."""
-    reach = (lobe_peak(problem, theta) if problem.lobe.kind == "power"
-             else lobe_reach(problem, theta))
-    return (reach >= SHOULDER) & seen & (alpha_se < IDENTIFIABLE_STDERR * alpha)
+def _identifiable(lobe: Highlight, seen, alpha, alpha_se):
+    """The highlight's shoulder is seen (`Highlight.reach`), it stands out of the
+    noise (`seen`, from `_seen`), and alpha's standard error is small."""
+    return (lobe.reach >= SHOULDER) & seen & (alpha_se < IDENTIFIABLE_STDERR * alpha)
 
 
-def _seen(problem: Problem, colours, sigma2, theta):
-    """The highlight stands above the noise over its pixels (`lobe_norm`) and its
-    peak above the image's level (whatever its width)."""
+def _seen(problem: Problem, colours, sigma2, lobe: Highlight):
+    """The highlight stands above the noise over its pixels (`Highlight.norm`) and
+    its peak above the image's level (whatever its width)."""
     specular = jnp.max(colours[6:9])
-    return ((specular * lobe_norm(problem, theta)
-             > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
-            & (specular * lobe_peak(problem, theta)
-               > SIGNAL_OVER_LEVEL * problem.pixels.level))
+    return ((specular * lobe.norm > SIGNAL_OVER_NOISE * jnp.sqrt(sigma2))
+            & (specular * lobe.peak > SIGNAL_OVER_LEVEL * problem.pixels.level))
 
 
 def _stationary_and_resolved(problem: Problem, e, f, theta, tie, fisher: _Fisher,

@@ -9,6 +9,7 @@ size, the blur's true shape, clipping). `alpha` is then not identifiable, and th
 honest statement is a bound: the smallest `alpha` the image does not rule out.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -17,6 +18,7 @@ from .._vectors import mean_samples
 from .evaluation import evaluate
 from .pixels import lobe_of
 from .problem import Problem, lobe_at, split
+from .sums import blocked_pass
 
 # The half-width (at half maximum, px) of a highlight the response resolves: the
 # blur's (a Gaussian's half-width is 1.1774 σ), and where the sampling is assumed
@@ -43,92 +45,90 @@ _SCAN_STEP = jnp.log(2.0) / 4
 BOUND_SIGMAS = 3.0  # the bound rules out what is this many standard errors away
 
 
-def half_width(problem: Problem, theta: Array) -> Array:
-    """The fitted lobe's half-width at half maximum in pixels, `√(A/π)` for `A` the
-    image area where the point-sampled lobe exceeds half its peak (1): the count of
-    sub-samples there over the samples per pixel, which holds for any sampling
-    whose samples cover the image evenly (a `K×K` grid, or one spread by a blur)."""
+class Highlight(eqx.Module):
+    """What the assessment asks of the fitted lobe on the pixels the image
+    measures (`highlight`)."""
+
+    peak: Array  # the pixel-averaged lobe's largest value there
+    # `√Σ spec²` there: times the specular colour, the highlight's signal over all
+    # its pixels (a lobe spread over many pixels stands out of the noise with a
+    # peak that one pixel's noise hides; for a highlight of one pixel it is the
+    # peak)
+    norm: Array
+    # The peak as a share of the lobe's own: for Phong and Blinn that is 1; a
+    # microfacet lobe's (its scale set by Fresnel and the distribution's
+    # normalisation) is taken as its largest value on the sphere's interior.
+    reach: Array
+    half_width: Array  # at half maximum, px (see `highlight`)
+    core_clipped: Array  # more than `CLIPPED_CORE` of the core is clipped
+    flank_misfit: Array  # Σ r² of the weighted residual over the unclipped flanks
+    flank_signal: Array  # Σ (ks_c·spec·w)² of the highlight there
+    flank_count: Array  # how many pixels the flanks are
+
+
+def highlight(problem: Problem, theta: Array, colours: Array, residual) -> Highlight:
+    """The fitted lobe at `theta` on the measured pixels: those used, and the
+    clipped ones left out (a clipped pixel still shows the highlight reaching it),
+    from two passes over the lit rows (the second measures against the peak).
+
+    - The half-width at half maximum in pixels is `√(A/π)` for `A` the image area
+      where the point-sampled lobe exceeds half its peak (1): the count of
+      sub-samples there over the samples per pixel, which holds for any sampling
+      whose samples cover the image evenly (a `K×K` grid, or one spread by a
+      blur).
+    - The core is where the pixel-averaged lobe is above half its peak; the share
+      of it at the file's top code decides `core_clipped`.
+    - The flanks are the unclipped pixels where the lobe is above `FLANK` of its
+      peak; `residual` (per channel, as `assessment._residual_rows` gives it) is
+      summed there for `flanks_misfit`.
+    """
     _, offset, _ = split(problem, theta)
-    log_cosine = lobe_at(problem, offset).log_cosine  # (S, L), padding NO_LOBE
+    lobe = lobe_at(problem, offset)
     alpha = jnp.exp(theta[0])
+    # The pixel-averaged lobe, unmasked (the fit's own lobe is 0 on rows left out).
+    spec = mean_samples(lobe_of(alpha, lobe))
+    rows = spec.size
+    data = problem.pixels
+    clipped = data.clipped[:rows]
+    measured = (data.weight[:rows] > 0) | clipped
     # Where the lobe's shape factor is 1/2: exp(alpha·log_cosine) = 1/2 (Phong,
     # Blinn, Beckmann), or GGX's (1 − alpha·log_cosine)⁻² = 1/2.
     half = jnp.log(2.0)
     if problem.lobe.kind == "microfacet":
         half = jnp.where(problem.lobe.beckmann, half, jnp.sqrt(2.0) - 1)
-    samples = jnp.sum(log_cosine > -half / alpha)
-    area = samples / log_cosine.shape[0]
-    return jnp.sqrt(area / jnp.pi)
-
-
-def _measured_lobe(problem: Problem, theta: Array):
-    """`(spec, measured)` on the lit rows: the pixel-averaged lobe at `theta`,
-    unmasked (the fit's own lobe is 0 on rows left out), and which rows the
-    image measures: those used, and the clipped ones left out (a clipped pixel
-    still shows the highlight reaching it)."""
-    _, offset, _ = split(problem, theta)
-    lobe = lobe_at(problem, offset)
-    spec = mean_samples(lobe_of(jnp.exp(theta[0]), lobe))
-    rows = spec.size
-    measured = (problem.pixels.weight[:rows] > 0) | problem.pixels.clipped[:rows]
-    return spec, measured
-
-
-def lobe_peak(problem: Problem, theta: Array) -> Array:
-    """The pixel-averaged lobe's largest value on the pixels the image measures."""
-    spec, measured = _measured_lobe(problem, theta)
-    return jnp.max(jnp.where(measured, spec, 0))
-
-
-def lobe_norm(problem: Problem, theta: Array) -> Array:
-    """`√Σ spec²` of the pixel-averaged lobe over the pixels the image measures:
-    times the specular colour, the highlight's signal over all its pixels (a lobe
-    spread over many pixels stands out of the noise with a peak that one pixel's
-    noise hides; for a highlight of one pixel it is the peak)."""
-    spec, measured = _measured_lobe(problem, theta)
-    return jnp.sqrt(jnp.sum(jnp.where(measured, spec, 0) ** 2))
-
-
-def lobe_reach(problem: Problem, theta: Array) -> Array:
-    """`lobe_peak` as a share of the lobe's peak: for Phong and Blinn that peak is
-    1; a microfacet lobe's (its scale set by Fresnel and the distribution's
-    normalisation) is taken as its largest value on the sphere's interior."""
-    spec, measured = _measured_lobe(problem, theta)
-    peak = jnp.max(jnp.where(measured, spec, 0))
-    if problem.lobe.kind == "power":
-        return peak
-    return peak / jnp.maximum(jnp.max(spec), jnp.finfo(spec.dtype).tiny)
-
-
-def core_clipped(problem: Problem, theta: Array) -> Array:
-    """Whether more than `CLIPPED_CORE` of the highlight's core is clipped: of the
-    measured pixels where the fitted highlight is above half its peak, the share
-    at the file's top code."""
-    spec, measured = _measured_lobe(problem, theta)
-    clipped = problem.pixels.clipped[: spec.size]
-    peak = jnp.max(jnp.where(measured, spec, 0))
+    above_half = lobe.log_cosine > -half / alpha  # (S, L), padding NO_LOBE
+    samples = above_half[0].astype(jnp.int32)
+    for s in range(1, above_half.shape[0]):
+        samples = samples + above_half[s]
+    on = jnp.where(measured, spec, 0)
+    microfacet = problem.lobe.kind != "power"
+    (norm2, samples), maxima = blocked_pass([on**2, samples],
+                                            [on, spec] if microfacet else [on])
+    peak = maxima[0]
+    reach = (peak / jnp.maximum(maxima[1], jnp.finfo(spec.dtype).tiny)
+             if microfacet else peak)
     core = measured & (spec >= 0.5 * peak)
-    share = jnp.sum(core & clipped) / jnp.maximum(jnp.sum(core), 1)
-    return share > CLIPPED_CORE
-
-
-def flanks_misfit(problem: Problem, theta: Array, colours: Array, residual,
-                  noise: Array) -> Array:
-    """Whether the lobe fails to explain the highlight's unclipped flanks: their
-    weighted residual (`residual`, per channel) over `FLANK_MISFIT` of the
-    highlight's own value there, and over 1.5 × the `noise`."""
-    spec, measured = _measured_lobe(problem, theta)
-    rows = spec.size
-    weight = problem.pixels.weight[:rows]
-    peak = jnp.max(jnp.where(measured, spec, 0))
-    flanks = measured & ~problem.pixels.clipped[:rows] & (spec >= FLANK * peak)
-    count = jnp.maximum(jnp.sum(flanks), 1)
+    flanks = measured & ~clipped & (spec >= FLANK * peak)
+    weight = data.weight[:rows]
     misfit = sum(jnp.where(flanks, r[:rows] ** 2, 0) for r in residual)
     signal = sum(jnp.where(flanks, (colours[6 + c] * spec * weight) ** 2, 0)
                  for c in range(3))
-    misfit, signal = jnp.sum(misfit), jnp.sum(signal)
-    return ((misfit > FLANK_MISFIT**2 * signal)
-            & (misfit > 3 * (1.5 * noise) ** 2 * count))
+    (misfit, signal, core_count, core_clipped, flank_count), _ = blocked_pass([
+        misfit, signal, core.astype(jnp.int32), (core & clipped).astype(jnp.int32),
+        flanks.astype(jnp.int32)])
+    area = samples / lobe.log_cosine.shape[0]
+    share = core_clipped / jnp.maximum(core_count, 1)
+    return Highlight(peak, jnp.sqrt(norm2), reach, jnp.sqrt(area / jnp.pi),
+                     share > CLIPPED_CORE, misfit, signal,
+                     jnp.maximum(flank_count, 1))
+
+
+def flanks_misfit(h: Highlight, noise: Array) -> Array:
+    """Whether the lobe fails to explain the highlight's unclipped flanks: their
+    weighted residual over `FLANK_MISFIT` of the highlight's own value there, and
+    over 1.5 × the `noise`."""
+    return ((h.flank_misfit > FLANK_MISFIT**2 * h.flank_signal)
+            & (h.flank_misfit > 3 * (1.5 * noise) ** 2 * h.flank_count))
 
 
 def resolved_width(blur: Array, sampling_known: Array) -> Array:

@@ -22,6 +22,27 @@ def blocked_sums(rows: list[Array], blocks: int = 128) -> Array:
     return jnp.stack([jnp.sum(piece) for piece in pieces])
 
 
+def blocked_pass(sums: list[Array], maxima: list[Array] = (), blocks: int = 128
+                 ) -> tuple[list[Array], list[Array]]:
+    """The sums of some rows and the largest values of others (all of one length,
+    a multiple of `blocks`; any dtype) from one pass over them, which XLA fuses
+    with whatever computes the rows, in `blocks` pieces as `blocked_sums`."""
+    rows = [*sums, *maxima]
+    count = len(sums)
+    init = [jnp.zeros((), row.dtype) for row in sums] + [
+        jnp.array(-jnp.inf if jnp.issubdtype(row.dtype, jnp.floating)
+                  else jnp.iinfo(row.dtype).min, row.dtype) for row in maxima]
+
+    def combine(x, y):
+        return tuple(a + b if i < count else jnp.maximum(a, b)
+                     for i, (a, b) in enumerate(zip(x, y)))
+
+    pieces = jax.lax.reduce(tuple(row.reshape(blocks, -1) for row in rows),
+                            tuple(init), combine, (1,))
+    return ([jnp.sum(piece) for piece in pieces[:count]],
+            [jnp.max(piece) for piece in pieces[count:]])
+
+
 def pixel_sums(rows: list[Array]) -> Array:
     """Sums over the pixels of each row, one reduction per row: XLA fuses each row's
     products into its reduction. (Stacking the rows first costs a copy of them all.
