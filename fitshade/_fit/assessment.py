@@ -57,7 +57,7 @@ from .problem import Problem, colour_map, light, nonlinear_count, split
 from .projection import active_colours, reduced
 from .resolution import Highlight, flanks_misfit, highlight, lower_bound, resolved_width
 from .small_linalg import spd_solve
-from .sums import blocked_sums, tile_sums
+from .sums import blocked_sums, summed, tile_sums
 
 # The largest change of log alpha with another pixel sampling. The estimate is one
 # Gauss-Newton step, which falls short of the change on narrow highlights, hence a
@@ -507,10 +507,16 @@ def _noise(problem: Problem, colours, f) -> jnp.ndarray:
     d = (problem.lobe.cos_light if f.diffuse.size < data.weight.size
          else f.diffuse)
     spec = jnp.where(rows < lit, f.spec[jnp.minimum(rows, lit - 1)], 0)
-    w = data.weight[rows]
     bases = [d[rows], spec, *(data.target[c][rows] for c in range(3))]
-    second = jnp.stack([x[0] - 2 * x[1] + x[2] for x in bases])  # (5, T)
-    valid = (w[0] * w[1] * w[2]) > 0
+    # As a reduction over the triples, `x[0] − 2·x[1] + x[2]` in that order, and
+    # how many of each triple's pixels are used: its results are written out, so
+    # each row is gathered once (XLA would fuse a plain expression into each of
+    # its uses, gathering every row again for each).
+    step = jnp.array([1.0, -2.0, 1.0], d.dtype)[:, None]
+    *second, used = summed([x * step for x in bases]
+                           + [(data.weight[rows] > 0).astype(jnp.int32)], 0)
+    second = jnp.stack(second)  # (5, T)
+    valid = used == 3
     squares = jnp.concatenate([
         jnp.where(valid, (colours[3 + c] * second[0] + colours[6 + c] * second[1]
                           - second[2 + c]) ** 2, jnp.inf) for c in range(3)])

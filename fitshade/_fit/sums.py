@@ -91,14 +91,13 @@ def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
 
 
 def summed(rows: list[Array], axis: int) -> list[Array]:
-    """The sums of arrays of one shape along `axis`, in one variadic reduction:
-    XLA on the CPU fuses their products into it, where a plain sum of each (a
-    library call) would have each written out first."""
+    """The sums of arrays of one shape (any dtypes) along `axis`, in one variadic
+    reduction: XLA on the CPU fuses their products into it, where a plain sum of
+    each (a library call) would have each written out first."""
     if len(rows) == 1:
         return [jnp.sum(rows[0], axis)]
-    zero = jnp.zeros((), rows[0].dtype)
     return list(jax.lax.reduce(
-        tuple(rows), (zero,) * len(rows),
+        tuple(rows), tuple(jnp.zeros((), row.dtype) for row in rows),
         lambda x, y: tuple(a + b for a, b in zip(x, y)), (axis % rows[0].ndim,)))
 
 
