@@ -55,9 +55,16 @@ def in_program(image):
     """`(image at the standard level, its factor)` inside a compiled fit: the power
     of two that brings the peak (largest finite value) near 1, exactly 1 where it
     lies in [LOWEST_PEAK, HIGHEST_PEAK] (or no value is finite and positive)."""
+    import jax
     import jax.numpy as jnp
 
-    peak = jnp.max(jnp.where(jnp.isfinite(image), image, -jnp.inf))
+    # A finite largest value is the largest finite one (a NaN or +inf would be
+    # it); only an image with such values needs them masked, a pass that writes
+    # out a copy of it.
+    top = jnp.max(image)
+    peak = jax.lax.cond(
+        jnp.isfinite(top), lambda: top,
+        lambda: jnp.max(jnp.where(jnp.isfinite(image), image, -jnp.inf)))
     factor = _factor(peak, jnp).astype(image.dtype)
     return image * factor, factor
 
