@@ -64,11 +64,13 @@ def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
     """The sums of each row over the image tiles `(len(rows), C)`, where tile `t`
     is the rows `starts[g, t]:ends[g, t]` of each group `g` (`pixels.Tiles`), from
     the rows' running sums at those bounds. (A `segment_sum` is a scatter, which
-    XLA on the CPU runs as a loop over the rows.) The running sum is read in two
-    levels: over blocks of `_TILE_BLOCK` rows, and within the block a bound falls
-    in (a running sum over every row costs XLA on the CPU several times more).
-    Its rounding is float32's of the largest partial sum, a few tiles' sums at
-    most over a residual that sums to zero, and far below a tile's own."""
+    XLA on the CPU runs as a loop over the rows.) The running sum is read in three
+    levels: over blocks of `_TILE_BLOCK²` rows, within such a block over the
+    blocks of `_TILE_BLOCK` rows before the bound, and within the block the
+    bound falls in (a running sum over every row, or over many small blocks,
+    costs XLA on the CPU several times more). Its rounding is float32's of the
+    largest partial sum, a few tiles' sums at most over a residual that sums to
+    zero, and far below a tile's own."""
     size = rows[0].size
     block = math.gcd(size, _TILE_BLOCK)
     bounds = jnp.stack([starts, ends])  # (2, groups, C)
@@ -77,17 +79,31 @@ def tile_sums(rows: list[Array], starts: Array, ends: Array) -> Array:
         # Read where it is needed only (a padded copy would be written out in full).
         at = jnp.where(bounds > 0, running[:, jnp.maximum(bounds - 1, 0)], 0)
         return jnp.sum(at[:, 1] - at[:, 0], axis=1)
-    count = size // block
-    blocks = [row.reshape(count, block) for row in rows]
     # One pass for every row's block sums: the rows are not written out.
-    sums = jnp.stack(summed(blocks, 1))  # (rows, blocks)
-    before = jnp.cumsum(sums, 1) - sums  # the rows before each block
-    which = jnp.minimum(bounds // block, count - 1)
-    into = bounds - which * block  # rows of that block before the bound, ≤ block
-    head = jnp.arange(block) < into[..., None]
-    inside = jnp.stack(summed([jnp.where(head, b[which], 0) for b in blocks], -1))
-    at = before[:, which] + inside
+    small, within = _block_prefix(
+        [row.reshape(-1, block) for row in rows], bounds)
+    count = small[0].size
+    group = math.gcd(count, _TILE_BLOCK)
+    big, inside = _block_prefix([s.reshape(-1, group) for s in small],
+                                jnp.minimum(bounds // block, count - 1))
+    big = jnp.stack(big)  # (rows, large blocks)
+    before = jnp.cumsum(big, 1) - big  # the rows before each large block
+    which = jnp.minimum(bounds // (block * group), big.shape[1] - 1)
+    at = before[:, which] + inside + within
     return jnp.sum(at[:, 1] - at[:, 0], axis=1)
+
+
+def _block_prefix(blocks: list[Array], bounds: Array) -> tuple[list, Array]:
+    """For rows cut into blocks `(B, size)`: each row's block sums `(B,)`, and
+    `(rows, *bounds.shape)` the sum of the elements of the block that each bound
+    (an element index) falls in, before it (the last block holds the end)."""
+    count, size = blocks[0].shape
+    sums = summed(blocks, 1)
+    which = jnp.minimum(bounds // size, count - 1)
+    into = bounds - which * size  # elements of that block before the bound, ≤ size
+    head = jnp.arange(size) < into[..., None]
+    inside = jnp.stack(summed([jnp.where(head, b[which], 0) for b in blocks], -1))
+    return sums, inside
 
 
 def summed(rows: list[Array], axis: int) -> list[Array]:
@@ -101,4 +117,4 @@ def summed(rows: list[Array], axis: int) -> list[Array]:
         lambda x, y: tuple(a + b for a, b in zip(x, y)), (axis % rows[0].ndim,)))
 
 
-_TILE_BLOCK = 64
+_TILE_BLOCK = 16
