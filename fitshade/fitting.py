@@ -618,10 +618,12 @@ def _with_sphere_part(result: FitResult, covariance, image, scene, model, free,
         return np.sqrt(np.asarray(value, np.float64) ** 2 + extra).astype(
             np.asarray(value).dtype)
 
-    stderr = Material(widened(se.alpha, alpha_var),
-                      widened(se.specular, colour_var[6:9]),
-                      widened(se.diffuse, colour_var[3:6]),
-                      widened(se.ambient, colour_var[0:3]))
+    # Leaf by leaf (not a new `Material`): a colour the fit holds (zero or fixed)
+    # has a NaN error, which stays NaN and which `Material`'s check would refuse.
+    stderr = eqx.tree_at(
+        lambda x: (x.alpha, x.specular, x.diffuse, x.ambient), se,
+        (widened(se.alpha, alpha_var), widened(se.specular, colour_var[6:9]),
+         widened(se.diffuse, colour_var[3:6]), widened(se.ambient, colour_var[0:3])))
     return eqx.tree_at(lambda x: x.stderr, result, stderr)
 
 

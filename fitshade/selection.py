@@ -176,6 +176,7 @@ def select(
     response: PixelResponse | str | None = None,
     max_steps: int = 256,
     refit: bool | None = None,
+    sphere_uncertainty=None,
 ) -> Selection:
     """Choose the specular model and the free colours that `image` supports.
 
@@ -210,6 +211,10 @@ def select(
     - `evidence`: the criterion difference between the best candidates of two models
       below which they count as indistinguishable (10: "very strong" on the
       Kass-Raftery scale).
+    - `sphere_uncertainty`: as for `fit`, the standard errors of a sphere found
+      from the image: the chosen candidate's errors (`Selection.fit`, and its
+      entry among the candidates) also hold the part due to it, as `fit`'s
+      would. The scores and the flags do not depend on it.
     - `refit`: deprecated, and ignored with a `DeprecationWarning`. Every
       candidate is fitted as `fit` fits by default (every pixel of the sphere a
       row, so that candidates of any light share compiled code), so
@@ -258,6 +263,15 @@ def select(
     margins = _margins(best, candidates)
     distinguishable, reason = _verdict(best, candidates, margins, criterion,
                                        evidence)
+    if sphere_uncertainty is not None:
+        # Only the answer reported carries the sphere's part: one more fit of the
+        # chosen candidate (its program is compiled) and the derivative's pass.
+        widened = fit(image, scene, best.model, free=best.free,
+                      sphere_uncertainty=sphere_uncertainty, **options)
+        chosen = dataclasses.replace(
+            best, alpha_stderr=float(widened.stderr.alpha), fit=widened)
+        candidates = [chosen if c is best else c for c in candidates]
+        best = chosen
     return Selection(best, best.fit, tuple(candidates), criterion, float(evidence),
                      margins, distinguishable, reason, pixels)
 

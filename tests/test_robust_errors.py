@@ -96,6 +96,23 @@ def test_found_sphere_alpha_error_covers_the_truth(noise, seed):
     assert np.all(np.asarray(r.stderr.specular) >= np.asarray(plain.stderr.specular))
 
 
+def test_a_held_colour_keeps_no_error_with_the_spheres_part():
+    # A colour the fit holds (ambient zero, a grey specular's tie) has a NaN
+    # error; the sphere's part widens the others and leaves it NaN.
+    linear = ds.render_sphere(SIZE, SIZE, sphere=SPHERE, model="phong", alpha=30.0,
+                              specular=0.45, diffuse=tuple(DIFFUSE), light=LIGHT,
+                              supersample=2)
+    image = ds.add_noise(linear, 0.01, seed=4).astype(np.float32)
+    free = fs.Free(specular="grey", ambient="zero")
+    plain = fs.fit(image, _scene(), fs.Phong(), free=free, supersample=2)
+    r = fs.fit(image, _scene(), fs.Phong(), free=free, supersample=2,
+               sphere_uncertainty=(0.2, 0.2, 0.1))
+    assert np.all(np.isnan(np.asarray(r.stderr.ambient)))
+    assert float(r.stderr.alpha) >= float(plain.stderr.alpha)
+    assert np.all(np.asarray(r.stderr.diffuse) >= np.asarray(plain.stderr.diffuse))
+    assert abs(float(r.material.alpha) - 30.0) <= 3 * float(r.stderr.alpha)
+
+
 @pytest.mark.parametrize("bad", [(0.1, 0.1), (0.1, -0.1, 0.1), np.ones((3, 3)) * 2
                                  - 3 * np.eye(3), (np.nan, 0.1, 0.1)])
 def test_sphere_uncertainty_is_checked(bad):

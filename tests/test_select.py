@@ -339,3 +339,33 @@ def test_every_candidate_is_the_fit_of_its_model_and_free():
         if case is dull:
             assert not any(c.identifiable for c in s.candidates)
             assert not s.distinguishable
+
+
+def test_a_found_spheres_uncertainty_widens_the_chosen_fits_errors_as_fits():
+    # The answer reported carries the sphere's part as `fit` gives it; the scores
+    # and the other candidates do not move.
+    case = dict(model="phong", alpha=25.0, light=_light(40, -1.0), specular=0.45,
+                diffuse=(0.2, 0.3, 0.25), ambient=0.03)
+    image, exclude = _image(case, 0.01, 8000)
+    scene = _scene(case["light"])
+    sigma = (0.3, 0.3, 0.2)  # px: an outline read a few tenths of a pixel off
+    free = freedoms()[:2]
+    plain = select(image, scene, exclude=exclude, supersample=K, free=free)
+    found = select(image, scene, exclude=exclude, supersample=K, free=free,
+                   sphere_uncertainty=sigma)
+    alone = fs.fit(image, scene, found.best.model, free=found.best.free,
+                   exclude=exclude, supersample=K, sphere_uncertainty=sigma)
+    assert found.best.name == plain.best.name
+    assert float(found.fit.stderr.alpha) == pytest.approx(
+        float(alone.stderr.alpha), rel=1e-4)
+    assert float(found.fit.stderr.alpha) > 1.5 * float(plain.fit.stderr.alpha)
+    assert found.best.alpha_stderr == pytest.approx(float(alone.stderr.alpha),
+                                                    rel=1e-4)
+    assert found.best in found.candidates
+    assert [c.score for c in found.candidates] == pytest.approx(
+        [c.score for c in plain.candidates], rel=1e-6)
+    assert bool(found.fit.converged) == bool(plain.fit.converged)
+    record = to_json(found)
+    chosen = next(c for c in record["candidates"] if c["chosen"])
+    assert chosen["alpha_stderr"] == pytest.approx(float(alone.stderr.alpha),
+                                                   rel=1e-4)

@@ -629,9 +629,14 @@ def _selected(prepared, scene, args, context) -> dict:
     started = time.perf_counter()
     # The record is the chosen candidate's own fit, `fit`'s answer, whose program
     # every classic candidate shares (and every microfacet one another).
+    # A sphere found from the outline: its uncertainty enters the chosen fit's
+    # errors, as a single fit's.
+    found = (prepared.sphere_stderr if prepared.centre is None
+             and prepared.light_position is None else None)
     selection = select(prepared.loaded.linear, scene, models=models, free=free,
                        exclude=prepared.exclude, solver=context["solver"],
-                       max_steps=args.max_steps, response=response)
+                       max_steps=args.max_steps, response=response,
+                       sphere_uncertainty=found)
     seconds = prepared.seconds + time.perf_counter() - started
     record = _note_intensity(prepared, _note_mismatch(prepared, _note_binning(
         prepared, fit_record(prepared, selection.fit, args, seconds))))
