@@ -281,15 +281,11 @@ def _settings(free, separable, solver_rest, max_steps, robust,
               geometry_check) -> _Settings:
     """The `_Settings` of these values, one object while the same objects come
     back (looked up by their identity: hashing them is what it saves)."""
+    # The entry holds `free` and `solver_rest`: their ids are not reused while
+    # it lives.
     key = (id(free), separable, id(solver_rest), max_steps, robust, geometry_check)
-    settings = _SETTINGS.get(key, lambda: _Settings(
+    return _SETTINGS.get(key, lambda: _Settings(
         free, separable, solver_rest, max_steps, robust, geometry_check))
-    if settings.free is not free or settings.solver_rest is not solver_rest:
-        # Another object at a reused address: the entry is made again.
-        settings = _Settings(free, separable, solver_rest, max_steps, robust,
-                             geometry_check)
-        _SETTINGS.put(key, settings)
-    return settings
 
 
 # On XLA:CPU the default fusion emitters make the first fit compile markedly slower
@@ -329,12 +325,9 @@ _SPLIT_OF = BoundedCache(16)  # by identity: (solver, split)
 def _split(solver):
     """`solver`'s arrays (traced) and the rest (static), keyed by its values (the
     same solver object again is found by its identity, without its key)."""
-    held = _SPLIT_OF.get(id(solver), lambda: None)
-    if held is not None and held[0] is solver:
-        return held[1]
-    split = _SPLIT.get(value_key(solver), lambda: eqx.partition(solver, eqx.is_array))
-    _SPLIT_OF.put(id(solver), (solver, split))
-    return split
+    # The entry holds the solver: its id is not reused while the entry lives.
+    return _SPLIT_OF.get(id(solver), lambda: (solver, _SPLIT.get(
+        value_key(solver), lambda: eqx.partition(solver, eqx.is_array))))[1]
 
 
 def _arguments(scene: Scene, init: Material | None, solver, free: Free):

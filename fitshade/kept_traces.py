@@ -14,6 +14,7 @@ is removed, said once on stderr, and made again. Library users are unaffected
 unless they call `enable`.
 """
 
+import functools
 import hashlib
 import os
 import pathlib
@@ -28,7 +29,6 @@ from ._fit.device import on_device
 
 _FOLDER: str | None = None
 _LOADED = BoundedCache(32)  # the programs this process has loaded or made
-_SOURCE_HASH: str | None = None
 # Each file is its magic line, the payload's SHA-256, then the payload.
 _TRACE_MAGIC = b"fitshade-trace-1\n"
 _WARNED = False
@@ -71,17 +71,21 @@ def solve(solve_function, template, arrays: tuple, static: tuple,
 
 
 def _source_hash() -> str:
-    global _SOURCE_HASH
-    if _SOURCE_HASH is None:
-        digest = hashlib.sha256()
-        # What a trace depends on: the engine and the modules it is built from
-        # (not the command line, the readers or the bench).
-        root = pathlib.Path(__file__).parent
-        for path in sorted([*root.glob("*.py"), *root.glob("_fit/*.py")]):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
-        _SOURCE_HASH = digest.hexdigest()
-    return _SOURCE_HASH
+    # What a trace depends on: the engine and the modules it is built from (not
+    # the command line, the readers or the bench).
+    return source_hash(("", "_fit"))
+
+
+@functools.cache
+def source_hash(folders: tuple) -> str:
+    """The SHA-256 of fitshade's `*.py` files in `folders` (relative to the
+    package, "" for its own), for keys of what that code computes."""
+    digest = hashlib.sha256()
+    root = pathlib.Path(__file__).parent
+    for path in sorted(p for folder in folders for p in (root / folder).glob("*.py")):
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def _prepare(key, solve_function, treedef, leaves, static, compiler_options):
@@ -167,17 +171,24 @@ def _drop(path: str) -> None:
 
 
 def _save(path: str, magic: bytes, payload: bytes) -> None:
-    """Write atomically: a temporary file in the same folder, then a rename, so a
-    killed process never leaves half an entry under the final name."""
+    write_atomic(_FOLDER, path,
+                 magic + hashlib.sha256(payload).digest() + payload)
+
+
+def write_atomic(folder: str, path: str, data: bytes) -> None:
+    """Write `data` to `path` in `folder` atomically: a temporary file in the
+    same folder, then a rename, so a killed process never leaves half an entry
+    under the final name. A cache that cannot be written only costs time:
+    nothing is raised."""
     try:
-        os.makedirs(_FOLDER, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=_FOLDER, suffix=".tmp")
+        os.makedirs(folder, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=folder, suffix=".tmp")
         try:
             with os.fdopen(handle, "wb") as file:
-                file.write(magic + hashlib.sha256(payload).digest() + payload)
+                file.write(data)
             os.replace(temporary, path)
         except BaseException:
             os.remove(temporary)
             raise
     except OSError:
-        pass  # an unwritable cache only costs time
+        pass

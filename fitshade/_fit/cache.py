@@ -33,11 +33,6 @@ class BoundedCache:
             self._entries.popitem(last=False)
         return value
 
-    def put(self, key, value) -> None:
-        """Set the entry for `key` to `value`."""
-        self._entries.pop(key, None)
-        self.get(key, lambda: value)
-
     def clear(self) -> None:
         self._entries.clear()
 

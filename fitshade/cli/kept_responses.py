@@ -16,13 +16,10 @@ replaced; a cache folder that cannot be written only costs the time.
 import hashlib
 import json
 import os
-import pathlib
-import tempfile
 
 import numpy as np
 
 _FOLDER: str | None = None
-_SOURCE_HASH: str | None = None
 _FIELDS = ("supersample", "known", "blur", "blur_stderr")
 
 
@@ -66,16 +63,9 @@ def _key(images: np.ndarray, scene, options: tuple) -> str:
 def _source_hash() -> str:
     """The code a found response depends on: detection, the response, the scene
     and the image readers' conventions."""
-    global _SOURCE_HASH
-    if _SOURCE_HASH is None:
-        digest = hashlib.sha256()
-        root = pathlib.Path(__file__).parents[1]
-        for path in sorted([*root.glob("*.py"), *root.glob("detect/*.py"),
-                            *root.glob("_fit/*.py")]):
-            digest.update(str(path.relative_to(root)).encode())
-            digest.update(path.read_bytes())
-        _SOURCE_HASH = digest.hexdigest()
-    return _SOURCE_HASH
+    from ..kept_traces import source_hash
+
+    return source_hash(("", "detect", "_fit"))
 
 
 def _read(path: str):
@@ -102,19 +92,11 @@ def _read(path: str):
 
 
 def _write(path: str, response) -> None:
+    from ..kept_traces import write_atomic
+
     values = {name: getattr(response, name) for name in _FIELDS}
     values["supersample"] = int(values["supersample"])
     values["known"] = bool(values["known"])
-    try:
-        os.makedirs(_FOLDER, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=_FOLDER, suffix=".tmp")
-        try:
-            with os.fdopen(handle, "w", encoding="utf-8") as file:
-                json.dump({k: (float(v) if isinstance(v, np.floating) else v)
-                           for k, v in values.items()}, file)
-            os.replace(temporary, path)
-        except BaseException:
-            os.remove(temporary)
-            raise
-    except OSError:
-        pass  # an unwritable cache only costs time
+    values = {k: (float(v) if isinstance(v, np.floating) else v)
+              for k, v in values.items()}
+    write_atomic(_FOLDER, path, json.dumps(values).encode())
